@@ -1,0 +1,100 @@
+"""Recording ingest: open any supported robot log as a `Recording`, and write ROS 2 MCAP."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ventura_viz.errors import FrameDecodeError, RecordingError
+from ventura_viz.io.recording import (
+    AlignedChannel,
+    CameraIntrinsics,
+    EncodedImage,
+    PoseTrack,
+    Recording,
+)
+
+__all__ = ["open_recording", "detect_format", "Recording", "CameraIntrinsics", "PoseTrack",
+           "EncodedImage", "AlignedChannel", "RecordingError", "FrameDecodeError",
+           "RECORDING_SUFFIXES", "expand_paths"]
+
+RECORDING_SUFFIXES = {".mcap", ".bag", ".db3", ".mp4", ".mkv", ".webm", ".avi", ".mov"}
+
+
+def detect_format(path: Path) -> str:
+    """Name of the reader for `path`: mcap, rosbag, video or folder."""
+    from ventura_viz.io.video_reader import VIDEO_SUFFIXES
+
+    if path.is_dir():
+        if (path / "metadata.yaml").exists() and any(path.glob("*.db3")):
+            return "rosbag"
+        if (path / "metadata.yaml").exists() and any(path.glob("*.mcap")):
+            return "rosbag"
+        return "folder"
+    suffix = path.suffix.lower()
+    if suffix == ".mcap":
+        return "mcap"
+    if suffix in (".bag", ".db3"):
+        return "rosbag"
+    if suffix in VIDEO_SUFFIXES:
+        return "video"
+    with open(path, "rb") as f:
+        head = f.read(8)
+    if head.startswith(b"\x89MCAP"):
+        return "mcap"
+    if head.startswith(b"#ROSBAG"):
+        return "rosbag"
+    raise RecordingError("not a recording: expected MCAP, ROS bag, video or an image folder",
+                         path)
+
+
+def open_recording(path: str | Path, *, image_topic: str | None = None,
+                   pose_topic: str | None = None,
+                   camera_info_topic: str | None = None) -> Recording:
+    """Open a robot log. Topics are auto-detected unless given.
+
+    Args:
+        path: an .mcap, .bag, ROS 2 bag (.db3 or its folder), video, or image folder.
+        image_topic: camera topic to use (default: the image topic with most messages).
+        pose_topic: odometry / pose topic (default: an Odometry topic, else a pose topic).
+        camera_info_topic: intrinsics topic (default: the one matching the image topic).
+
+    Raises:
+        RecordingError: the path is missing, not a recording, or has no usable frames.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise RecordingError("no such file or folder", path)
+    fmt = detect_format(path)
+    topics = dict(image_topic=image_topic, pose_topic=pose_topic,
+                  camera_info_topic=camera_info_topic)
+    if fmt == "mcap":
+        from ventura_viz.io.mcap_reader import read_mcap
+
+        return read_mcap(path, **topics)
+    if fmt == "rosbag":
+        from ventura_viz.io.rosbag_reader import read_rosbag
+
+        return read_rosbag(path, **topics)
+    if fmt == "video":
+        from ventura_viz.io.video_reader import read_video
+
+        return read_video(path)
+    from ventura_viz.io.folder_reader import read_folder
+
+    return read_folder(path)
+
+
+def expand_paths(paths: list[str | Path]) -> list[Path]:
+    """Recordings named by `paths`; a folder that is not itself a recording is searched."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if not p.exists():
+            raise RecordingError("no such file or folder", p)
+        if p.is_dir() and detect_format(p) == "folder" and not any(
+                q.suffix.lower() in {".jpg", ".jpeg", ".png"} for q in p.iterdir()):
+            out.extend(sorted(q for q in p.iterdir()
+                              if q.suffix.lower() in RECORDING_SUFFIXES or
+                              (q.is_dir() and (q / "metadata.yaml").exists())))
+        else:
+            out.append(p)
+    return out

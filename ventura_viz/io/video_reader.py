@@ -1,0 +1,137 @@
+"""Plain video files (mp4, mkv, webm, avi) through PyAV, with an optional sidecar JSON.
+
+Sidecar (`clip.mp4.json` or `clip.json` beside the video), every key optional:
+    {"intrinsics": {"K": [[fx,0,cx],[0,fy,cy],[0,0,1]], "width": W, "height": H,
+                    "distortion": [k1,k2,p1,p2,k3]},
+     "poses": {"t_s": [...], "position": [[x,y,z], ...], "orientation_xyzw": [[x,y,z,w], ...]},
+     "start_time_ns": 0}
+Pose times are seconds from the start of the video.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ventura_viz.errors import FrameDecodeError, RecordingError
+from ventura_viz.io.recording import (
+    CameraIntrinsics,
+    EncodedImage,
+    ImageSource,
+    PoseTrack,
+    Recording,
+)
+
+VIDEO_SUFFIXES = {".mp4", ".mkv", ".webm", ".avi", ".mov"}
+
+
+class VideoSource(ImageSource):
+    """Frame-accurate random access: seek to the keyframe before, decode forward. Sequential
+    reads continue the running decoder, so playback costs one decode per frame."""
+
+    def __init__(self, path: Path, pts: list[int]):
+        import av
+
+        self._path = path
+        self._pts = pts
+        self._container = av.open(str(path))
+        self._stream = self._container.streams.video[0]
+        self._stream.thread_type = "AUTO"
+        self._lock = threading.Lock()
+        self._iter = None
+        self._next_index = None
+
+    def __len__(self) -> int:
+        return len(self._pts)
+
+    def _frames(self):
+        for packet in self._container.demux(self._stream):
+            for frame in packet.decode():
+                yield frame
+
+    def encoded(self, index: int) -> EncodedImage:
+        with self._lock:
+            target = self._pts[index]
+            if self._next_index != index or self._iter is None:
+                self._container.seek(target, stream=self._stream, backward=True,
+                                     any_frame=False)
+                self._iter = self._frames()
+            for frame in self._iter:
+                if frame.pts is None or frame.pts < target:
+                    continue
+                self._next_index = index + 1
+                return EncodedImage("raw", frame.to_ndarray(format="rgb24"))
+            self._iter = None
+            raise FrameDecodeError(f"frame {index} could not be decoded", self._path)
+
+
+def find_sidecar(path: Path) -> Path | None:
+    for cand in (path.with_name(path.name + ".json"), path.with_suffix(".json")):
+        if cand.exists():
+            return cand
+    return None
+
+
+def load_sidecar(sidecar: Path | None) -> dict[str, Any]:
+    if sidecar is None:
+        return {}
+    try:
+        data = json.loads(sidecar.read_text())
+    except (OSError, ValueError) as exc:
+        raise RecordingError(f"sidecar is not valid JSON ({exc})", sidecar) from exc
+    if not isinstance(data, dict):
+        raise RecordingError("sidecar must be a JSON object", sidecar)
+    return data
+
+
+def sidecar_geometry(data: dict, start_ns: int, sidecar: Path | None
+                     ) -> tuple[CameraIntrinsics | None, PoseTrack | None]:
+    intr = pose = None
+    try:
+        if "intrinsics" in data:
+            intr = CameraIntrinsics.from_dict(data["intrinsics"])
+        if "poses" in data:
+            p = data["poses"]
+            t = start_ns + (np.asarray(p["t_s"], np.float64) * 1e9).astype(np.int64)
+            pos = np.asarray(p["position"], np.float64).reshape(-1, 3)
+            q = np.asarray(p.get("orientation_xyzw", [[0, 0, 0, 1]] * len(t)),
+                           np.float64).reshape(-1, 4)
+            if not (len(t) == len(pos) == len(q)):
+                raise ValueError("poses: t_s, position and orientation_xyzw differ in length")
+            pose = PoseTrack(t, pos, q)
+    except (KeyError, ValueError, TypeError) as exc:
+        raise RecordingError(f"sidecar geometry is malformed ({exc})", sidecar) from exc
+    return intr, pose
+
+
+def read_video(path: Path, **_: Any) -> Recording:
+    import av
+
+    try:
+        container = av.open(str(path))
+    except Exception as exc:  # PyAV raises a family of FFmpeg errors
+        raise RecordingError(f"not a readable video ({exc})", path) from exc
+    with container:
+        if not container.streams.video:
+            raise RecordingError("no video stream", path)
+        stream = container.streams.video[0]
+        pts = sorted(p.pts for p in container.demux(stream) if p.pts is not None and p.size)
+        tb = float(stream.time_base)
+        width, height = stream.codec_context.width, stream.codec_context.height
+        codec = stream.codec_context.name
+    if not pts:
+        raise RecordingError("empty video: no frames", path)
+    sidecar = find_sidecar(path)
+    data = load_sidecar(sidecar)
+    start_ns = int(data.get("start_time_ns", 0))
+    times = start_ns + np.round((np.asarray(pts, np.float64) - pts[0]) * tb * 1e9).astype(np.int64)
+    intr, pose = sidecar_geometry(data, start_ns, sidecar)
+    return Recording(source=path, format="video", timestamps_ns=times,
+                     images=VideoSource(path, pts), intrinsics=intr, pose_track=pose,
+                     metadata={"codec": codec, "image_size": (width, height),
+                               "sidecar": str(sidecar) if sidecar else None,
+                               "image_topic": None, "pose_topic": None})
