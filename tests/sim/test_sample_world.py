@@ -1,0 +1,130 @@
+"""The sample world: determinism, every task type, and ground-truth mask sanity."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import run_cli
+from ventura_viz.io import open_recording
+from ventura_viz.io.summary import GROUND_TRUTH_MASK_TOPIC, GROUND_TRUTH_TASK_TOPIC
+from ventura_viz.sim.episode import EpisodeConfig, footprint_mask, generate_episode, intrinsics_for
+from ventura_viz.sim.episode import camera_frames
+from ventura_viz.sim.tasks import build_task
+from ventura_viz.sim.world import TASK_TYPES
+
+SMALL = dict(width=96, height=72)
+
+
+@pytest.fixture(scope="module")
+def episode(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sim") / "ep.mcap"
+    generate_episode(EpisodeConfig(seed=11, task_type="obstacle_avoidance", **SMALL), out)
+    return out
+
+
+def test_same_seed_same_frames_and_masks(tmp_path):
+    cfg = EpisodeConfig(seed=4, task_type="object_goal", **SMALL)
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    generate_episode(cfg, a)
+    generate_episode(cfg, b)
+    ra, rb = open_recording(a), open_recording(b)
+    assert len(ra) == len(rb)
+    for i in (0, len(ra) // 2, len(ra) - 1):
+        np.testing.assert_array_equal(ra.frame(i), rb.frame(i))
+        np.testing.assert_array_equal(ra.channels[GROUND_TRUTH_MASK_TOPIC].get(i),
+                                      rb.channels[GROUND_TRUTH_MASK_TOPIC].get(i))
+    c = open_recording(generate_episode(EpisodeConfig(seed=5, task_type="object_goal", **SMALL),
+                                        tmp_path / "c.mcap")["path"])
+    assert not np.array_equal(ra.frame(0), c.frame(0))
+
+
+@pytest.mark.parametrize("task_type", TASK_TYPES)
+def test_every_task_type_plans_a_successful_route(task_type):
+    for seed in range(3):
+        scene, route = build_task(task_type, np.random.default_rng(seed))
+        assert scene.task["task_type"] == task_type
+        assert scene.task["success"], (task_type, seed, scene.task["caption"])
+        assert np.linalg.norm(np.diff(route, axis=0), axis=1).sum() > 5.0
+
+
+def test_avoidance_route_differs_from_task_agnostic_default():
+    """The instruction changes the plan: the vest on the straight line is given a wide berth."""
+    scene, route = build_task("obstacle_avoidance", np.random.default_rng(2))
+    obj = scene.task["target_object"]
+    clearance = (np.hypot(route[:, 0] - obj["x"], route[:, 1] - obj["y"]) - obj["radius"]).min()
+    assert clearance > 0.5
+    # The object sits near the straight start-goal line, so going straight would hit it.
+    goal = np.asarray(scene.task["goal"])
+    along = np.dot([obj["x"], obj["y"]], goal) / np.dot(goal, goal)
+    off_line = np.linalg.norm(np.array([obj["x"], obj["y"]]) - along * goal)
+    assert off_line < obj["radius"] + 0.5
+
+
+def test_ground_truth_channels_and_task(episode):
+    rec = open_recording(episode)
+    assert GROUND_TRUTH_MASK_TOPIC in rec.channels
+    assert rec.channels[GROUND_TRUTH_MASK_TOPIC].count == len(rec)
+    task = json.loads(rec.text_at(GROUND_TRUTH_TASK_TOPIC, 0))
+    assert set(task) >= {"task_type", "caption", "target", "success"}
+    scene = rec.metadata["mcap_metadata"]["scene"]
+    objects = json.loads(scene["objects"])
+    assert all({"kind", "colour", "x", "y", "unseen"} <= set(o) for o in objects)
+    assert rec.intrinsics is not None and rec.has_poses
+
+
+def test_mask_under_robot_while_moving_and_empty_at_end(episode):
+    rec = open_recording(episode)
+    masks = rec.channels[GROUND_TRUTH_MASK_TOPIC]
+    h, w = rec.image_size[1], rec.image_size[0]
+    steps = np.linalg.norm(np.diff(rec.poses[:, :3, 3], axis=0), axis=1)
+    remaining = np.concatenate([np.cumsum(steps[::-1])[::-1], [0.0]])
+    # Moving, with enough future path to reach past the ground hidden below the image bottom.
+    moving = [i for i in range(len(rec) - 1) if steps[i] > 0.02 and remaining[i] > 1.5]
+    assert moving
+    for i in moving[:: max(1, len(moving) // 8)]:
+        m = masks.get(i)[:, :, 0] > 127
+        assert m[h - 2, w // 2 - 2: w // 2 + 3].all(), f"bottom centre not path at frame {i}"
+    assert not (masks.get(len(rec) - 1) > 127).any(), "mask must be empty after the final pose"
+
+
+def test_object_between_camera_and_path_occludes_mask(tmp_path):
+    """An obstacle standing on the future path hides the path behind it."""
+    from ventura_viz.sim import episode as ep
+    from ventura_viz.sim.objects import SceneObject
+    from ventura_viz.sim.world import Scene
+
+    cfg = EpisodeConfig(seed=0, task_type="task_agnostic", **SMALL)
+    intr = intrinsics_for(cfg)
+    R_mj, R_cv = camera_frames(0.0, np.radians(cfg.camera_pitch_deg))
+    C = np.array([cfg.camera_forward_m, 0.0, cfg.camera_height_m])
+    future = np.stack([np.linspace(0, 8, 161), np.zeros(161)], axis=1)
+    unoccluded = footprint_mask(future, R_cv, C, intr)
+    scene = Scene(patches=[], objects=[SceneObject("trash can", "blue", 3.0, 0.0)],
+                  light_dir=(0.3, 0.2, -0.9), light_intensity=0.8)
+    renderer = ep.SceneRenderer(scene, cfg, texture_seed=0)
+    _, depth = renderer.render(C, R_mj)
+    renderer.close()
+    occluded = ep.occluded_by_scene(depth, ep.ground_depth(R_cv, C, intr))
+    hidden = unoccluded.astype(bool) & occluded
+    assert hidden.sum() > 20, "the trash can should hide part of the path behind it"
+    rows = np.where(hidden.any(axis=1))[0]
+    # what is hidden lies above (farther than) the bottom of the can on screen
+    assert rows.max() < intr.height - 5
+
+
+def test_sample_cli_writes_episodes_and_index(tmp_path):
+    out = tmp_path / "eps"
+    proc = run_cli("sample", "--out", out, "--episodes", "2", "--seed", "3", "--jobs", "2",
+                   "--width", "64", "--height", "48", "--tasks", "object_goal", "spatial",
+                   check=True)
+    files = sorted(out.glob("*.mcap"))
+    assert len(files) == 2 and "spatial" in files[1].name
+    index = json.loads((out / "episodes.json").read_text())
+    assert [r["task_type"] for r in index] == ["object_goal", "spatial"]
+    info = json.loads(run_cli("info", files[0], "--json", check=True).stdout)
+    assert info["width"] == 64 and info["task"]["task_type"] == "object_goal"
+    assert "/ground_truth/path_mask" in info["ground_truth"]
+    assert "object_goal" in proc.stdout

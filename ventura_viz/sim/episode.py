@@ -1,0 +1,272 @@
+"""Render one episode to a ROS 2 MCAP with exact ground truth.
+
+Per frame: the camera image (JPEG), camera info, odometry, and `/ground_truth/path_mask`: the
+robot's footprint (its real width) swept along its *future* trajectory, projected into that
+frame and cut where the rendered depth shows something in front of the ground (occlusion).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ventura_viz.io.codecs import encode_jpeg, encode_png
+from ventura_viz.io.mcap_writer import CAMERA_INFO_TOPIC, IMAGE_TOPIC, ODOM_TOPIC, Ros2McapWriter
+from ventura_viz.io.recording import CameraIntrinsics
+from ventura_viz.io.summary import GROUND_TRUTH_MASK_TOPIC, GROUND_TRUTH_TASK_TOPIC
+from ventura_viz.sim.objects import cone_mesh_vertices, object_mjcf
+from ventura_viz.sim.tasks import build_task
+from ventura_viz.sim.textures import TERRAINS, terrain_texture
+from ventura_viz.sim.world import ROBOT_WIDTH, Scene
+
+
+@dataclass(frozen=True)
+class EpisodeConfig:
+    """One episode. Same config, same bytes of frames and masks."""
+
+    seed: int
+    task_type: str
+    width: int = 320
+    height: int = 240
+    rate_hz: float = 10.0
+    camera_height_m: float = 0.45
+    camera_pitch_deg: float = 12.0
+    hfov_deg: float = 80.0
+    camera_forward_m: float = 0.15
+    accel_mps2: float = 0.6
+    hold_s: float = 1.5
+    jpeg_quality: int = 90
+
+
+def intrinsics_for(cfg: EpisodeConfig) -> CameraIntrinsics:
+    fx = (cfg.width / 2) / np.tan(np.radians(cfg.hfov_deg) / 2)
+    K = np.array([[fx, 0, cfg.width / 2], [0, fx, cfg.height / 2], [0, 0, 1.0]])
+    return CameraIntrinsics(K=K, width=cfg.width, height=cfg.height)
+
+
+def speed_profile(length: float, v_max: float, accel: float, dt: float, hold_s: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Arc length s(t) and speed v(t) sampled every `dt`: accelerate, cruise, brake, hold."""
+    s, v, ss, vs = 0.0, 0.0, [0.0], [0.0]
+    while s < length - 1e-3:
+        brake = np.sqrt(max(2 * accel * (length - s), 0.0))
+        v = min(v + accel * dt, v_max, max(brake, 0.05))
+        s = min(s + v * dt, length)
+        ss.append(s)
+        vs.append(v)
+    hold = int(round(hold_s / dt))
+    ss += [length] * hold
+    vs += [0.0] * hold
+    return np.asarray(ss), np.asarray(vs)
+
+
+def scene_mjcf(scene: Scene, cfg: EpisodeConfig, fovy_deg: float) -> str:
+    terrains = sorted({scene.base_terrain} | {p.terrain for p in scene.patches})
+    assets = [f'<texture name="sky" type="skybox" builtin="gradient" rgb1="0.5 0.68 0.9" '
+              f'rgb2="0.92 0.94 1" width="64" height="64"/>',
+              f'<mesh name="cone" vertex="{cone_mesh_vertices()}"/>']
+    for t in terrains:
+        assets.append(f'<texture name="tex_{t}" type="2d" file="{t}.png"/>')
+        assets.append(f'<material name="mat_{t}" texture="tex_{t}" texuniform="true" '
+                      f'texrepeat="0.8 0.8" specular="0.05" shininess="0.1"/>')
+    geoms = [f'<geom type="plane" size="60 60 0.1" pos="9 0 0" material="mat_{scene.base_terrain}"/>']
+    for k, p in enumerate(scene.patches):
+        top = 0.002 + 0.001 * k
+        geoms.append(f'<geom type="box" size="{(p.x1 - p.x0) / 2:.3f} {(p.y1 - p.y0) / 2:.3f} '
+                     f'0.002" pos="{(p.x0 + p.x1) / 2:.3f} {(p.y0 + p.y1) / 2:.3f} '
+                     f'{top - 0.002:.4f}" material="mat_{p.terrain}"/>')
+    bodies = [object_mjcf(o, i) for i, o in enumerate(scene.objects)]
+    li = scene.light_intensity
+    d = scene.light_dir
+    return f"""
+<mujoco model="ventura_sample_world">
+  <visual>
+    <global offwidth="{max(cfg.width, 64)}" offheight="{max(cfg.height, 64)}"/>
+    <headlight ambient="0.38 0.38 0.38" diffuse="0.15 0.15 0.15" specular="0 0 0"/>
+    <quality shadowsize="0"/>
+    <map znear="0.01" zfar="40"/>
+  </visual>
+  <!-- znear/zfar scale with the extent: pin it, or the big ground plane pushes the near clip
+       plane a metre out and objects close to the camera vanish. -->
+  <statistic extent="2" center="9 0 0"/>
+  <asset>{''.join(assets)}</asset>
+  <worldbody>
+    <light directional="true" castshadow="false" dir="{d[0]:.3f} {d[1]:.3f} {d[2]:.3f}"
+           diffuse="{li:.2f} {li:.2f} {li * 0.95:.2f}" specular="0.1 0.1 0.1"/>
+    <camera name="robot_cam" pos="0 0 {cfg.camera_height_m}" fovy="{fovy_deg:.4f}"/>
+    {''.join(geoms)}
+    {''.join(bodies)}
+  </worldbody>
+</mujoco>"""
+
+
+def camera_frames(yaw: float, pitch: float) -> tuple[np.ndarray, np.ndarray]:
+    """World-from-camera rotations: MuJoCo (x right, y up, -z forward) and OpenCV (x right,
+    y down, z forward) conventions."""
+    f = np.array([np.cos(yaw) * np.cos(pitch), np.sin(yaw) * np.cos(pitch), -np.sin(pitch)])
+    up = np.array([np.cos(yaw) * np.sin(pitch), np.sin(yaw) * np.sin(pitch), np.cos(pitch)])
+    right = np.cross(f, up)
+    return np.stack([right, up, -f], axis=1), np.stack([right, -up, f], axis=1)
+
+
+def footprint_mask(future_xy: np.ndarray, R_cv: np.ndarray, C: np.ndarray,
+                   intr: CameraIntrinsics, width_m: float = ROBOT_WIDTH) -> np.ndarray:
+    """The robot footprint swept along `future_xy` (M, 2) on the ground, rasterised (uint8 0/1)."""
+    h, w = intr.height, intr.width
+    mask = np.zeros((h, w), np.uint8)
+    if len(future_xy) < 2:
+        return mask
+    tang = np.gradient(future_xy, axis=0)
+    tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-9)
+    normal = np.stack([-tang[:, 1], tang[:, 0]], axis=1)
+    left = future_xy + normal * width_m / 2
+    right = future_xy - normal * width_m / 2
+
+    def project(xy):
+        pw = np.c_[xy, np.zeros(len(xy))]
+        pc = (pw - C) @ R_cv
+        z = pc[:, 2]
+        uv = np.stack([intr.fx * pc[:, 0] / np.maximum(z, 1e-6) + intr.cx,
+                       intr.fy * pc[:, 1] / np.maximum(z, 1e-6) + intr.cy], axis=1)
+        return uv, z
+
+    (ul, zl), (ur, zr) = project(left), project(right)
+    ok = (zl > 0.1) & (zr > 0.1)
+    polys = []
+    for i in range(len(future_xy) - 1):
+        if ok[i] and ok[i + 1]:
+            quad = np.stack([ul[i], ul[i + 1], ur[i + 1], ur[i]])
+            polys.append(np.clip(quad * 16, -1e6, 1e6).astype(np.int32))
+    if polys:
+        cv2.fillPoly(mask, polys, 1, lineType=cv2.LINE_8, shift=4)
+    return mask
+
+
+def ground_depth(R_cv: np.ndarray, C: np.ndarray, intr: CameraIntrinsics) -> np.ndarray:
+    """Optical-axis depth of the ground plane z=0 at every pixel (inf above the horizon)."""
+    u, v = np.meshgrid(np.arange(intr.width) + 0.5, np.arange(intr.height) + 0.5)
+    rays = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], -1)
+    rz = rays @ R_cv[2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(rz < -1e-6, -C[2] / rz, np.inf)
+    return t
+
+
+def occluded_by_scene(depth: np.ndarray, ground: np.ndarray) -> np.ndarray:
+    """Pixels where the rendered depth is clearly nearer than the ground: something stands in
+    front of the path there. The tolerance lets flat things (a vest, a hose) stay on the path."""
+    finite = np.isfinite(ground)
+    occluded = np.zeros(depth.shape, bool)
+    g = ground[finite]
+    occluded[finite] = depth[finite] < g - np.maximum(0.15, 0.05 * g)
+    return occluded
+
+
+class SceneRenderer:
+    """MuJoCo offscreen renderer for one scene: RGB and metric depth from a camera pose."""
+
+    def __init__(self, scene: Scene, cfg: EpisodeConfig, texture_seed: int):
+        os.environ.setdefault("MUJOCO_GL", "egl")
+        import mujoco
+
+        self._mj = mujoco
+        intr = intrinsics_for(cfg)
+        fovy = float(np.degrees(2 * np.arctan((cfg.height / 2) / intr.fy)))
+        tex_rng = np.random.default_rng(texture_seed)
+        assets = {f"{t}.png": encode_png(terrain_texture(t, tex_rng)) for t in TERRAINS}
+        self.model = mujoco.MjModel.from_xml_string(scene_mjcf(scene, cfg, fovy), assets)
+        self.data = mujoco.MjData(self.model)
+        self.renderer = mujoco.Renderer(self.model, cfg.height, cfg.width)
+
+    def render(self, C: np.ndarray, R_mj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(rgb uint8 H x W x 3, depth float32 H x W metres along the optical axis)."""
+        mj = self._mj
+        self.model.cam_pos[0] = C
+        quat = np.zeros(4)
+        mj.mju_mat2Quat(quat, np.ascontiguousarray(R_mj).reshape(-1))
+        self.model.cam_quat[0] = quat
+        mj.mj_forward(self.model, self.data)
+        self.renderer.update_scene(self.data, camera=0)
+        rgb = self.renderer.render().copy()
+        self.renderer.enable_depth_rendering()
+        self.renderer.update_scene(self.data, camera=0)
+        depth = self.renderer.render().copy()
+        self.renderer.disable_depth_rendering()
+        return rgb, depth
+
+    def close(self) -> None:
+        self.renderer.close()
+
+
+def generate_episode(cfg: EpisodeConfig, out: str | Path) -> dict:
+    """Render `cfg` into the MCAP file `out`; returns a summary dict."""
+    rng = np.random.default_rng(cfg.seed)
+    scene, route = build_task(cfg.task_type, rng)
+    v_max = float(rng.uniform(0.6, 1.3))
+    dt = 1.0 / cfg.rate_hz
+    seg = np.linalg.norm(np.diff(route, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    length = float(arc[-1])
+    s_t, v_t = speed_profile(length, v_max, cfg.accel_mps2, dt, cfg.hold_s)
+    xy = np.stack([np.interp(s_t, arc, route[:, 0]), np.interp(s_t, arc, route[:, 1])], 1)
+    tangent = np.gradient(route, axis=0)
+    yaw_route = np.unwrap(np.arctan2(tangent[:, 1], tangent[:, 0]))
+    yaw = np.interp(s_t, arc, yaw_route)
+
+    intr = intrinsics_for(cfg)
+    renderer = SceneRenderer(scene, cfg, texture_seed=cfg.seed + 1_000_003)
+    pitch = np.radians(cfg.camera_pitch_deg)
+    mask_pixels = []
+    try:
+        with Ros2McapWriter(out) as w:
+            for i in range(len(s_t)):
+                t_ns = int(round(i * dt * 1e9))
+                R_mj, R_cv = camera_frames(float(yaw[i]), pitch)
+                fwd = np.array([np.cos(yaw[i]), np.sin(yaw[i]), 0.0])
+                C = np.array([xy[i, 0], xy[i, 1], cfg.camera_height_m]) + fwd * cfg.camera_forward_m
+                rgb, depth = renderer.render(C, R_mj)
+
+                future = route[arc >= s_t[i] - 1e-9]
+                if length - s_t[i] < 0.05:
+                    future = future[:0]
+                else:
+                    future = np.concatenate([xy[i:i + 1], future])
+                mask = footprint_mask(future, R_cv, C, intr)
+                mask[occluded_by_scene(depth, ground_depth(R_cv, C, intr))] = 0
+                mask_pixels.append(int(mask.sum()))
+
+                w.compressed_image(IMAGE_TOPIC, t_ns, encode_jpeg(rgb, cfg.jpeg_quality))
+                w.camera_info(CAMERA_INFO_TOPIC, t_ns, intr)
+                w.mono_png(GROUND_TRUTH_MASK_TOPIC, t_ns, mask * 255)
+                quat_xyzw = [0.0, 0.0, float(np.sin(yaw[i] / 2)), float(np.cos(yaw[i] / 2))]
+                yaw_rate = float((yaw[min(i + 1, len(yaw) - 1)] - yaw[max(i - 1, 0)]) / (2 * dt))
+                w.odometry(ODOM_TOPIC, t_ns, [xy[i, 0], xy[i, 1], 0.0], quat_xyzw,
+                           linear=(float(v_t[i]), 0.0, 0.0), angular=(0.0, 0.0, yaw_rate))
+                if i % int(max(cfg.rate_hz, 1)) == 0:
+                    w.string(GROUND_TRUTH_TASK_TOPIC, t_ns, json.dumps(scene.task))
+            w.metadata("scene", {
+                "objects": json.dumps([o.to_dict() for o in scene.objects]),
+                "terrain": json.dumps({"base": scene.base_terrain,
+                                       "patches": [p.to_dict() for p in scene.patches]}),
+                "light": json.dumps({"dir": scene.light_dir,
+                                     "intensity": scene.light_intensity}),
+                "robot": json.dumps({"width_m": ROBOT_WIDTH, "max_speed_mps": v_max,
+                                     "camera_height_m": cfg.camera_height_m,
+                                     "camera_pitch_deg": cfg.camera_pitch_deg,
+                                     "camera_forward_m": cfg.camera_forward_m,
+                                     "hfov_deg": cfg.hfov_deg}),
+                "route": json.dumps(np.round(route[::4], 3).tolist()),
+            })
+            w.metadata("task", {k: json.dumps(v) for k, v in scene.task.items()})
+            w.metadata("episode", {k: json.dumps(v) for k, v in asdict(cfg).items()})
+    finally:
+        renderer.close()
+    return {"path": str(out), "frames": len(s_t), "task_type": cfg.task_type,
+            "caption": scene.task["caption"], "success": scene.task["success"],
+            "duration_s": round((len(s_t) - 1) * dt, 2), "path_length_m": round(length, 2),
+            "mean_mask_fraction": float(np.mean(mask_pixels)) / (cfg.width * cfg.height)}

@@ -1,0 +1,201 @@
+"""Episode tasks: each builds a scene whose cost map encodes the instruction, and a caption.
+
+The route is planned by A* over the task's cost map, so "avoid the vest" really bends the path
+where the task-agnostic route would have driven over it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ventura_viz.sim.objects import KINDS, SceneObject
+from ventura_viz.sim.textures import TERRAINS
+from ventura_viz.sim.world import (
+    FLAT_KINDS,
+    RES,
+    Patch,
+    Scene,
+    free_spot,
+    plan_route,
+    random_object,
+)
+
+CAPTIONS = {
+    "task_agnostic": ["drive ahead and avoid obstacles", "go forward", "keep driving forward",
+                      "move ahead safely", "continue straight, avoiding obstacles"],
+    "object_goal": ["go to the {name}", "drive to the {name}", "head towards the {name}",
+                    "navigate to the {name}", "move to the {name}"],
+    "obstacle_avoidance": ["avoid the {name}", "keep away from the {name}",
+                           "stay clear of the {name}", "steer around the {name}"],
+    "terrain_sidewalk": ["stay on the sidewalk", "keep to the sidewalk",
+                         "drive on the sidewalk"],
+    "terrain_grass": ["drive over the grass", "stay on the grass", "keep to the grass"],
+    "terrain_gravel": ["avoid the gravel", "keep off the gravel", "do not drive on the gravel"],
+    "spatial_left": ["pass to the left of the {name}", "go around the {name} on the left",
+                     "keep the {name} on your right"],
+    "spatial_right": ["pass to the right of the {name}", "go around the {name} on the right",
+                      "keep the {name} on your left"],
+}
+
+AVOID_KINDS = ["safety vest", "person", "traffic cone", "cardboard box", "garden hose", "ball",
+               "trash can"]
+GOAL_KINDS = ["traffic cone", "trash can", "bench", "cardboard box", "ball", "pole", "chair",
+              "person"]
+SPATIAL_KINDS = ["bench", "trash can", "pole", "chair", "cardboard box", "person"]
+
+
+def _base_scene(rng: np.random.Generator) -> Scene:
+    """Grass with a sidewalk, a dirt path and a gravel or mulch patch in random places."""
+    side = rng.choice([-1, 1])
+    walk_y = float(side * rng.uniform(2.0, 4.0))
+    patches = [
+        Patch("sidewalk", -2, 20, walk_y - 0.8, walk_y + 0.8),
+        Patch("dirt", float(rng.uniform(-2, 4)), 20, -side * 5.5 - 0.6, -side * 5.5 + 0.6),
+    ]
+    px = float(rng.uniform(8, 14))
+    py = float(rng.uniform(-5, 5))
+    patches.append(Patch(str(rng.choice(["gravel", "mulch"])), px - 1.5, px + 1.5,
+                         py - 1.2, py + 1.2))
+    az, el = rng.uniform(0, 2 * np.pi), rng.uniform(0.5, 1.2)
+    light = (float(np.cos(az) * np.cos(el)), float(np.sin(az) * np.cos(el)), float(-np.sin(el)))
+    return Scene(patches=patches, objects=[], light_dir=light,
+                 light_intensity=float(rng.uniform(0.55, 0.95)))
+
+
+def _scatter(rng: np.random.Generator, scene: Scene, n: int, keep_clear, exclude: set[str],
+             x_range=(3, 18), y_range=(-6, 6)) -> None:
+    for _ in range(n):
+        kind, colour = random_object(rng, exclude_kinds=exclude)
+        spot = free_spot(rng, scene, KINDS[kind]["radius"], x_range, y_range, keep_clear)
+        if spot:
+            scene.objects.append(SceneObject(kind, colour, *spot, float(rng.uniform(0, 6.28))))
+
+
+def _grid_extra(scene: Scene, fn) -> np.ndarray:
+    X, Y = scene.cell_centres()
+    return fn(X, Y)
+
+
+def _terrain_extra(scene: Scene, predicate, weight: float, margin_m: float = 0.0) -> np.ndarray:
+    """`weight` on cells whose terrain matches `predicate`, grown by `margin_m` so the robot's
+    footprint (not just its centre) keeps off, and smoothing cannot cut the corner."""
+    import cv2
+
+    names = scene.terrain_names()
+    grid = scene.terrain_grid()
+    bad = np.vectorize(lambda i: predicate(names[i]))(grid).astype(np.uint8)
+    if margin_m > 0:
+        k = 2 * int(round(margin_m / RES)) + 1
+        bad = cv2.dilate(bad, np.ones((k, k), np.uint8))
+    return np.where(bad > 0, weight, 0.0)
+
+
+def build_task(task_type: str, rng: np.random.Generator) -> tuple[Scene, np.ndarray]:
+    """A scene, its task dict (in `scene.task`) and the planned (M, 2) route."""
+    scene = _base_scene(rng)
+    goal_y = float(rng.uniform(-1.5, 1.5))
+    goal = (float(rng.uniform(13, 16)), goal_y)
+    extra = None
+    target = None
+    if task_type == "task_agnostic":
+        # Obstacles near the straight line, so the route has to swerve.
+        _scatter(rng, scene, 2, [(0, 0, 1.5), (*goal, 1.0)], FLAT_KINDS, (4, 12), (-1.0, 1.0))
+        _scatter(rng, scene, 3, [(0, 0, 1.5), (*goal, 1.0)], set())
+        caption = str(rng.choice(CAPTIONS["task_agnostic"]))
+    elif task_type == "object_goal":
+        kind, colour = random_object(rng, GOAL_KINDS)
+        tx, ty = float(rng.uniform(7, 12)), float(rng.uniform(-3.5, 3.5))
+        target = SceneObject(kind, colour, tx, ty, float(rng.uniform(0, 6.28)))
+        scene.objects.append(target)
+        # Distractors of other kinds, so the instruction decides where to go.
+        _scatter(rng, scene, 3, [(0, 0, 1.5), (tx, ty, 1.2)], {kind} | FLAT_KINDS, (5, 14))
+        d = np.hypot(tx, ty)
+        stand_off = target.radius + 0.45  # just outside the inflated obstacle, < 0.5 m
+        goal = (tx - tx / d * stand_off, ty - ty / d * stand_off)
+        caption = str(rng.choice(CAPTIONS["object_goal"])).format(name=target.name)
+    elif task_type == "obstacle_avoidance":
+        kind, colour = random_object(rng, AVOID_KINDS)
+        t = float(rng.uniform(0.35, 0.6))
+        target = SceneObject(kind, colour, goal[0] * t, goal[1] * t + float(rng.uniform(-0.2, 0.2)),
+                             float(rng.uniform(0, 6.28)))
+        scene.objects.append(target)
+        keep = 1.6 if kind == "person" else 1.1
+        extra = _grid_extra(scene, lambda X, Y: np.where(
+            np.hypot(X - target.x, Y - target.y) - target.radius < keep, 25.0, 0.0))
+        _scatter(rng, scene, 2, [(0, 0, 1.5), (target.x, target.y, 3.0), (*goal, 1.0)],
+                 FLAT_KINDS)
+        caption = str(rng.choice(CAPTIONS["obstacle_avoidance"])).format(name=target.name)
+    elif task_type == "terrain_preference":
+        variant = str(rng.choice(["sidewalk", "grass", "gravel"]))
+        if variant == "sidewalk":
+            walk = scene.patches[0]
+            goal = (float(rng.uniform(13, 16)), (walk.y0 + walk.y1) / 2)
+            extra = _terrain_extra(scene, lambda n: n != "sidewalk", 4.0)
+        elif variant == "grass":
+            # Put the sidewalk straight ahead so that "grass" really changes the route.
+            scene.patches[0] = Patch("sidewalk", 1.0, 20, -0.8, 0.8)
+            goal = (float(rng.uniform(13, 16)), 0.0)
+            extra = _terrain_extra(scene, lambda n: n != "grass", 6.0)
+        else:
+            gx = float(rng.uniform(6, 9))
+            scene.patches.append(Patch("gravel", gx - 2.0, gx + 2.0, -1.6 + goal_y / 2,
+                                       1.6 + goal_y / 2))
+            extra = _terrain_extra(scene, lambda n: n == "gravel", 12.0, margin_m=0.5)
+        _scatter(rng, scene, 2, [(0, 0, 1.5), (*goal, 1.0)], FLAT_KINDS, (4, 18), (-7, 7))
+        target = variant
+        caption = str(rng.choice(CAPTIONS[f"terrain_{variant}"]))
+    elif task_type == "spatial":
+        kind, colour = random_object(rng, SPATIAL_KINDS)
+        tx = float(rng.uniform(5, 9))
+        target = SceneObject(kind, colour, tx, float(goal_y * tx / goal[0]), 0.0)
+        scene.objects.append(target)
+        side = str(rng.choice(["left", "right"]))
+        sign = 1.0 if side == "left" else -1.0
+        # Block the wrong side of the object so A* must pass on the named side.
+        extra = _grid_extra(scene, lambda X, Y: np.where(
+            (np.abs(X - target.x) < target.radius + 0.8) & (sign * (Y - target.y) < 0), 1e3, 0.0))
+        _scatter(rng, scene, 2, [(0, 0, 1.5), (target.x, target.y, 3.0), (*goal, 1.0)],
+                 FLAT_KINDS)
+        caption = str(rng.choice(CAPTIONS[f"spatial_{side}"])).format(name=target.name)
+        target_side = side
+    else:
+        raise ValueError(f"unknown task type {task_type!r}")
+    route = plan_route(scene, goal, extra)
+    task = {"task_type": task_type, "caption": caption, "goal": list(goal)}
+    if isinstance(target, SceneObject):
+        task["target"] = target.name
+        task["target_object"] = target.to_dict()
+        task["unseen"] = target.unseen
+    else:
+        task["target"] = target
+        task["unseen"] = bool(target and TERRAINS.get(target, {}).get("unseen", False))
+    if task_type == "spatial":
+        task["side"] = target_side
+    task["success"] = judge_success(task, scene, route)
+    scene.task = task
+    return scene, route
+
+
+def judge_success(task: dict, scene: Scene, route: np.ndarray) -> bool:
+    """Did the planned route do what the caption asks (the paper's success criteria)?"""
+    tt = task["task_type"]
+    end = route[-1]
+    obj = task.get("target_object")
+    if tt == "task_agnostic":
+        return bool(np.hypot(*(end - np.asarray(task["goal"]))) < 0.5)
+    if tt == "object_goal":
+        return bool(np.hypot(end[0] - obj["x"], end[1] - obj["y"]) - obj["radius"] < 0.5)
+    if tt == "obstacle_avoidance":
+        d = np.hypot(route[:, 0] - obj["x"], route[:, 1] - obj["y"]) - obj["radius"]
+        return bool(d.min() > 0.5)
+    if tt == "terrain_preference":
+        on = [scene.terrain_at(x, y) for x, y in route[::4]]
+        if task["target"] == "gravel":
+            return "gravel" not in on
+        frac = np.mean([t == task["target"] for t in on[len(on) // 4:]])
+        return bool(frac > 0.8)
+    if tt == "spatial":
+        i = int(np.argmin(np.abs(route[:, 0] - obj["x"])))
+        sign = 1 if task["side"] == "left" else -1
+        return bool(sign * (route[i, 1] - obj["y"]) > obj["radius"])
+    return False
