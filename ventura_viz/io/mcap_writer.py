@@ -179,34 +179,39 @@ CAMERA_INFO_TOPIC = "/camera/camera_info"
 ODOM_TOPIC = "/odom"
 
 
-def write_recording(rec: Recording, out: str | Path, *, progress: bool = False) -> Path:
-    """Convert any Recording to ROS 2 MCAP: frames as logged (raw frames become PNG so the
-    conversion is lossless), camera info per frame, odometry, aligned channels and texts."""
+def copy_recording(w: Ros2McapWriter, rec: Recording, *, progress: bool = False) -> None:
+    """Write all of `rec` into `w`: frames as logged (raw frames become PNG so the copy is
+    lossless), camera info per frame, odometry, aligned channels, texts and MCAP metadata."""
     from tqdm import tqdm
 
+    for i in tqdm(range(len(rec)), desc=f"convert {rec.source.name}", unit="frame",
+                  disable=not progress):
+        t = int(rec.timestamps_ns[i])
+        enc = rec.encoded(i)
+        if enc.kind == "raw":
+            w.compressed_image(IMAGE_TOPIC, t, encode_png(np.asarray(enc.data)), "png")
+        else:
+            w.compressed_image(IMAGE_TOPIC, t, bytes(enc.data), enc.kind)
+        if rec.intrinsics is not None:
+            w.camera_info(CAMERA_INFO_TOPIC, t, rec.intrinsics)
+        for topic, ch in rec.channels.items():
+            if ch.has(i):
+                img = ch.get(i)
+                w.mono_png(topic, t, img[:, :, 0] if img.ndim == 3 else img)
+    if rec.pose_track is not None:
+        pt = rec.pose_track
+        for t, p, q in zip(pt.times_ns, pt.positions, pt.quaternions):
+            w.odometry(ODOM_TOPIC, int(t), p, q)
+    for topic, items in rec.texts.items():
+        for t, text in items:
+            w.string(topic, int(t), text)
+    for name, values in rec.metadata.get("mcap_metadata", {}).items():
+        w.metadata(name, values)
+
+
+def write_recording(rec: Recording, out: str | Path, *, progress: bool = False) -> Path:
+    """Convert any Recording to a ROS 2 MCAP file (atomically)."""
     out = Path(out)
     with Ros2McapWriter(out) as w:
-        for i in tqdm(range(len(rec)), desc=f"convert {rec.source.name}", unit="frame",
-                      disable=not progress):
-            t = int(rec.timestamps_ns[i])
-            enc = rec.encoded(i)
-            if enc.kind == "raw":
-                w.compressed_image(IMAGE_TOPIC, t, encode_png(np.asarray(enc.data)), "png")
-            else:
-                w.compressed_image(IMAGE_TOPIC, t, bytes(enc.data), enc.kind)
-            if rec.intrinsics is not None:
-                w.camera_info(CAMERA_INFO_TOPIC, t, rec.intrinsics)
-            for topic, ch in rec.channels.items():
-                if ch.has(i):
-                    img = ch.get(i)
-                    w.mono_png(topic, t, img[:, :, 0] if img.ndim == 3 else img)
-        if rec.pose_track is not None:
-            pt = rec.pose_track
-            for t, p, q in zip(pt.times_ns, pt.positions, pt.quaternions):
-                w.odometry(ODOM_TOPIC, int(t), p, q)
-        for topic, items in rec.texts.items():
-            for t, text in items:
-                w.string(topic, int(t), text)
-        for name, values in rec.metadata.get("mcap_metadata", {}).items():
-            w.metadata(name, values)
+        copy_recording(w, rec, progress=progress)
     return out

@@ -1,0 +1,95 @@
+"""`PathPlanDataset`: a torch Dataset over a `ventura` export, for training the planner and the
+grounding policy."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ventura_viz.errors import VenturaError
+
+
+class PathPlanDataset:
+    """Samples of a `ventura` export.
+
+    Each item is a dict: `image` float32 (3, H, W), `mask` float32 (1, H, W) in {0, 1},
+    `caption` str (a random variant when `caption_variants` is on), `waypoints` float32 (8, 3)
+    in metres (robot frame, x forward, y left), `waypoints_valid` bool, `task_type` str,
+    `unseen` bool, and `index`.
+
+    Args:
+        root: export folder (with samples.parquet and dataset.json).
+        split: `train`, `val`, `test` or `all`.
+        size: (height, width) to resize to, or None to keep the export's size.
+        normalise: `minus_one_one` (diffusion VAE input), `zero_one`, or `imagenet`.
+        caption_variants: sample among the caption and its variants (training augmentation).
+        seed: seed for caption sampling.
+    """
+
+    def __init__(self, root: str | Path, split: str = "train", *,
+                 size: tuple[int, int] | None = None, normalise: str = "minus_one_one",
+                 caption_variants: bool = False, seed: int = 0):
+        import pyarrow.parquet as pq
+
+        self.root = Path(root)
+        meta_path = self.root / "dataset.json"
+        if not meta_path.exists() or not (self.root / "samples.parquet").exists():
+            raise VenturaError("not a ventura export (dataset.json / samples.parquet missing)",
+                               self.root)
+        self.meta = json.loads(meta_path.read_text())
+        if self.meta.get("format") != "ventura":
+            raise VenturaError(f"export format is {self.meta.get('format')!r}, need 'ventura'",
+                               self.root)
+        if split not in ("train", "val", "test", "all"):
+            raise VenturaError("split must be train, val, test or all")
+        rows = pq.read_table(self.root / "samples.parquet").to_pylist()
+        self.rows = [r for r in rows if split == "all" or r["split"] == split]
+        self.split, self.size, self.normalise = split, size, normalise
+        self.caption_variants = caption_variants
+        self._rng = np.random.default_rng(seed)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def load_image(self, i: int) -> np.ndarray:
+        """RGB uint8 at the dataset's size."""
+        img = cv2.imread(str(self.root / self.rows[i]["image_path"]), cv2.IMREAD_COLOR)
+        if img is None:
+            raise VenturaError("image is unreadable", self.root / self.rows[i]["image_path"])
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        if self.size is not None:
+            img = cv2.resize(img, (self.size[1], self.size[0]), interpolation=cv2.INTER_AREA)
+        return img
+
+    def load_mask(self, i: int) -> np.ndarray:
+        m = cv2.imread(str(self.root / self.rows[i]["mask_path"]), cv2.IMREAD_GRAYSCALE)
+        if m is None:
+            raise VenturaError("mask is unreadable", self.root / self.rows[i]["mask_path"])
+        if self.size is not None:
+            m = cv2.resize(m, (self.size[1], self.size[0]), interpolation=cv2.INTER_AREA)
+        return (m > 127).astype(np.float32)
+
+    def __getitem__(self, i: int) -> dict:
+        import torch
+
+        r = self.rows[i]
+        img = self.load_image(i).astype(np.float32) / 255.0
+        if self.normalise == "minus_one_one":
+            img = img * 2 - 1
+        elif self.normalise == "imagenet":
+            img = (img - np.array([0.485, 0.456, 0.406])) / np.array([0.229, 0.224, 0.225])
+        caption = r["caption"]
+        if self.caption_variants and r["caption_variants"]:
+            options = [caption] + list(r["caption_variants"])
+            caption = options[int(self._rng.integers(len(options)))]
+        wp = np.asarray(r["waypoints"], np.float32).reshape(8, 3)
+        valid = bool(r["waypoints_complete"]) and bool(np.isfinite(wp).all())
+        return {"image": torch.from_numpy(img.transpose(2, 0, 1).astype(np.float32)),
+                "mask": torch.from_numpy(self.load_mask(i)[None]),
+                "caption": caption,
+                "waypoints": torch.from_numpy(np.nan_to_num(wp)),
+                "waypoints_valid": valid, "task_type": r["task_type"],
+                "unseen": bool(r["unseen"]), "index": i}

@@ -1,0 +1,1 @@
+"""Auto-labelling: breadcrumbs, path-mask fitting, waypoints, caption variants."""

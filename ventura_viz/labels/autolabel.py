@@ -1,0 +1,231 @@
+"""The auto-labelling job: breadcrumbs -> path masks, odometry -> waypoints, seed caption ->
+variants, all written to the workspace store with provenance.
+
+Resumable and interrupt-safe: masks are written window by window in transactions, and the track
+set is written last; a recording counts as done only once its track set exists, so an
+interrupted run is simply redone (its partial auto masks replaced).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ventura_viz.errors import VenturaError
+from ventura_viz.geometry import CameraMount
+from ventura_viz.io.summary import GROUND_TRUTH_MASK_TOPIC, GROUND_TRUTH_TASK_TOPIC
+from ventura_viz.labels.breadcrumbs import (
+    FootprintRegion,
+    region_from_geometry,
+    track_breadcrumbs,
+)
+from ventura_viz.labels.captions import ChatEndpoint, paraphrase
+from ventura_viz.labels.masks import MaskFitConfig, fit_path_mask
+from ventura_viz.labels.waypoints import waypoints_from_poses
+from ventura_viz.store.workspace import Workspace
+from ventura_viz.tracking import make_tracker
+
+
+@dataclass
+class AutolabelConfig:
+    """Auto-labelling parameters (paper values where it gives them).
+
+    Attributes:
+        tracker: `lk` (offline default), `cotracker3` (CC-BY-NC-4.0) or `geometric`.
+        crumb_interval_s: time between crumb drops (paper: 0.25 s).
+        horizon_s: how far back (in real time) a crumb is tracked.
+        window_s: seed window per tracking clip; memory holds window + horizon frames.
+        region: seed box; None derives it from the robot width and camera geometry.
+        robot_width_m: robot footprint width, used to size the seed box.
+        waypoint_count, waypoint_spacing_m: waypoint labels (paper: 8 at 0.4 m).
+        caption_variants: offline paraphrases per seed caption.
+        min_frames: shorter recordings are refused.
+        static_path_m: a robot that travels less than this is static (nothing to label).
+    """
+
+    tracker: str = "lk"
+    crumb_interval_s: float = 0.25
+    horizon_s: float = 12.0
+    window_s: float = 10.0
+    region: FootprintRegion | None = None
+    robot_width_m: float = 0.5
+    waypoint_count: int = 8
+    waypoint_spacing_m: float = 0.4
+    caption_variants: int = 4
+    min_frames: int = 10
+    static_path_m: float = 0.3
+    mask: MaskFitConfig = field(default_factory=MaskFitConfig)
+    tracker_options: dict = field(default_factory=dict)
+
+
+@dataclass
+class AutolabelResult:
+    recording: str
+    status: str                      # labelled, skipped, static
+    frames: int = 0
+    labelled: int = 0
+    failed: int = 0
+    mean_inside_fraction: float = 0.0
+    median_iou_vs_ground_truth: float | None = None
+    waypoints: int = 0
+    warnings: list[str] = field(default_factory=list)
+
+
+def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = np.logical_or(a, b).sum()
+    return float(np.logical_and(a, b).sum() / union) if union else 1.0
+
+
+def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *,
+                        force: bool = False, endpoint: ChatEndpoint | None = None,
+                        progress: Callable[[int, int], None] | None = None) -> AutolabelResult:
+    """Label one recording into `ws`. `progress(done_frames, total_frames)` is called as it
+    goes."""
+    from ventura_viz.io import open_recording
+
+    store = ws.store
+    rec = open_recording(path)
+    row = store.register_recording(path, rec)
+    result = AutolabelResult(recording=row.name, status="labelled", frames=len(rec))
+    if not force and store.latest_track_set(row.id) is not None:
+        result.status = "skipped"
+        table = store.mask_table(row.id)["auto"]
+        result.labelled = sum(v["success"] for v in table.values())
+        result.failed = len(table) - result.labelled
+        return result
+    if len(rec) < cfg.min_frames:
+        raise VenturaError(f"too short to auto-label: {len(rec)} frames (need at least "
+                           f"{cfg.min_frames})", path)
+    if rec.has_poses and rec.path_length_m < cfg.static_path_m:
+        result.status = "static"
+        result.warnings.append(f"the robot moves only {rec.path_length_m:.2f} m: no future path "
+                               "to label (static recording)")
+        _import_ground_truth(store, row.id, rec)
+        return result
+
+    mount = CameraMount.for_recording(rec)
+    region = cfg.region
+    if region is None and rec.intrinsics is not None:
+        region = region_from_geometry(rec.intrinsics, mount, cfg.robot_width_m)
+    region = region or FootprintRegion()
+    tracker = make_tracker(cfg.tracker, **cfg.tracker_options)
+    fps = rec.fps or 10.0
+    horizon = max(4, int(round(cfg.horizon_s * fps)))
+    window = max(4, int(round(cfg.window_s * fps)))
+    size = rec.image_size
+    gt = rec.channels.get(GROUND_TRUTH_MASK_TOPIC)
+    stats = {"inside": [], "iou": [], "ok": 0, "failed": 0}
+    done = [0]
+    first_write = [True]
+
+    def fit_window(a: int, b: int, crumbs) -> None:
+        out = {}
+        for f in range(a, b):
+            idx, pos = crumbs.at_frame(f)
+            mask, quality, ok = fit_path_mask(pos, crumbs.seed_frame[idx], crumbs.side[idx],
+                                              size, cfg.mask)
+            out[f] = (mask, quality, ok)
+            stats["ok" if ok else "failed"] += 1
+            if ok:
+                stats["inside"].append(quality["inside_fraction"])
+                if gt is not None and gt.has(f):
+                    g = gt.get(f)[:, :, 0] > 127
+                    if g.mean() >= 0.01:
+                        stats["iou"].append(mask_iou(mask, g))
+        store.put_masks(row.id, "auto", out, replace_all=first_write[0])
+        first_write[0] = False
+
+    def tick(n: int) -> None:
+        done[0] += n
+        if progress:
+            progress(done[0], len(rec))
+
+    crumbs = track_breadcrumbs(rec, tracker, region, interval_s=cfg.crumb_interval_s,
+                               horizon=horizon, window_seeds_frames=window, mount=mount,
+                               on_window=fit_window, progress=tick)
+    if not rec.has_poses:
+        moved = _median_crumb_motion(crumbs)
+        if moved < 2.0:
+            result.warnings.append(f"crumbs barely move ({moved:.1f} px): the recording looks "
+                                   "static; masks are flagged failed")
+    wps = {}
+    if rec.has_poses:
+        poses = rec.poses
+        for f in range(len(rec)):
+            wps[f] = waypoints_from_poses(poses, f, count=cfg.waypoint_count,
+                                          spacing_m=cfg.waypoint_spacing_m)
+        store.put_waypoints(row.id, "odometry", wps)
+    _import_ground_truth(store, row.id, rec)
+    result.warnings += _add_captions(store, row.id, rec, cfg, endpoint)
+    params = {**asdict(cfg), "region": asdict(region), "tracker_params": tracker.params(),
+              "horizon_frames": horizon, "window_frames": window}
+    params.pop("mask")
+    params["mask"] = asdict(cfg.mask)
+    # Written last: its presence marks the recording as done.
+    store.save_track_set(row.id, cfg.tracker, json.loads(json.dumps(params, default=str)),
+                         crumbs)
+    result.labelled, result.failed = stats["ok"], stats["failed"]
+    result.mean_inside_fraction = float(np.mean(stats["inside"])) if stats["inside"] else 0.0
+    result.median_iou_vs_ground_truth = (float(np.median(stats["iou"])) if stats["iou"]
+                                         else None)
+    result.waypoints = len(wps)
+    result.warnings += [w for w in rec.metadata.get("warnings", [])]
+    return result
+
+
+def _median_crumb_motion(crumbs) -> float:
+    moves = []
+    for n in range(0, len(crumbs.seed_frame), max(1, len(crumbs.seed_frame) // 200)):
+        v = np.nonzero(crumbs.visibility[n])[0]
+        if len(v) >= 2:
+            moves.append(np.linalg.norm(crumbs.tracks[n, v[-1]] - crumbs.tracks[n, v[0]]))
+    return float(np.median(moves)) if moves else 0.0
+
+
+def _import_ground_truth(store, recording_id: int, rec) -> None:
+    gt = rec.channels.get(GROUND_TRUTH_MASK_TOPIC)
+    if gt is None:
+        return
+    store.put_masks(recording_id, "ground_truth",
+                    {f: (gt.get(f)[:, :, 0] > 127, {}, True) for f in range(len(rec))
+                     if gt.has(f)}, replace_all=True)
+
+
+def _add_captions(store, recording_id: int, rec, cfg: AutolabelConfig,
+                  endpoint: ChatEndpoint | None) -> list[str]:
+    """Seed caption from the log's task (if any) and its variants; never required."""
+    warnings: list[str] = []
+    text = rec.text_at(GROUND_TRUTH_TASK_TOPIC, 0) if rec.texts else None
+    if not text:
+        return warnings
+    try:
+        task = json.loads(text)
+    except ValueError:
+        task = {"caption": text}
+    caption = str(task.get("caption", "")).strip()
+    if not caption:
+        return warnings
+    existing = store.captions(recording_id)
+    if any(c.kind == "seed" for c in existing):
+        return warnings
+    last = len(rec) - 1
+    task_type = task.get("task_type")
+    with store.transaction():
+        store.add_caption(recording_id, caption, 0, last, kind="seed", task_type=task_type,
+                          author="autolabel", history=False)
+        variants = paraphrase(caption, cfg.caption_variants, seed=recording_id)
+        if endpoint is not None:
+            from ventura_viz.io.codecs import encode_jpeg
+
+            try:
+                variants += endpoint.variants(encode_jpeg(rec.frame(0)), caption)
+            except RuntimeError as exc:
+                warnings.append(f"caption endpoint failed, offline variants only: {exc}")
+        for v in dict.fromkeys(variants):
+            store.add_caption(recording_id, v, 0, last, kind="augmented", task_type=task_type,
+                              author="autolabel", history=False)
+    return warnings

@@ -1,0 +1,183 @@
+"""Breadcrumbs: points dropped under the robot every `interval_s`, tracked through the reversed
+video. A crumb dropped at frame s marks ground the robot covers at time s, so in every earlier
+frame the visible crumbs dropped later trace the robot's future path (paper, section III-C).
+
+Tracks are stored banded: crumb n has `horizon` slots, slot h being its position at frame
+`seed_frame[n] - h`; memory grows with the number of crumbs, not crumbs x frames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Iterator
+
+import numpy as np
+
+from ventura_viz.geometry import CameraMount
+from ventura_viz.io.recording import CameraIntrinsics, Recording
+from ventura_viz.tracking.base import Tracker
+
+LEFT, RIGHT = 0, 1
+
+
+@dataclass(frozen=True)
+class FootprintRegion:
+    """Where crumbs are seeded: the left and right rails of a bottom-centred box.
+
+    Attributes:
+        width_frac: box width as a fraction of the image width.
+        height_frac: box height as a fraction of the image height.
+        rows: crumbs per rail, stacked vertically.
+        cols: crumbs per rail across the rail strip (1: a single column on the box edge, so the
+            crumbs lie on the ribbon's border and the inside-fraction gate means what it says).
+        strip_frac: rail strip width as a fraction of the box width, centred on the box edge.
+    """
+
+    width_frac: float = 0.2
+    height_frac: float = 0.15
+    rows: int = 8
+    cols: int = 1
+    strip_frac: float = 0.0
+
+    def points(self, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+        """(K, 2) seed pixels and (K,) rail side for an image of `width` x `height`."""
+        bw, bh = self.width_frac * width, self.height_frac * height
+        strip = self.strip_frac * bw
+        ys = np.linspace(height - bh, height - 3, self.rows)
+        pts, sides = [], []
+        for side, edge in ((LEFT, width / 2 - bw / 2), (RIGHT, width / 2 + bw / 2)):
+            xs = (np.linspace(edge - strip / 2, edge + strip / 2, self.cols) if self.cols > 1
+                  else np.array([edge]))
+            for y in ys:
+                for x in xs:
+                    pts.append((np.clip(x, 2, width - 3), y))
+                    sides.append(side)
+        return np.asarray(pts, np.float32), np.asarray(sides, np.int8)
+
+
+def region_from_geometry(intr: CameraIntrinsics, mount: CameraMount, robot_width_m: float,
+                         height_frac: float = 0.15) -> FootprintRegion | None:
+    """A box as wide as the robot at the ground seen by the box's middle row, or None when
+    that row does not see the ground (camera looking up)."""
+    v = intr.height * (1 - height_frac / 2)
+    ray_cam = np.array([0.0, (v - intr.cy) / intr.fy, 1.0])
+    T = mount.robot_from_camera()
+    d = T[:3, :3] @ ray_cam
+    if d[2] >= -1e-6:
+        return None
+    s = -T[2, 3] / d[2]
+    depth = s  # optical-axis depth, since ray_cam has z = 1
+    width_px = intr.fx * robot_width_m / depth
+    return FootprintRegion(width_frac=float(np.clip(width_px / intr.width, 0.05, 0.95)),
+                           height_frac=height_frac)
+
+
+def seed_frames(timestamps_ns: np.ndarray, interval_s: float) -> np.ndarray:
+    """Frames at which crumbs are dropped: the first frame at or after every `interval_s`."""
+    t = (timestamps_ns - timestamps_ns[0]) / 1e9
+    marks = np.arange(0.0, t[-1] + 1e-9, interval_s)
+    frames = np.unique(np.searchsorted(t, marks - 1e-9))
+    return frames[frames < len(timestamps_ns)]
+
+
+@dataclass
+class BandedTracks:
+    """All crumbs of a recording. Slot h of crumb n is its state at frame seed_frame[n] - h."""
+
+    tracks: np.ndarray       # (N, horizon, 2) float32
+    visibility: np.ndarray   # (N, horizon) bool
+    seed_frame: np.ndarray   # (N,) int32
+    side: np.ndarray         # (N,) int8
+    disabled: np.ndarray     # (N,) bool
+
+    @property
+    def horizon(self) -> int:
+        return self.tracks.shape[1]
+
+    def at_frame(self, frame: int, *, later_only: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Indices and (M, 2) positions of crumbs visible at `frame` (dropped after it when
+        `later_only`)."""
+        h = self.seed_frame - frame
+        ok = (h >= (1 if later_only else 0)) & (h < self.horizon) & ~self.disabled
+        idx = np.nonzero(ok)[0]
+        vis = self.visibility[idx, h[idx]]
+        idx = idx[vis]
+        return idx, self.tracks[idx, h[idx]]
+
+    def trail(self, n: int, frame: int, length: int) -> np.ndarray:
+        """Crumb n's visible positions from `frame` towards its drop frame (at most `length`)."""
+        h0 = int(self.seed_frame[n] - frame)
+        hs = np.arange(h0, max(h0 - length, -1), -1)
+        hs = hs[(hs >= 0) & (hs < self.horizon)]
+        hs = hs[self.visibility[n, hs]]
+        return self.tracks[n, hs]
+
+
+def track_breadcrumbs(rec: Recording, tracker: Tracker, region: FootprintRegion, *,
+                      interval_s: float = 0.25, horizon: int = 120, window_seeds_frames: int = 100,
+                      mount: CameraMount | None = None,
+                      on_window: Callable[[int, int, "BandedTracks"], None] | None = None,
+                      progress: Callable[[int], None] | None = None) -> BandedTracks:
+    """Seed and track every crumb of `rec` through its reversed video, window by window.
+
+    Windows are cut in forward frames [a, b) of seeds; each window's clip is frames
+    [a - horizon, b) played backwards, so memory holds one window of frames. After each window
+    `on_window(a, b, tracks_so_far)` is called: frames [a, b) then have all the crumbs they need.
+    """
+    width, height = rec.image_size
+    base_pts, base_sides = region.points(width, height)
+    seeds = seed_frames(rec.timestamps_ns, interval_s)
+    K = len(base_pts)
+    N = len(seeds) * K
+    tracks = np.zeros((N, horizon, 2), np.float32)
+    vis = np.zeros((N, horizon), bool)
+    seed_of = np.repeat(seeds, K).astype(np.int32)
+    side_of = np.tile(base_sides, len(seeds))
+    banded = BandedTracks(tracks, vis, seed_of, side_of, np.zeros(N, bool))
+    poses = rec.poses
+    T = len(rec)
+    b = T
+    last_frame = None
+    while b > 0:
+        a = max(0, b - window_seeds_frames)
+        in_window = np.nonzero((seed_of >= a) & (seed_of < b))[0]
+        lo = max(0, a - horizon + 1)
+        frames = list(range(b - 1, lo - 1, -1))  # reversed time
+        if len(in_window):
+            clip = []
+            for f in frames:
+                last_frame = _frame_or_previous(rec, f, last_frame)
+                clip.append(last_frame)
+            video = np.stack(clip)
+            queries = np.c_[(b - 1 - seed_of[in_window]).astype(np.float32),
+                            base_pts[np.arange(len(in_window)) % K]]
+            context = {}
+            if tracker.needs_geometry:
+                context = {"poses": None if poses is None else poses[frames],
+                           "intrinsics": rec.intrinsics, "mount": mount}
+            tr, vi = tracker.track(video, queries, **context)
+            for j, n in enumerate(in_window):
+                t0 = b - 1 - int(seed_of[n])               # reversed index of the drop frame
+                span = min(horizon, len(frames) - t0)
+                tracks[n, :span] = tr[t0:t0 + span, j]
+                vis[n, :span] = vi[t0:t0 + span, j]
+        if on_window is not None:
+            on_window(a, b, banded)
+        if progress is not None:
+            progress(b - a)
+        b = a
+    return banded
+
+
+def _frame_or_previous(rec: Recording, index: int, fallback: np.ndarray | None) -> np.ndarray:
+    """A frame that fails to decode is replaced by its neighbour so tracking can continue."""
+    from ventura_viz.errors import FrameDecodeError
+
+    try:
+        return rec.frame(index)
+    except FrameDecodeError:
+        rec.metadata.setdefault("decode_failures", []).append(index)
+        if fallback is not None:
+            return fallback
+        w, h = rec.image_size
+        return np.zeros((h, w, 3), np.uint8)

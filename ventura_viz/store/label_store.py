@@ -1,0 +1,612 @@
+"""The label store: one SQLite database per workspace, safe for threads and processes.
+
+Every user edit is one `BEGIN IMMEDIATE` transaction that also appends an undo entry (the rows
+it changed, before and after), so undo/redo are per recording and edits are durable when the
+call returns (WAL, synchronous=FULL). Bulk writes of the auto-labeller are transactions too,
+but not undo entries: they are not a person's edit.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import json
+import pickle
+import sqlite3
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Iterator, Sequence
+
+import cv2
+import numpy as np
+
+from ventura_viz.errors import VenturaError
+from ventura_viz.store.schema import MIGRATIONS, SCHEMA_VERSION
+
+if TYPE_CHECKING:
+    from ventura_viz.labels.breadcrumbs import BandedTracks
+
+PROVENANCES = ("auto", "edited", "predicted", "ground_truth")
+CAPTION_KINDS = ("seed", "augmented", "human")
+REVIEW_STATUSES = ("unreviewed", "accepted", "rejected")
+# Which mask a frame's label is, when several exist: a person's edit beats the auto label.
+LABEL_PRIORITY = ("edited", "auto")
+SQLITE_MAGIC = b"SQLite format 3\x00"
+
+# Primary keys of the tables that history entries touch.
+KEYS = {"masks": ("recording_id", "frame", "provenance"), "captions": ("id",),
+        "reviews": ("id",), "track_sets": ("id",)}
+
+
+class StoreError(VenturaError):
+    """The label store cannot be opened or an edit is invalid."""
+
+
+@dataclass(frozen=True)
+class RecordingRow:
+    id: int
+    fingerprint: str
+    path: str
+    name: str
+    format: str
+    frames: int
+    duration_s: float
+    fps: float
+    width: int
+    height: int
+    has_poses: bool
+    info: dict
+
+
+@dataclass
+class TrackSet:
+    """A stored run of the breadcrumb tracker: which tracker, its parameters, and the crumbs
+    (`ventura_viz.labels.breadcrumbs.BandedTracks`, with `disabled` as a person left it)."""
+
+    id: int
+    tracker: str
+    params: dict
+    crumbs: "BandedTracks"
+
+
+@dataclass(frozen=True)
+class Caption:
+    id: int
+    recording_id: int
+    frame_start: int
+    frame_end: int
+    text: str
+    kind: str
+    task_type: str | None
+    author: str
+    created_at: float
+    edited_at: float
+    deleted: bool
+
+
+def fingerprint_path(path: Path) -> str:
+    """Content fingerprint: size plus the first and last MiB (a folder: its file listing)."""
+    h = hashlib.sha256()
+    if path.is_dir():
+        for p in sorted(path.rglob("*")):
+            if p.is_file():
+                h.update(f"{p.relative_to(path)}:{p.stat().st_size};".encode())
+        return "dir-" + h.hexdigest()[:32]
+    size = path.stat().st_size
+    h.update(str(size).encode())
+    with open(path, "rb") as f:
+        h.update(f.read(1 << 20))
+        if size > 2 << 20:
+            f.seek(-(1 << 20), 2)
+            h.update(f.read())
+    return h.hexdigest()[:32]
+
+
+def encode_mask(mask: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", (np.asarray(mask) > 0).astype(np.uint8) * 255)
+    if not ok:
+        raise StoreError("mask PNG encoding failed")
+    return buf.tobytes()
+
+
+def decode_mask(data: bytes) -> np.ndarray:
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE) > 127
+
+
+def _npz(**arrays: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    return buf.getvalue()
+
+
+class LabelStore:
+    """Open (or create) the label database at `db_path`."""
+
+    def __init__(self, db_path: str | Path, *, create: bool = False, author: str = "user"):
+        self.path = Path(db_path)
+        self.author = author
+        self._local = threading.local()
+        if not self.path.exists():
+            if not create:
+                raise StoreError("label database is missing (expected labels.sqlite)", self.path)
+        else:
+            with open(self.path, "rb") as f:
+                head = f.read(16)
+            if head and head != SQLITE_MAGIC:
+                raise StoreError("not an SQLite database (corrupt label store?); it was left "
+                                 "untouched", self.path)
+        self._migrate()
+
+    # -- connections ---------------------------------------------------------------------------
+    def _conn(self) -> sqlite3.Connection:
+        conn = getattr(self._local, "conn", None)
+        if conn is None:
+            try:
+                conn = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
+                conn.row_factory = sqlite3.Row
+                conn.execute("PRAGMA foreign_keys = ON")
+                conn.execute("PRAGMA busy_timeout = 30000")
+                if conn.execute("PRAGMA journal_mode").fetchone()[0] != "wal":
+                    conn.execute("PRAGMA journal_mode = WAL")
+                conn.execute("PRAGMA synchronous = FULL")
+            except sqlite3.DatabaseError as exc:
+                raise StoreError(f"cannot open label database ({exc})", self.path) from exc
+            self._local.conn = conn
+        return conn
+
+    @contextlib.contextmanager
+    def transaction(self) -> Iterator[sqlite3.Connection]:
+        """One atomic unit: BEGIN IMMEDIATE takes the write lock up front, so concurrent
+        read-modify-write edits serialise instead of overwriting each other."""
+        conn = self._conn()
+        if conn.in_transaction:  # nested use joins the outer transaction
+            yield conn
+            return
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            yield conn
+        except BaseException:
+            conn.execute("ROLLBACK")
+            raise
+        else:
+            conn.execute("COMMIT")
+
+    def close(self) -> None:
+        conn = getattr(self._local, "conn", None)
+        if conn is not None:
+            conn.close()
+            self._local.conn = None
+
+    def _migrate(self) -> None:
+        conn = self._conn()
+        try:
+            has_meta = conn.execute(
+                "SELECT name FROM sqlite_master WHERE type='table' AND name='meta'").fetchone()
+        except sqlite3.DatabaseError as exc:
+            raise StoreError(f"label database is corrupt ({exc}); it was left untouched",
+                             self.path) from exc
+        version = 0
+        if has_meta:
+            row = conn.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+            version = int(row[0]) if row else 0
+        if version > SCHEMA_VERSION:
+            raise StoreError(f"label database has schema version {version}, newer than this "
+                             f"ventura-viz understands ({SCHEMA_VERSION}); upgrade ventura-viz",
+                             self.path)
+        for v in range(version + 1, SCHEMA_VERSION + 1):
+            with self.transaction() as c:
+                for statement in _statements(MIGRATIONS[v]):
+                    c.execute(statement)
+                c.execute("INSERT OR REPLACE INTO meta(key, value) VALUES('schema_version', ?)",
+                          (str(v),))
+
+    # -- history machinery ---------------------------------------------------------------------
+    def _row(self, conn, table: str, key: dict) -> dict | None:
+        where = " AND ".join(f"{k} = ?" for k in key)
+        r = conn.execute(f"SELECT * FROM {table} WHERE {where}", tuple(key.values())).fetchone()
+        return dict(r) if r is not None else None
+
+    def _put_row(self, conn, table: str, key: dict, row: dict | None) -> None:
+        if row is None:
+            where = " AND ".join(f"{k} = ?" for k in key)
+            conn.execute(f"DELETE FROM {table} WHERE {where}", tuple(key.values()))
+        else:
+            cols = ", ".join(row)
+            marks = ", ".join("?" for _ in row)
+            conn.execute(f"INSERT OR REPLACE INTO {table} ({cols}) VALUES ({marks})",
+                         tuple(row.values()))
+
+    @contextlib.contextmanager
+    def _edit(self, recording_id: int, action: str) -> Iterator["_EditRecorder"]:
+        """A user edit: one transaction, one history entry, the redo stack cleared."""
+        with self.transaction() as conn:
+            rec = _EditRecorder(self, conn)
+            yield rec
+            if rec.changes:
+                conn.execute("DELETE FROM history WHERE recording_id = ? AND undone = 1",
+                             (recording_id,))
+                conn.execute("INSERT INTO history(recording_id, action, changes, author, "
+                             "created_at) VALUES (?, ?, ?, ?, ?)",
+                             (recording_id, action, pickle.dumps(rec.changes), self.author,
+                              time.time()))
+
+    def undo(self, recording_id: int) -> str | None:
+        """Undo the latest edit of this recording; returns its action name, or None."""
+        with self.transaction() as conn:
+            row = conn.execute("SELECT id, action, changes FROM history WHERE recording_id = ? "
+                               "AND undone = 0 ORDER BY id DESC LIMIT 1",
+                               (recording_id,)).fetchone()
+            if row is None:
+                return None
+            for table, key, before, _after in reversed(pickle.loads(row["changes"])):
+                self._put_row(conn, table, key, before)
+            conn.execute("UPDATE history SET undone = 1 WHERE id = ?", (row["id"],))
+            return row["action"]
+
+    def redo(self, recording_id: int) -> str | None:
+        with self.transaction() as conn:
+            row = conn.execute("SELECT id, action, changes FROM history WHERE recording_id = ? "
+                               "AND undone = 1 ORDER BY id ASC LIMIT 1",
+                               (recording_id,)).fetchone()
+            if row is None:
+                return None
+            for table, key, _before, after in pickle.loads(row["changes"]):
+                self._put_row(conn, table, key, after)
+            conn.execute("UPDATE history SET undone = 0 WHERE id = ?", (row["id"],))
+            return row["action"]
+
+    def history(self, recording_id: int, limit: int = 50) -> list[dict]:
+        rows = self._conn().execute(
+            "SELECT id, action, author, created_at, undone FROM history WHERE recording_id = ? "
+            "ORDER BY id DESC LIMIT ?", (recording_id, limit)).fetchall()
+        return [dict(r) for r in rows]
+
+    # -- recordings ----------------------------------------------------------------------------
+    def register_recording(self, path: str | Path, recording=None) -> RecordingRow:
+        """Add a recording (or find it by content, relinking a moved file to `path`)."""
+        from ventura_viz.io import open_recording
+        from ventura_viz.io.summary import summarise
+
+        path = Path(path).resolve()
+        fp = fingerprint_path(path)
+        with self.transaction() as conn:
+            row = conn.execute("SELECT * FROM recordings WHERE fingerprint = ?", (fp,)).fetchone()
+            if row is not None:
+                if row["path"] != str(path):
+                    conn.execute("UPDATE recordings SET path = ? WHERE id = ?", (str(path),
+                                                                                 row["id"]))
+                return self.recording(row["id"])
+        rec = recording if recording is not None else open_recording(path)
+        info = summarise(rec)
+        info.pop("topics", None)
+        with self.transaction() as conn:
+            row = conn.execute("SELECT id FROM recordings WHERE fingerprint = ?", (fp,)).fetchone()
+            if row is None:  # another process may have registered it meanwhile
+                conn.execute(
+                    "INSERT INTO recordings(fingerprint, path, name, format, frames, duration_s, "
+                    "fps, width, height, has_poses, info_json, added_at) "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    (fp, str(path), path.name, rec.format, len(rec), rec.duration_s, rec.fps,
+                     info["width"], info["height"], int(rec.has_poses), json.dumps(info),
+                     time.time()))
+            row = conn.execute("SELECT id FROM recordings WHERE fingerprint = ?", (fp,)).fetchone()
+        return self.recording(row["id"])
+
+    def _recording_row(self, r: sqlite3.Row) -> RecordingRow:
+        return RecordingRow(id=r["id"], fingerprint=r["fingerprint"], path=r["path"],
+                            name=r["name"], format=r["format"], frames=r["frames"],
+                            duration_s=r["duration_s"], fps=r["fps"], width=r["width"],
+                            height=r["height"], has_poses=bool(r["has_poses"]),
+                            info=json.loads(r["info_json"]))
+
+    def recording(self, recording_id: int) -> RecordingRow:
+        r = self._conn().execute("SELECT * FROM recordings WHERE id = ?",
+                                 (recording_id,)).fetchone()
+        if r is None:
+            raise StoreError(f"no recording with id {recording_id} in the workspace", self.path)
+        return self._recording_row(r)
+
+    def recordings(self) -> list[RecordingRow]:
+        rows = self._conn().execute("SELECT * FROM recordings ORDER BY name, id").fetchall()
+        return [self._recording_row(r) for r in rows]
+
+    def find_recording(self, name_or_path: str | Path) -> RecordingRow:
+        """A registered recording by id, path (or a file with the same content), or name."""
+        s = str(name_or_path)
+        conn = self._conn()
+        r = None
+        if s.isdigit():
+            r = conn.execute("SELECT * FROM recordings WHERE id = ?", (int(s),)).fetchone()
+        p = Path(s)
+        if r is None and p.exists():
+            r = (conn.execute("SELECT * FROM recordings WHERE path = ?",
+                              (str(p.resolve()),)).fetchone()
+                 or conn.execute("SELECT * FROM recordings WHERE fingerprint = ?",
+                                 (fingerprint_path(p),)).fetchone())
+        if r is None:
+            r = conn.execute("SELECT * FROM recordings WHERE name = ? ORDER BY id",
+                             (p.name,)).fetchone()
+        if r is None:
+            raise StoreError(f"recording {s!r} is not in the workspace", self.path)
+        return self._recording_row(r)
+
+    def resolve_path(self, recording_id: int) -> Path:
+        """The recording's file, or a clear error if it moved (register its new location)."""
+        row = self.recording(recording_id)
+        p = Path(row.path)
+        if not p.exists():
+            raise StoreError(f"recording {row.name!r} is no longer at {row.path}; pass its new "
+                             "location (it is recognised by content and relinked)", p)
+        return p
+
+    # -- track sets ----------------------------------------------------------------------------
+    def save_track_set(self, recording_id: int, tracker: str, params: dict, crumbs) -> int:
+        data = _npz(tracks=crumbs.tracks.astype(np.float16 if crumbs.tracks.size > 1 << 22
+                                                else np.float32),
+                    visibility=crumbs.visibility, seed_frame=crumbs.seed_frame.astype(np.int32),
+                    side=crumbs.side.astype(np.int8))
+        with self.transaction() as conn:
+            cur = conn.execute("INSERT INTO track_sets(recording_id, tracker, params_json, data, "
+                               "created_at) VALUES (?, ?, ?, ?, ?)",
+                               (recording_id, tracker, json.dumps(params), data, time.time()))
+            return int(cur.lastrowid)
+
+    def latest_track_set(self, recording_id: int) -> TrackSet | None:
+        from ventura_viz.labels.breadcrumbs import BandedTracks
+
+        r = self._conn().execute("SELECT * FROM track_sets WHERE recording_id = ? ORDER BY id "
+                                 "DESC LIMIT 1", (recording_id,)).fetchone()
+        if r is None:
+            return None
+        z = np.load(io.BytesIO(r["data"]))
+        n = z["seed_frame"].shape[0]
+        disabled = (np.load(io.BytesIO(r["disabled"])) if r["disabled"] is not None
+                    else np.zeros(n, bool))
+        crumbs = BandedTracks(tracks=z["tracks"].astype(np.float32), visibility=z["visibility"],
+                              seed_frame=z["seed_frame"], side=z["side"], disabled=disabled)
+        return TrackSet(id=r["id"], tracker=r["tracker"], params=json.loads(r["params_json"]),
+                        crumbs=crumbs)
+
+    def set_disabled_crumbs(self, recording_id: int, track_set_id: int, disabled: np.ndarray,
+                            action: str = "delete tracks") -> None:
+        buf = io.BytesIO()
+        np.save(buf, np.asarray(disabled, bool))
+        with self._edit(recording_id, action) as e:
+            e.update("track_sets", {"id": track_set_id}, {"disabled": buf.getvalue()})
+
+    # -- masks ---------------------------------------------------------------------------------
+    def put_masks(self, recording_id: int, provenance: str,
+                  masks: dict[int, tuple[np.ndarray, dict, bool]], *,
+                  replace_all: bool = False) -> None:
+        """Bulk write (auto-labeller, ground truth, predictions): {frame: (mask, quality, ok)}."""
+        _check(provenance, PROVENANCES, "provenance")
+        now = time.time()
+        with self.transaction() as conn:
+            if replace_all:
+                conn.execute("DELETE FROM masks WHERE recording_id = ? AND provenance = ?",
+                             (recording_id, provenance))
+            conn.executemany(
+                "INSERT OR REPLACE INTO masks(recording_id, frame, provenance, png, quality_json, "
+                "success, keyframe, updated_at) VALUES (?, ?, ?, ?, ?, ?, 0, ?)",
+                [(recording_id, int(f), provenance, encode_mask(m), json.dumps(q), int(ok), now)
+                 for f, (m, q, ok) in masks.items()])
+
+    def set_mask(self, recording_id: int, frame: int, mask: np.ndarray, *,
+                 action: str = "edit mask", quality: dict | None = None) -> None:
+        """A person's corrected mask for one frame (an edited keyframe), undoable."""
+        key = {"recording_id": recording_id, "frame": int(frame), "provenance": "edited"}
+        with self._edit(recording_id, action) as e:
+            e.put("masks", key, {**key, "png": encode_mask(mask),
+                                 "quality_json": json.dumps(quality or {}), "success": 1,
+                                 "keyframe": 1, "updated_at": time.time()})
+
+    def reset_mask(self, recording_id: int, frame: int) -> bool:
+        """Drop the edited mask so the auto mask is the label again. Returns False if none."""
+        key = {"recording_id": recording_id, "frame": int(frame), "provenance": "edited"}
+        with self._edit(recording_id, "reset to auto mask") as e:
+            return e.put("masks", key, None)
+
+    def get_mask(self, recording_id: int, frame: int, provenance: str | None = None
+                 ) -> tuple[np.ndarray, str, dict] | None:
+        """(mask bool H x W, provenance, quality). Without `provenance`: the label (edited, else
+        auto)."""
+        conn = self._conn()
+        for prov in ([provenance] if provenance else LABEL_PRIORITY):
+            r = conn.execute("SELECT png, quality_json, success FROM masks WHERE recording_id = ? "
+                             "AND frame = ? AND provenance = ?",
+                             (recording_id, int(frame), prov)).fetchone()
+            if r is not None:
+                q = json.loads(r["quality_json"])
+                q["success"] = bool(r["success"])
+                return decode_mask(r["png"]), prov, q
+        return None
+
+    def mask_table(self, recording_id: int) -> dict[str, dict[int, dict]]:
+        """Per provenance: {frame: {success, keyframe, quality}} without decoding images."""
+        out: dict[str, dict[int, dict]] = {p: {} for p in PROVENANCES}
+        for r in self._conn().execute("SELECT frame, provenance, success, keyframe, quality_json "
+                                      "FROM masks WHERE recording_id = ?", (recording_id,)):
+            out[r["provenance"]][r["frame"]] = {"success": bool(r["success"]),
+                                                "keyframe": bool(r["keyframe"]),
+                                                "quality": json.loads(r["quality_json"])}
+        return out
+
+    # -- captions ------------------------------------------------------------------------------
+    def add_caption(self, recording_id: int, text: str, frame_start: int, frame_end: int, *,
+                    kind: str = "human", task_type: str | None = None,
+                    author: str | None = None, history: bool = True) -> int:
+        _check(kind, CAPTION_KINDS, "caption kind")
+        text = _clean_text(text)
+        if frame_end < frame_start:
+            raise StoreError(f"caption frame range {frame_start}..{frame_end} is empty")
+        now = time.time()
+        row = {"recording_id": recording_id, "frame_start": int(frame_start),
+               "frame_end": int(frame_end), "text": text, "kind": kind, "task_type": task_type,
+               "author": author or self.author, "created_at": now, "edited_at": now,
+               "deleted": 0}
+        ctx = self._edit(recording_id, "add caption") if history else _plain(self)
+        with ctx as e:
+            cur = e.conn.execute(
+                f"INSERT INTO captions({', '.join(row)}) VALUES ({', '.join('?' * len(row))})",
+                tuple(row.values()))
+            cid = int(cur.lastrowid)
+            if history:
+                e.changes.append(("captions", {"id": cid}, None, {"id": cid, **row}))
+            return cid
+
+    def edit_caption(self, caption_id: int, *, text: str | None = None,
+                     task_type: str | None = None, frame_start: int | None = None,
+                     frame_end: int | None = None) -> None:
+        cap = self.caption(caption_id)
+        changes: dict[str, Any] = {"edited_at": time.time()}
+        if text is not None:
+            changes["text"] = _clean_text(text)
+            if cap.kind != "human":
+                changes["kind"] = "human"  # a person rewrote it
+                changes["author"] = self.author
+        if task_type is not None:
+            changes["task_type"] = task_type
+        if frame_start is not None:
+            changes["frame_start"] = int(frame_start)
+        if frame_end is not None:
+            changes["frame_end"] = int(frame_end)
+        with self._edit(cap.recording_id, "edit caption") as e:
+            e.update("captions", {"id": caption_id}, changes)
+
+    def delete_caption(self, caption_id: int) -> None:
+        cap = self.caption(caption_id)
+        with self._edit(cap.recording_id, "delete caption") as e:
+            e.update("captions", {"id": caption_id}, {"deleted": 1, "edited_at": time.time()})
+
+    def caption(self, caption_id: int) -> Caption:
+        r = self._conn().execute("SELECT * FROM captions WHERE id = ?", (caption_id,)).fetchone()
+        if r is None:
+            raise StoreError(f"no caption with id {caption_id}")
+        return _caption(r)
+
+    def captions(self, recording_id: int, frame: int | None = None, *,
+                 include_deleted: bool = False) -> list[Caption]:
+        q = "SELECT * FROM captions WHERE recording_id = ?"
+        args: list[Any] = [recording_id]
+        if frame is not None:
+            q += " AND frame_start <= ? AND frame_end >= ?"
+            args += [int(frame), int(frame)]
+        if not include_deleted:
+            q += " AND deleted = 0"
+        q += " ORDER BY CASE kind WHEN 'human' THEN 0 WHEN 'seed' THEN 1 ELSE 2 END, id"
+        return [_caption(r) for r in self._conn().execute(q, args)]
+
+    # -- waypoints -----------------------------------------------------------------------------
+    def put_waypoints(self, recording_id: int, source: str,
+                      waypoints: dict[int, tuple[np.ndarray, bool]]) -> None:
+        with self.transaction() as conn:
+            conn.executemany(
+                "INSERT OR REPLACE INTO waypoints(recording_id, frame, source, data, complete) "
+                "VALUES (?, ?, ?, ?, ?)",
+                [(recording_id, int(f), source, np.asarray(w, np.float32).reshape(8, 3).tobytes(),
+                  int(ok)) for f, (w, ok) in waypoints.items()])
+
+    def get_waypoints(self, recording_id: int, frame: int, source: str = "odometry"
+                      ) -> tuple[np.ndarray, bool] | None:
+        r = self._conn().execute("SELECT data, complete FROM waypoints WHERE recording_id = ? AND "
+                                 "frame = ? AND source = ?",
+                                 (recording_id, int(frame), source)).fetchone()
+        if r is None:
+            return None
+        return np.frombuffer(r["data"], np.float32).reshape(8, 3).copy(), bool(r["complete"])
+
+    def waypoint_frames(self, recording_id: int, source: str = "odometry") -> set[int]:
+        return {r[0] for r in self._conn().execute(
+            "SELECT frame FROM waypoints WHERE recording_id = ? AND source = ?",
+            (recording_id, source))}
+
+    # -- review --------------------------------------------------------------------------------
+    def set_review(self, recording_id: int, frame_start: int, frame_end: int, status: str, *,
+                   note: str = "") -> int:
+        """Mark a frame range; the latest review covering a frame decides its status."""
+        _check(status, REVIEW_STATUSES, "review status")
+        if frame_end < frame_start:
+            raise StoreError(f"review frame range {frame_start}..{frame_end} is empty")
+        row = {"recording_id": recording_id, "frame_start": int(frame_start),
+               "frame_end": int(frame_end), "status": status, "note": _clean_text(note, True),
+               "author": self.author, "created_at": time.time()}
+        with self._edit(recording_id, f"mark {status}") as e:
+            cur = e.conn.execute(
+                f"INSERT INTO reviews({', '.join(row)}) VALUES ({', '.join('?' * len(row))})",
+                tuple(row.values()))
+            rid = int(cur.lastrowid)
+            e.changes.append(("reviews", {"id": rid}, None, {"id": rid, **row}))
+            return rid
+
+    def review_status(self, recording_id: int, frames: int | None = None) -> np.ndarray:
+        """Per-frame status as an array of strings ('unreviewed', 'accepted', 'rejected')."""
+        n = frames if frames is not None else self.recording(recording_id).frames
+        status = np.full(n, "unreviewed", dtype="<U10")
+        for r in self._conn().execute("SELECT frame_start, frame_end, status FROM reviews WHERE "
+                                      "recording_id = ? ORDER BY id", (recording_id,)):
+            status[max(r["frame_start"], 0): min(r["frame_end"], n - 1) + 1] = r["status"]
+        return status
+
+    def review_notes(self, recording_id: int, frame: int) -> list[str]:
+        return [r[0] for r in self._conn().execute(
+            "SELECT note FROM reviews WHERE recording_id = ? AND frame_start <= ? AND "
+            "frame_end >= ? AND note != '' ORDER BY id", (recording_id, frame, frame))]
+
+
+class _EditRecorder:
+    """Collects (table, key, before, after) for one history entry while applying changes."""
+
+    def __init__(self, store: LabelStore, conn: sqlite3.Connection):
+        self.store, self.conn = store, conn
+        self.changes: list[tuple[str, dict, dict | None, dict | None]] = []
+
+    def put(self, table: str, key: dict, row: dict | None) -> bool:
+        before = self.store._row(self.conn, table, key)
+        if before is None and row is None:
+            return False
+        self.store._put_row(self.conn, table, key, row)
+        self.changes.append((table, key, before, self.store._row(self.conn, table, key)))
+        return True
+
+    def update(self, table: str, key: dict, values: dict) -> None:
+        before = self.store._row(self.conn, table, key)
+        if before is None:
+            raise StoreError(f"{table} row {key} does not exist")
+        self.put(table, key, {**before, **values})
+
+
+@contextlib.contextmanager
+def _plain(store: LabelStore):
+    with store.transaction() as conn:
+        yield _EditRecorder(store, conn)
+
+
+def _caption(r: sqlite3.Row) -> Caption:
+    return Caption(id=r["id"], recording_id=r["recording_id"], frame_start=r["frame_start"],
+                   frame_end=r["frame_end"], text=r["text"], kind=r["kind"],
+                   task_type=r["task_type"], author=r["author"], created_at=r["created_at"],
+                   edited_at=r["edited_at"], deleted=bool(r["deleted"]))
+
+
+def _check(value: str, allowed: Sequence[str], what: str) -> None:
+    if value not in allowed:
+        raise StoreError(f"{what} must be one of {', '.join(allowed)}, not {value!r}")
+
+
+def _clean_text(text: str, allow_empty: bool = False) -> str:
+    """Captions are plain text: strip control characters, cap the length."""
+    t = "".join(ch for ch in str(text) if ch == "\n" or ch >= " ").strip()
+    if not t and not allow_empty:
+        raise StoreError("caption text is empty")
+    if len(t) > 2000:
+        raise StoreError("caption text is longer than 2000 characters")
+    return t
+
+
+def _statements(script: str) -> list[str]:
+    """Split a migration script into statements (executescript would commit implicitly)."""
+    lines = [ln.split("--")[0] for ln in script.splitlines()]
+    return [s.strip() for s in "\n".join(lines).split(";") if s.strip()]

@@ -1,0 +1,103 @@
+"""SQLite schema of the label store, with numbered migrations.
+
+Version 1 is the first schema. A database from a newer release (higher version) is refused,
+never modified.
+"""
+
+from __future__ import annotations
+
+SCHEMA_VERSION = 1
+
+MIGRATIONS: dict[int, str] = {
+    1: """
+CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+
+CREATE TABLE recordings (
+    id INTEGER PRIMARY KEY,
+    fingerprint TEXT NOT NULL UNIQUE,
+    path TEXT NOT NULL,
+    name TEXT NOT NULL,
+    format TEXT NOT NULL,
+    frames INTEGER NOT NULL,
+    duration_s REAL NOT NULL,
+    fps REAL NOT NULL,
+    width INTEGER NOT NULL,
+    height INTEGER NOT NULL,
+    has_poses INTEGER NOT NULL,
+    info_json TEXT NOT NULL,
+    added_at REAL NOT NULL
+);
+
+CREATE TABLE track_sets (
+    id INTEGER PRIMARY KEY,
+    recording_id INTEGER NOT NULL REFERENCES recordings(id) ON DELETE CASCADE,
+    tracker TEXT NOT NULL,
+    params_json TEXT NOT NULL,
+    data BLOB NOT NULL,            -- npz: tracks T x N x 2, visibility T x N, seed_frame N, side N
+    disabled BLOB,                 -- npy bool N: crumbs a person deleted
+    created_at REAL NOT NULL
+);
+CREATE INDEX track_sets_by_recording ON track_sets(recording_id);
+
+CREATE TABLE masks (
+    recording_id INTEGER NOT NULL REFERENCES recordings(id) ON DELETE CASCADE,
+    frame INTEGER NOT NULL,
+    provenance TEXT NOT NULL CHECK (provenance IN ('auto', 'edited', 'predicted', 'ground_truth')),
+    png BLOB NOT NULL,
+    quality_json TEXT NOT NULL DEFAULT '{}',
+    success INTEGER NOT NULL DEFAULT 1,
+    keyframe INTEGER NOT NULL DEFAULT 0,
+    updated_at REAL NOT NULL,
+    PRIMARY KEY (recording_id, frame, provenance)
+);
+
+CREATE TABLE captions (
+    id INTEGER PRIMARY KEY,
+    recording_id INTEGER NOT NULL REFERENCES recordings(id) ON DELETE CASCADE,
+    frame_start INTEGER NOT NULL,
+    frame_end INTEGER NOT NULL,
+    text TEXT NOT NULL,
+    kind TEXT NOT NULL CHECK (kind IN ('seed', 'augmented', 'human')),
+    task_type TEXT,
+    author TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    edited_at REAL NOT NULL,
+    deleted INTEGER NOT NULL DEFAULT 0,
+    CHECK (frame_end >= frame_start)
+);
+CREATE INDEX captions_by_recording ON captions(recording_id, frame_start);
+
+CREATE TABLE waypoints (
+    recording_id INTEGER NOT NULL REFERENCES recordings(id) ON DELETE CASCADE,
+    frame INTEGER NOT NULL,
+    source TEXT NOT NULL,
+    data BLOB NOT NULL,            -- float32 8 x 3, robot frame, metres
+    complete INTEGER NOT NULL,     -- 0 where the remaining path was shorter than 8 spacings
+    PRIMARY KEY (recording_id, frame, source)
+);
+
+CREATE TABLE reviews (
+    id INTEGER PRIMARY KEY,
+    recording_id INTEGER NOT NULL REFERENCES recordings(id) ON DELETE CASCADE,
+    frame_start INTEGER NOT NULL,
+    frame_end INTEGER NOT NULL,
+    status TEXT NOT NULL CHECK (status IN ('unreviewed', 'accepted', 'rejected')),
+    note TEXT NOT NULL DEFAULT '',
+    author TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    CHECK (frame_end >= frame_start)
+);
+CREATE INDEX reviews_by_recording ON reviews(recording_id, frame_start);
+
+CREATE TABLE history (
+    id INTEGER PRIMARY KEY,
+    recording_id INTEGER NOT NULL REFERENCES recordings(id) ON DELETE CASCADE,
+    action TEXT NOT NULL,
+    changes BLOB NOT NULL,         -- pickled [(table, key, before_row, after_row)]
+    author TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    undone INTEGER NOT NULL DEFAULT 0
+);
+CREATE INDEX history_by_recording ON history(recording_id, id);
+""",
+}
