@@ -213,3 +213,40 @@ def gnm_folder(tmp_path):
         pickle.dump({"position": np.c_[np.arange(n) * 0.25, np.zeros(n)],
                      "yaw": np.linspace(0, 0.5, n)}, f)
     return folder
+
+
+@pytest.fixture(scope="session")
+def episodes_dir(tmp_path_factory):
+    """Three small sample-world episodes (160 x 120), rendered once per test session."""
+    from ventura_viz.sim.episode import EpisodeConfig, generate_episode
+
+    root = tmp_path_factory.mktemp("episodes")
+    for i, task in enumerate(["object_goal", "obstacle_avoidance", "spatial"]):
+        generate_episode(EpisodeConfig(seed=100 + i, task_type=task, width=160, height=120),
+                         root / f"ep{i}_{task}.mcap")
+    return root
+
+
+@pytest.fixture(scope="session")
+def _labelled_template(tmp_path_factory, episodes_dir):
+    from ventura_viz.labels.autolabel import AutolabelConfig, autolabel_recording
+    from ventura_viz.store import Workspace
+
+    root = tmp_path_factory.mktemp("ws_template") / "ws"
+    ws = Workspace(root)
+    for path in sorted(episodes_dir.glob("*.mcap")):
+        autolabel_recording(ws, path, AutolabelConfig())
+    ws.store.close()
+    return root
+
+
+@pytest.fixture
+def labelled_workspace(_labelled_template, tmp_path):
+    """A fresh copy of a workspace holding the auto-labelled episodes."""
+    import shutil
+
+    from ventura_viz.store import Workspace
+
+    dst = tmp_path / "ws"
+    shutil.copytree(_labelled_template, dst)
+    return Workspace(dst)

@@ -34,7 +34,6 @@ CAPTION_KINDS = ("seed", "augmented", "human")
 REVIEW_STATUSES = ("unreviewed", "accepted", "rejected")
 # Which mask a frame's label is, when several exist: a person's edit beats the auto label.
 LABEL_PRIORITY = ("edited", "auto")
-SQLITE_MAGIC = b"SQLite format 3\x00"
 
 # Primary keys of the tables that history entries touch.
 KEYS = {"masks": ("recording_id", "frame", "provenance"), "captions": ("id",),
@@ -129,15 +128,11 @@ class LabelStore:
         self.path = Path(db_path)
         self.author = author
         self._local = threading.local()
-        if not self.path.exists():
-            if not create:
-                raise StoreError("label database is missing (expected labels.sqlite)", self.path)
-        else:
-            with open(self.path, "rb") as f:
-                head = f.read(16)
-            if head and head != SQLITE_MAGIC:
-                raise StoreError("not an SQLite database (corrupt label store?); it was left "
-                                 "untouched", self.path)
+        # Never open() the database file ourselves: closing any descriptor of it drops this
+        # process's POSIX locks, which silently corrupts SQLite in other threads. SQLite itself
+        # reports a file that is not a database.
+        if not self.path.exists() and not create:
+            raise StoreError("label database is missing (expected labels.sqlite)", self.path)
         self._migrate()
 
     # -- connections ---------------------------------------------------------------------------
@@ -181,13 +176,14 @@ class LabelStore:
             self._local.conn = None
 
     def _migrate(self) -> None:
-        conn = self._conn()
         try:
+            conn = self._conn()
             has_meta = conn.execute(
                 "SELECT name FROM sqlite_master WHERE type='table' AND name='meta'").fetchone()
-        except sqlite3.DatabaseError as exc:
-            raise StoreError(f"label database is corrupt ({exc}); it was left untouched",
-                             self.path) from exc
+        except (sqlite3.DatabaseError, StoreError) as exc:
+            self.close()
+            raise StoreError("not an SQLite database (corrupt label store?); it was left "
+                             f"untouched ({exc})", self.path) from exc
         version = 0
         if has_meta:
             row = conn.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()

@@ -1,0 +1,78 @@
+"""Auto-label quality against the sample world's exact ground truth.
+
+Generates fresh sample-world episodes in the run (not only the committed ones), labels each with
+every tracker available offline (lk, geometric baseline), and scores fitted masks by IoU against
+/ground_truth/path_mask on frames whose true path covers >= 1% of the image.
+Keys: median_iou_lk (target >= 0.8), median_iou_geometric, frames_scored, failed_fraction, and
+per task type.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import emit  # noqa: E402
+
+from ventura_viz.labels.autolabel import AutolabelConfig, autolabel_recording, mask_iou  # noqa
+from ventura_viz.sim.episode import EpisodeConfig, generate_episode  # noqa: E402
+from ventura_viz.sim.world import TASK_TYPES  # noqa: E402
+from ventura_viz.store import Workspace  # noqa: E402
+
+
+def score(ws: Workspace) -> tuple[list[float], dict[str, list[float]], int, int]:
+    ious, per_task, failed, total = [], {}, 0, 0
+    for row in ws.store.recordings():
+        task = row.info.get("task", {}).get("task_type", "unknown")
+        table = ws.store.mask_table(row.id)
+        for f, meta in table["auto"].items():
+            gt = ws.store.get_mask(row.id, f, "ground_truth")[0]
+            if gt.mean() < 0.01:
+                continue
+            total += 1
+            if not meta["success"]:
+                failed += 1
+                continue
+            iou = mask_iou(ws.store.get_mask(row.id, f, "auto")[0], gt)
+            ious.append(iou)
+            per_task.setdefault(task, []).append(iou)
+    return ious, per_task, failed, total
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--seed", type=int, default=2026)
+    args = ap.parse_args()
+    result: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        eps = []
+        for i in range(args.episodes):
+            p = Path(tmp) / f"ep{i}.mcap"
+            generate_episode(EpisodeConfig(seed=args.seed * 100 + i,
+                                           task_type=TASK_TYPES[i % len(TASK_TYPES)]), p)
+            eps.append(p)
+        for tracker in ("lk", "geometric"):
+            ws = Workspace(Path(tmp) / f"ws_{tracker}")
+            for p in eps:
+                autolabel_recording(ws, p, AutolabelConfig(tracker=tracker))
+            ious, per_task, failed, total = score(ws)
+            result[f"median_iou_{tracker}"] = round(float(np.median(ious)), 4) if ious else 0.0
+            result[f"failed_fraction_{tracker}"] = round(failed / max(total, 1), 4)
+            for task, v in sorted(per_task.items()):
+                result[f"median_iou_{tracker}_{task}"] = round(float(np.median(v)), 4)
+            if tracker == "lk":
+                result["frames_scored"] = total
+                result["failed_fraction"] = result["failed_fraction_lk"]
+    result["target_median_iou_lk"] = 0.8
+    emit(result, args.json)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,102 @@
+"""Auto-label speed with the lk tracker: end-to-end frames/s at 320x240 and 640x480 (open,
+track, fit masks, waypoints, write the store), and peak memory on a long recording.
+
+The long recording is made by looping a sample-world episode's frames and odometry to
+`--long-frames` (default 10 000) frames. Keys: fps_320x240 (target >= 50 on 2 cores),
+fps_640x480, long_frames, peak_rss_mb_short, peak_rss_mb_long (bounded: compare the two).
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import emit  # noqa: E402
+
+
+def make_long(src: Path, out: Path, frames: int) -> None:
+    from ventura_viz.io import open_recording
+    from ventura_viz.io.mcap_writer import CAMERA_INFO_TOPIC, IMAGE_TOPIC, ODOM_TOPIC, \
+        Ros2McapWriter
+
+    rec = open_recording(src)
+    poses = rec.poses
+    n = len(rec)
+    offset = np.zeros(3)
+    dt = 100_000_000
+    with Ros2McapWriter(out) as w:
+        for i in range(frames):
+            k = i % n
+            if k == 0 and i:
+                offset = offset + poses[-1, :3, 3] - poses[0, :3, 3]
+            t = i * dt
+            w.compressed_image(IMAGE_TOPIC, t, bytes(rec.encoded(k).data))
+            w.camera_info(CAMERA_INFO_TOPIC, t, rec.intrinsics)
+            q = [0.0, 0.0, 0.0, 1.0]
+            from scipy.spatial.transform import Rotation
+
+            q = Rotation.from_matrix(poses[k, :3, :3]).as_quat()
+            w.odometry(ODOM_TOPIC, t, poses[k, :3, 3] + offset, q)
+
+
+def label_once(path: str) -> None:
+    """Child process: label `path` and print fps and peak RSS (so each run is measured alone)."""
+    from ventura_viz.labels.autolabel import AutolabelConfig, autolabel_recording
+    from ventura_viz.store import Workspace
+
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        res = autolabel_recording(Workspace(Path(tmp) / "ws"), path, AutolabelConfig())
+    dt = time.perf_counter() - t0
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"{res.frames / dt} {rss}")
+
+
+def run_child(path: Path) -> tuple[float, float]:
+    out = subprocess.run([sys.executable, __file__, "--child", str(path)], capture_output=True,
+                         text=True, check=True)
+    fps, rss = map(float, out.stdout.split()[-2:])
+    return fps, rss
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--long-frames", type=int, default=10_000)
+    ap.add_argument("--child")
+    args = ap.parse_args()
+    if args.child:
+        label_once(args.child)
+        return
+    from ventura_viz.sim.episode import EpisodeConfig, generate_episode
+
+    result = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for w, h in ((320, 240), (640, 480)):
+            p = Path(tmp) / f"ep_{w}.mcap"
+            generate_episode(EpisodeConfig(seed=5, task_type="obstacle_avoidance", width=w,
+                                           height=h), p)
+            fps, rss = run_child(p)
+            result[f"fps_{w}x{h}"] = round(fps, 1)
+            if w == 320:
+                result["peak_rss_mb_short"] = round(rss, 1)
+                long = Path(tmp) / "long.mcap"
+                make_long(p, long, args.long_frames)
+                fps_long, rss_long = run_child(long)
+                result["long_frames"] = args.long_frames
+                result["fps_long"] = round(fps_long, 1)
+                result["peak_rss_mb_long"] = round(rss_long, 1)
+    result["target_fps_320x240"] = 50
+    emit(result, args.json)
+
+
+if __name__ == "__main__":
+    main()

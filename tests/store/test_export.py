@@ -1,0 +1,129 @@
+"""Exports: every format, filters, split by recording, atomicity, validation, the loader."""
+
+from __future__ import annotations
+
+import json
+import pickle
+
+import numpy as np
+import pytest
+
+from conftest import run_cli
+from ventura_viz.errors import VenturaError
+from ventura_viz.store.export import ExportOptions, export_dataset, split_recordings
+
+
+def accept_all(ws):
+    for r in ws.store.recordings():
+        ws.store.set_review(r.id, 0, r.frames - 1, "accepted")
+
+
+def test_split_is_by_recording_and_seeded():
+    names = [f"r{i}" for i in range(10)]
+    a = split_recordings(names, (0.6, 0.2, 0.2), seed=1)
+    assert split_recordings(names, (0.6, 0.2, 0.2), seed=1) == a
+    assert sorted(a.values()).count("train") == 6 and set(a) == set(names)
+    assert split_recordings(names, (0.6, 0.2, 0.2), seed=2) != a
+
+
+def test_empty_export_fails_clearly(labelled_workspace, tmp_path):
+    out = tmp_path / "empty"
+    with pytest.raises(VenturaError, match="nothing to export"):
+        export_dataset(labelled_workspace, out, ExportOptions())
+    assert not out.exists() and not list(tmp_path.glob(".empty.*"))
+    proc = run_cli("export", "-w", labelled_workspace.root, "--out", out)
+    assert proc.returncode == 2 and "nothing to export" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_ventura_export_reads_back_with_datasets_and_loader(labelled_workspace, tmp_path):
+    ws = labelled_workspace
+    accept_all(ws)
+    rows = ws.store.recordings()
+    ws.store.set_review(rows[0].id, 0, 9, "rejected")
+    res = export_dataset(ws, tmp_path / "ds", ExportOptions(fractions=(0.34, 0.33, 0.33)))
+    meta = json.loads((tmp_path / "ds" / "dataset.json").read_text())
+    assert meta["samples"] == res.samples > 0
+    assert set(meta["counts"]["split"]) == {"train", "val", "test"}
+    import datasets
+
+    ds = datasets.load_dataset("parquet", data_files=str(tmp_path / "ds" / "samples.parquet"),
+                               split="train")
+    assert len(ds) == res.samples
+    row = ds[0]
+    for key in ("recording", "frame", "timestamp_ns", "image_path", "mask_path", "caption",
+                "caption_variants", "task_type", "waypoints", "intrinsics", "split",
+                "mask_provenance", "review_status"):
+        assert key in row
+    assert len(row["waypoints"]) == 24 and len(row["intrinsics"]) == 9
+    # rejected frames are out; each recording sits in exactly one split
+    assert not any(r["recording"] == rows[0].name and r["frame"] < 10 for r in ds)
+    by_rec = {}
+    for r in ds:
+        by_rec.setdefault(r["recording"], set()).add(r["split"])
+    assert all(len(s) == 1 for s in by_rec.values())
+    assert {r["mask_provenance"] for r in ds} <= {"auto", "edited"}
+
+    from ventura_viz.data import PathPlanDataset
+
+    train = PathPlanDataset(tmp_path / "ds", "all", size=(64, 80), caption_variants=True)
+    item = train[0]
+    assert item["image"].shape == (3, 64, 80) and item["mask"].shape == (1, 64, 80)
+    assert -1.0 <= float(item["image"].min()) and float(item["image"].max()) <= 1.0
+    assert set(np.unique(item["mask"].numpy())) <= {0.0, 1.0}
+    assert item["waypoints"].shape == (8, 3) and isinstance(item["caption"], str)
+
+
+def test_task_filter_and_edited_mask_wins(labelled_workspace, tmp_path):
+    ws = labelled_workspace
+    accept_all(ws)
+    rec = ws.store.recordings()[0]
+    edited = np.zeros((120, 160), bool)
+    edited[60:, 40:120] = True
+    ws.store.set_mask(rec.id, 5, edited)
+    res = export_dataset(ws, tmp_path / "goal", ExportOptions(task_types=("object_goal",),
+                                                               fractions=(1, 0, 0)))
+    import cv2
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(tmp_path / "goal" / "samples.parquet").to_pylist()
+    assert {r["task_type"] for r in rows} == {"object_goal"} and res.samples == len(rows)
+    r5 = next(r for r in rows if r["frame"] == 5 and r["recording"] == rec.name)
+    assert r5["mask_provenance"] == "edited"
+    m = cv2.imread(str(tmp_path / "goal" / r5["mask_path"]), cv2.IMREAD_GRAYSCALE) > 127
+    np.testing.assert_array_equal(m, edited)
+
+
+def test_gnm_and_mcap_exports(labelled_workspace, tmp_path):
+    ws = labelled_workspace
+    accept_all(ws)
+    res = export_dataset(ws, tmp_path / "gnm", ExportOptions(format="gnm", stride=4))
+    trajs = [p for p in (tmp_path / "gnm").iterdir() if (p / "traj_data.pkl").exists()]
+    assert len(trajs) == 3
+    with open(trajs[0] / "traj_data.pkl", "rb") as f:
+        data = pickle.load(f)
+    assert data["position"].shape[1] == 2 and len(data["yaw"]) == len(list(trajs[0].glob("*.jpg")))
+    assert (tmp_path / "gnm" / "data_splits").is_dir() and res.samples > 0
+
+    proc = run_cli("export", "-w", ws.root, "--out", tmp_path / "mc", "--format", "mcap",
+                   "--stride", "5", check=True)
+    assert "exported" in proc.stdout
+    from ventura_viz.io import open_recording
+
+    files = sorted((tmp_path / "mc").glob("*.mcap"))
+    rec = open_recording(files[0])
+    assert "/ventura/path_mask" in rec.channels and "/ventura/caption" in rec.texts
+    assert rec.metadata["topics"]["/ventura/waypoints"]["count"] > 0
+
+
+def test_export_replaces_atomically(labelled_workspace, tmp_path):
+    ws = labelled_workspace
+    accept_all(ws)
+    out = tmp_path / "ds"
+    export_dataset(ws, out, ExportOptions(stride=10))
+    with pytest.raises(VenturaError, match="already exists"):
+        export_dataset(ws, out, ExportOptions(stride=10))
+    res = export_dataset(ws, out, ExportOptions(stride=5), overwrite=True)
+    assert json.loads((out / "dataset.json").read_text())["samples"] == res.samples
+    assert [p.name for p in tmp_path.iterdir()] == ["ws", "ds"] or set(
+        p.name for p in tmp_path.iterdir()) == {"ws", "ds"}

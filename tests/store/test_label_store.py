@@ -1,0 +1,181 @@
+"""Label store: transactions, undo/redo, concurrency, crash safety, bad databases."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import sqlite3
+import threading
+
+import numpy as np
+import pytest
+
+from ventura_viz.store import StoreError, Workspace
+from ventura_viz.store.schema import SCHEMA_VERSION
+
+
+@pytest.fixture
+def ws(tmp_path, make_ros2_mcap):
+    w = Workspace(tmp_path / "ws")
+    w.rec = w.store.register_recording(make_ros2_mcap(n=30))
+    return w
+
+
+def square(h=64, w=96, y0=10, x0=10, s=20):
+    m = np.zeros((h, w), bool)
+    m[y0:y0 + s, x0:x0 + s] = True
+    return m
+
+
+def test_workspace_layout_and_wal(tmp_path):
+    w = Workspace(tmp_path / "ws")
+    for sub in ("exports", "rerun", "models"):
+        assert (tmp_path / "ws" / sub).is_dir()
+    conn = sqlite3.connect(tmp_path / "ws" / "labels.sqlite")
+    assert conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    assert int(conn.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()[0]) \
+        == SCHEMA_VERSION
+    assert w.store.recordings() == []
+
+
+def test_register_by_fingerprint_relinks_moved_file(ws, tmp_path):
+    src = ws.rec.path
+    moved = tmp_path / "moved.mcap"
+    os.rename(src, moved)
+    with pytest.raises(StoreError, match="no longer at"):
+        ws.store.resolve_path(ws.rec.id)
+    again = ws.store.register_recording(moved)
+    assert again.id == ws.rec.id and again.path == str(moved.resolve())
+    assert ws.store.resolve_path(ws.rec.id) == moved.resolve()
+    assert len(ws.store.recordings()) == 1
+
+
+def test_mask_edit_undo_redo_scoped_to_recording(ws, make_ros2_mcap):
+    s, rid = ws.store, ws.rec.id
+    other = s.register_recording(make_ros2_mcap(name="other.mcap", n=12)).id
+    s.put_masks(rid, "auto", {3: (square(), {"visible_crumbs": 9}, True)})
+    s.set_mask(rid, 3, square(x0=40))
+    s.set_mask(other, 1, square())
+    mask, prov, _ = s.get_mask(rid, 3)
+    assert prov == "edited" and mask[15, 45]
+    assert s.undo(rid) == "edit mask"
+    mask, prov, _ = s.get_mask(rid, 3)
+    assert prov == "auto" and mask[15, 15] and not mask[15, 45]
+    assert s.get_mask(other, 1)[1] == "edited"  # the other recording's edit is untouched
+    assert s.redo(rid) == "edit mask"
+    assert s.get_mask(rid, 3)[1] == "edited"
+    assert s.undo(rid) and s.undo(rid) is None  # auto labels are not user edits
+    s.set_mask(rid, 4, square())
+    assert s.redo(rid) is None  # a new edit clears the redo stack
+
+
+def test_captions_reviews_and_history(ws):
+    s, rid = ws.store, ws.rec.id
+    cid = s.add_caption(rid, "go to the cone", 0, 10, kind="seed", task_type="object_goal")
+    s.edit_caption(cid, text="drive to the orange cone")
+    cap = s.caption(cid)
+    assert cap.text == "drive to the orange cone" and cap.kind == "human"
+    s.delete_caption(cid)
+    assert s.captions(rid, 5) == []
+    assert s.undo(rid) == "delete caption" and s.captions(rid, 5)[0].text.startswith("drive")
+    assert s.captions(rid, 20) == []
+    s.set_review(rid, 0, 9, "accepted")
+    s.set_review(rid, 5, 7, "rejected", note="tracks drift")
+    st = s.review_status(rid)
+    assert list(st[:11]) == ["accepted"] * 5 + ["rejected"] * 3 + ["accepted"] * 2 + \
+        ["unreviewed"]
+    assert s.review_notes(rid, 6) == ["tracks drift"]
+    assert [h["action"] for h in s.history(rid)][:2] == ["mark rejected", "mark accepted"]
+    with pytest.raises(StoreError, match="review status"):
+        s.set_review(rid, 0, 1, "maybe")
+    with pytest.raises(StoreError, match="empty"):
+        s.add_caption(rid, "   ", 0, 1)
+
+
+def _edit_worker(db_root: str, rid: int, worker: int, n: int) -> None:
+    w = Workspace(db_root)
+    for i in range(n):
+        w.store.add_caption(rid, f"worker {worker} edit {i}", i, i + 1)
+
+
+def test_concurrent_threads_and_processes_lose_no_edit(ws):
+    rid, n = ws.rec.id, 15
+    threads = [threading.Thread(target=_edit_worker, args=(ws.root, rid, k, n)) for k in range(3)]
+    ctx = mp.get_context("spawn")
+    procs = [ctx.Process(target=_edit_worker, args=(str(ws.root), rid, 10 + k, n))
+             for k in range(2)]
+    for t in threads + procs:
+        t.start()
+    for t in threads + procs:
+        t.join(timeout=120)
+    assert all(p.exitcode == 0 for p in procs)
+    texts = {c.text for c in ws.store.captions(rid)}
+    assert len(texts) == 5 * n
+    assert len(ws.store.history(rid, limit=1000)) == 5 * n
+
+
+def _write_forever(db_root: str, rid: int) -> None:
+    w = Workspace(db_root)
+    i = 0
+    while True:
+        w.store.set_mask(rid, i % 30, square(x0=i % 60))
+        w.store.add_caption(rid, f"edit {i}", 0, 1)
+        i += 1
+
+
+def test_killed_writer_leaves_database_consistent(ws):
+    ctx = mp.get_context("spawn")
+    p = ctx.Process(target=_write_forever, args=(str(ws.root), ws.rec.id))
+    p.start()
+    import time
+
+    deadline = time.time() + 60
+    while time.time() < deadline and len(ws.store.captions(ws.rec.id)) < 20:
+        time.sleep(0.2)
+    os.kill(p.pid, signal.SIGKILL)
+    p.join()
+    conn = sqlite3.connect(ws.root / "labels.sqlite")
+    assert conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+    caps = ws.store.captions(ws.rec.id)
+    hist = ws.store.history(ws.rec.id, limit=100000)
+    # every committed edit has both its row and its history entry
+    assert len(hist) == len(caps) + len({h["id"] for h in hist if h["action"] == "edit mask"})
+    assert len(caps) >= 20
+
+
+def test_bad_databases_are_refused_untouched(tmp_path):
+    root = tmp_path / "ws"
+    Workspace(root).store.close()
+    db = root / "labels.sqlite"
+    # newer schema
+    conn = sqlite3.connect(db)
+    conn.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(SCHEMA_VERSION + 5),))
+    conn.commit()
+    conn.close()
+    before = db.read_bytes()
+    with pytest.raises(StoreError, match="newer"):
+        Workspace(root)
+    assert db.read_bytes() == before
+    # corrupt file
+    db.write_bytes(b"this is not sqlite at all" * 10)
+    for f in root.glob("labels.sqlite-*"):
+        f.unlink()
+    with pytest.raises(StoreError, match="not an SQLite"):
+        Workspace(root)
+    assert db.read_bytes() == b"this is not sqlite at all" * 10
+    # missing database in an existing workspace
+    db.unlink()
+    with pytest.raises(StoreError, match="no labels.sqlite"):
+        Workspace(root)
+    assert not db.exists()
+
+
+def test_workspace_paths_stay_inside(tmp_path):
+    w = Workspace(tmp_path / "ws")
+    assert w.inside("exports/a").parent == (tmp_path / "ws" / "exports").resolve()
+    from ventura_viz.errors import VenturaError
+
+    for bad in ("../escape", "/etc/passwd", "exports/../../x"):
+        with pytest.raises(VenturaError, match="leaves the workspace"):
+            w.inside(bad)
