@@ -373,6 +373,21 @@ class LabelStore:
         with self._edit(recording_id, action) as e:
             e.update("track_sets", {"id": track_set_id}, {"disabled": buf.getvalue()})
 
+    def delete_crumbs_and_refit(self, recording_id: int, track_set_id: int,
+                                disabled: np.ndarray,
+                                masks: dict[int, tuple[np.ndarray, dict, bool]]) -> None:
+        """One undoable action: crumbs a person deleted, and the auto masks refitted without
+        them."""
+        buf = io.BytesIO()
+        np.save(buf, np.asarray(disabled, bool))
+        now = time.time()
+        with self._edit(recording_id, "delete crumbs and refit") as e:
+            e.update("track_sets", {"id": track_set_id}, {"disabled": buf.getvalue()})
+            for f, (m, q, ok) in masks.items():
+                key = {"recording_id": recording_id, "frame": int(f), "provenance": "auto"}
+                e.put("masks", key, {**key, "png": encode_mask(m), "quality_json": json.dumps(q),
+                                     "success": int(ok), "keyframe": 0, "updated_at": now})
+
     # -- masks ---------------------------------------------------------------------------------
     def put_masks(self, recording_id: int, provenance: str,
                   masks: dict[int, tuple[np.ndarray, dict, bool]], *,

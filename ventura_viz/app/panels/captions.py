@@ -1,0 +1,127 @@
+"""Captions covering the current frame: add, edit, delete, set the task type, generate variants.
+
+Caption text is shown only in text fields, never as markdown or HTML.
+"""
+
+from __future__ import annotations
+
+from ventura_viz.app.panels import Panel
+from ventura_viz.sim.world import TASK_TYPES
+
+NEW = "(new caption)"
+
+
+class CaptionsPanel(Panel):
+    def __init__(self, session, gui):
+        super().__init__(session, gui)
+        g = session.guarded
+        with gui.add_folder("Captions for this frame"):
+            self.choice = gui.add_dropdown("Caption", [NEW], initial_value=NEW)
+            self.text = gui.add_text("Text", "", multiline=True,
+                                     hint="the instruction, as plain text")
+            self.task = gui.add_dropdown("Task type", ("(none)",) + TASK_TYPES,
+                                         initial_value="(none)")
+            self.kind = gui.add_text("Kind", "", disabled=True)
+            self.start = gui.add_number("From frame", 0, min=0, step=1)
+            self.end = gui.add_number("To frame", 0, min=0, step=1)
+            buttons = gui.add_button_group("Caption", ("Save", "Add new", "Delete"))
+            self.variants = gui.add_button("Generate variants", icon="sparkles",
+                                           hint="offline paraphrases (and the configured "
+                                                "endpoint, if any)")
+            self.count = gui.add_text("Covering", "", disabled=True)
+        self._ids: dict[str, int] = {}
+        self._setting = False
+        self.choice.on_update(lambda _: self._load())
+        buttons.on_click(g(lambda e: {"Save": self.save, "Add new": self.add,
+                                      "Delete": self.delete}[e.target.value]()))
+        self.variants.on_click(g(lambda _: self.generate()))
+
+    def _caps(self):
+        s = self.s
+        return s.store.captions(s.row.id, s.frame) if s.row is not None else []
+
+    def on_recording(self) -> None:
+        n = self.s.row.frames - 1
+        self.start.max = self.end.max = n
+
+    def on_frame(self) -> None:
+        caps = self._caps()
+        self._ids = {f"#{c.id} [{c.kind}] {c.text[:40]}": c.id for c in caps}
+        options = list(self._ids) + [NEW]
+        keep = self.choice.value if self.choice.value in options else options[0]
+        self._setting = True
+        self.choice.options = options
+        self.choice.value = keep
+        self._setting = False
+        self.count.value = f"{len(caps)} caption(s) cover frame {self.s.frame}"
+        self._load()
+
+    def _load(self) -> None:
+        if self._setting:
+            return
+        cid = self._ids.get(self.choice.value)
+        s = self.s
+        if cid is None:
+            self.text.value = ""
+            self.kind.value = "new (human)"
+            self.start.value, self.end.value = s.frame, (s.row.frames - 1 if s.row else 0)
+            return
+        c = s.store.caption(cid)
+        self.text.value = c.text
+        self.task.value = c.task_type if c.task_type in TASK_TYPES else "(none)"
+        self.kind.value = f"{c.kind} by {c.author}"
+        self.start.value, self.end.value = c.frame_start, c.frame_end
+
+    def _task(self):
+        return None if self.task.value == "(none)" else self.task.value
+
+    def save(self) -> None:
+        cid = self._ids.get(self.choice.value)
+        if cid is None:
+            return self.add()
+        self.s.store.edit_caption(cid, text=self.text.value, task_type=self._task(),
+                                  frame_start=int(self.start.value), frame_end=int(self.end.value))
+        self.s.notify("Caption saved", f"caption #{cid} updated")
+        self.s.store_changed()
+
+    def add(self) -> None:
+        s = self.s
+        cid = s.store.add_caption(s.row.id, self.text.value, int(self.start.value),
+                                  int(self.end.value), kind="human", task_type=self._task())
+        s.store_changed()
+        label = next((k for k, v in self._ids.items() if v == cid), None)
+        if label:
+            self.choice.value = label
+        s.notify("Caption added", f"caption #{cid}")
+
+    def delete(self) -> None:
+        cid = self._ids.get(self.choice.value)
+        if cid is None:
+            return
+        self.s.store.delete_caption(cid)
+        self.s.store_changed()
+
+    def generate(self) -> None:
+        from ventura_viz.labels.captions import paraphrase
+
+        s = self.s
+        text = self.text.value.strip()
+        if not text:
+            s.notify("Variants", "Select or type a caption first.")
+            return
+        variants = paraphrase(text, 4, seed=s.frame)
+        endpoint = s.app.caption_endpoint
+        if endpoint is not None:
+            from ventura_viz.io.codecs import encode_jpeg
+
+            try:
+                variants += endpoint.variants(encode_jpeg(s.rec.frame(s.frame)), text)
+            except RuntimeError as exc:
+                s.notify("Caption endpoint failed", str(exc), error=True)
+        existing = {c.text for c in s.store.captions(s.row.id, include_deleted=False)}
+        new = [v for v in dict.fromkeys(variants) if v not in existing]
+        for v in new:
+            s.store.add_caption(s.row.id, v, int(self.start.value), int(self.end.value),
+                                kind="augmented", task_type=self._task())
+        s.notify("Variants", f"added {len(new)} variant(s)")
+        s.store_changed()

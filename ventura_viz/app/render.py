@@ -1,0 +1,121 @@
+"""Compose what the image canvas shows: frame, masks, crumbs, waypoints, the polygon being drawn.
+
+Pure numpy/OpenCV so it is fast and testable without a browser.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+MASK_COLOURS = {"auto": (170, 60, 255), "edited": (40, 220, 90), "ground_truth": (255, 200, 0),
+                "predicted": (0, 200, 255), "heat": (255, 60, 0)}
+
+
+@dataclass
+class Layers:
+    """What the canvas shows and how strongly (opacity 0..1)."""
+
+    tracks: bool = True
+    auto_mask: bool = True
+    edited_mask: bool = True
+    ground_truth: bool = False
+    waypoints: bool = True
+    plan: bool = True
+    opacity: dict = field(default_factory=lambda: {"auto": 0.35, "edited": 0.45,
+                                                   "ground_truth": 0.35, "plan": 0.5})
+
+
+def blend_mask(img: np.ndarray, mask: np.ndarray, colour, alpha: float,
+               outline: bool = True) -> None:
+    if mask is None or not mask.any() or alpha <= 0:
+        return
+    m = mask.astype(bool)
+    img[m] = (img[m] * (1 - alpha) + np.asarray(colour) * alpha).astype(np.uint8)
+    if outline:
+        cnts, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(img, cnts, -1, tuple(int(c) for c in colour), 1, cv2.LINE_AA)
+
+
+def blend_heat(img: np.ndarray, likelihood: np.ndarray, alpha: float) -> None:
+    """A planner likelihood map (H x W in [0, 1]) as a heat overlay."""
+    lut = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_INFERNO)[:, 0]
+    heat = lut[np.clip(likelihood * 255, 0, 255).astype(np.uint8)][..., ::-1]
+    a = (np.clip(likelihood, 0, 1) * alpha)[..., None]
+    img[:] = (img * (1 - a) + heat * a).astype(np.uint8)
+
+
+def compose(frame: np.ndarray, layers: Layers, *, masks: dict[str, np.ndarray | None],
+            crumbs: tuple[np.ndarray, np.ndarray] | None = None,
+            trails: list[np.ndarray] | None = None,
+            waypoints_px: list[tuple[np.ndarray, tuple]] | None = None,
+            polygon: list[tuple[float, float]] | None = None, polygon_colour=(255, 255, 255),
+            plan_heat: np.ndarray | None = None, plan_mask: np.ndarray | None = None,
+            scale: int = 1) -> np.ndarray:
+    """The canvas image (RGB uint8). `scale` upsamples small frames so lines stay crisp."""
+    img = frame.copy()
+    if scale > 1:
+        img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
+
+    def up(m):
+        if m is None or scale == 1:
+            return m
+        return cv2.resize(m.astype(np.uint8), (img.shape[1], img.shape[0]),
+                          interpolation=cv2.INTER_NEAREST).astype(bool)
+
+    op = layers.opacity
+    if layers.ground_truth:
+        blend_mask(img, up(masks.get("ground_truth")), MASK_COLOURS["ground_truth"],
+                   op["ground_truth"])
+    if layers.auto_mask:
+        blend_mask(img, up(masks.get("auto")), MASK_COLOURS["auto"], op["auto"])
+    if layers.edited_mask:
+        blend_mask(img, up(masks.get("edited")), MASK_COLOURS["edited"], op["edited"])
+    if layers.plan and plan_heat is not None:
+        heat = cv2.resize(plan_heat.astype(np.float32), (img.shape[1], img.shape[0]))
+        blend_heat(img, heat, op["plan"])
+    if layers.plan and plan_mask is not None:
+        blend_mask(img, up(plan_mask), MASK_COLOURS["predicted"], 0.0)
+    if layers.tracks and crumbs is not None:
+        pos, colours = crumbs
+        if trails:
+            for tr, c in zip(trails, colours):
+                if len(tr) >= 2:
+                    cv2.polylines(img, [np.round(tr * scale).astype(np.int32)], False,
+                                  tuple(int(x) for x in c), 1, cv2.LINE_AA)
+        r = max(2, scale + 1)
+        for p, c in zip(pos, colours):
+            cv2.circle(img, (int(round(p[0] * scale)), int(round(p[1] * scale))), r,
+                       tuple(int(x) for x in c), -1, cv2.LINE_AA)
+    if layers.waypoints and waypoints_px:
+        for pts, colour in waypoints_px:
+            if len(pts) >= 2:
+                cv2.polylines(img, [np.round(pts * scale).astype(np.int32)], False, colour,
+                              max(1, scale), cv2.LINE_AA)
+                for p in pts[1:]:
+                    cv2.circle(img, (int(p[0] * scale), int(p[1] * scale)), max(2, scale + 1),
+                               colour, -1, cv2.LINE_AA)
+    if polygon:
+        pts = np.round(np.asarray(polygon) * scale).astype(np.int32)
+        if len(pts) >= 2:
+            cv2.polylines(img, [pts], len(pts) >= 3, polygon_colour, max(1, scale), cv2.LINE_AA)
+        for p in pts:
+            cv2.circle(img, tuple(int(v) for v in p), max(3, scale + 2), polygon_colour, -1)
+    return img
+
+
+def polygon_to_mask(polygon: list[tuple[float, float]], width: int, height: int) -> np.ndarray:
+    m = np.zeros((height, width), np.uint8)
+    if len(polygon) >= 3:
+        cv2.fillPoly(m, [np.round(np.asarray(polygon) * 16).astype(np.int32)], 1, shift=4)
+    return m.astype(bool)
+
+
+def rect_to_mask(p0, p1, width: int, height: int) -> np.ndarray:
+    m = np.zeros((height, width), bool)
+    x0, x1 = sorted((int(np.floor(p0[0])), int(np.ceil(p1[0]))))
+    y0, y1 = sorted((int(np.floor(p0[1])), int(np.ceil(p1[1]))))
+    m[max(y0, 0):max(min(y1, height), 0), max(x0, 0):max(min(x1, width), 0)] = True
+    return m

@@ -1,0 +1,188 @@
+"""The labelling app: a viser server, one Session per browser tab, background jobs.
+
+Binds 127.0.0.1 unless told otherwise. Recordings named on the command line are registered and,
+if they have no labels yet, auto-labelled in the background with progress shown in every tab.
+"""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ventura_viz.store.workspace import Workspace
+
+
+@dataclass
+class Job:
+    name: str
+    done: int = 0
+    total: int = 1
+    state: str = "queued"   # queued, running, done, failed
+    message: str = ""
+
+
+@dataclass
+class LabelApp:
+    workspace: Path
+    host: str = "127.0.0.1"
+    port: int = 8080
+    recordings: list[Path] = field(default_factory=list)
+    autolabel: bool = True
+    caption_endpoint: object = None
+    planner_dir: Path | None = None
+    grounding_dir: Path | None = None
+
+    def __post_init__(self) -> None:
+        import viser
+
+        self.ws = Workspace(self.workspace)
+        self.jobs: list[Job] = []
+        self.sessions: dict[int, object] = {}
+        self._viewer = None
+        self._planner = None
+        self._planner_lock = threading.Lock()
+        self._plan_log: list = []
+        pending = []
+        for path in self.recordings:
+            row = self.ws.store.register_recording(path)
+            if self.autolabel and self.ws.store.latest_track_set(row.id) is None:
+                pending.append((path, row))
+        self.server = viser.ViserServer(host=self.host, port=self.port,
+                                        label="ventura-viz", verbose=False)
+        self.server.gui.configure_theme(dark_mode=False, show_logo=False)
+        self.server.on_client_connect(self._connect)
+        self.server.on_client_disconnect(self._disconnect)
+        if pending:
+            threading.Thread(target=self._autolabel_all, args=(pending,), daemon=True).start()
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.host}:{self.server.get_port()}"
+
+    def _connect(self, client) -> None:
+        from ventura_viz.app.session import Session
+
+        self.sessions[client.client_id] = Session(self, client)
+
+    def _disconnect(self, client) -> None:
+        s = self.sessions.pop(client.client_id, None)
+        if s is not None:
+            s.closed = True
+
+    # -- background auto-labelling --------------------------------------------------------------
+    def _autolabel_all(self, pending) -> None:
+        from ventura_viz.errors import VenturaError
+        from ventura_viz.labels.autolabel import AutolabelConfig, autolabel_recording
+
+        jobs = [Job(name=row.name, total=row.frames) for _, row in pending]
+        self.jobs.extend(jobs)
+        ws = Workspace(self.workspace, author="autolabel")
+        for job, (path, _row) in zip(jobs, pending):
+            job.state = "running"
+
+            def progress(done: int, total: int, job=job) -> None:
+                job.done, job.total = done, total
+
+            try:
+                res = autolabel_recording(ws, path, AutolabelConfig(), progress=progress)
+                job.state = "done"
+                job.message = f"{res.labelled} frames labelled, {res.failed} flagged"
+            except VenturaError as exc:
+                job.state, job.message = "failed", str(exc)
+            job.done = job.total
+            for s in list(self.sessions.values()):
+                try:
+                    s.recordings.refresh()
+                    if s.row is not None and s.row.name == job.name:
+                        s.store_changed()
+                except Exception:  # a tab that closed meanwhile
+                    pass
+
+    # -- planner, shared by all tabs ------------------------------------------------------------
+    def planner(self):
+        """The planning pipeline (planner + grounding), loaded once on first use."""
+        with self._planner_lock:
+            if self._planner is None:
+                from ventura_viz.planner.bundled import load_bundled
+
+                self._planner = load_bundled(self.planner_dir, self.grounding_dir)
+            return self._planner
+
+    def log_plan_run(self, row, rec, frame: int, run: dict, mount) -> None:
+        """Append a planner run to the workspace's Rerun recording of planner runs
+        (`rerun/planner_runs.rrd`: frame, instruction, likelihood, mask, waypoints)."""
+        from ventura_viz.rerun_log import RerunFile
+
+        with self._planner_lock:
+            self._plan_log.append((row.name, frame, run))
+            path = self.ws.rerun_dir / "planner_runs.rrd"
+            with RerunFile(path, recording_id="planner_runs") as rf:
+                for k, (name, f, r) in enumerate(self._plan_log):
+                    rf.stream.set_time("run", sequence=k)
+                    rf.log_text(f"{name} frame {f}: \"{r['instruction']}\" "
+                                f"({r['steps']} steps, guidance {r['guidance']})")
+                    rf.stream.log("world/robot/camera/image",
+                                  rf.rr.Image(r["image"]).compress(jpeg_quality=85))
+                    rf.log_mask("predicted", r["mask"])
+                    rf.stream.log("world/robot/camera/likelihood",
+                                  rf.rr.DepthImage(r["likelihood"].astype("float32")))
+                    if r.get("waypoints") is not None:
+                        rf.log_waypoints(r["waypoints"], rec, mount, name="plan_waypoints",
+                                         colour=(0, 200, 255))
+
+    # -- Rerun web viewer on loopback ------------------------------------------------------------
+    def rerun_viewer(self) -> "RerunViewer":
+        if self._viewer is None:
+            self._viewer = RerunViewer(self.ws.rerun_dir)
+        return self._viewer
+
+    def serve_forever(self) -> None:
+        try:
+            while True:
+                time.sleep(1.0)
+        finally:
+            if self._viewer is not None:
+                self._viewer.stop()
+            self.server.stop()
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class RerunViewer:
+    """`rerun --serve-web` bound to 127.0.0.1, serving one .rrd at a time."""
+
+    def __init__(self, folder: Path):
+        self.folder = folder
+        self.proc: subprocess.Popen | None = None
+        self.file: Path | None = None
+        self.web_port = free_port()
+        self.grpc_port = free_port()
+
+    def url_for(self, rrd: Path) -> str:
+        if self.proc is None or self.proc.poll() is not None or self.file != rrd:
+            self.stop()
+            exe = Path(sys.executable).with_name("rerun")
+            self.proc = subprocess.Popen(
+                [str(exe), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
+                 str(self.web_port), "--port", str(self.grpc_port), str(rrd)],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            self.file = rrd
+        return f"http://127.0.0.1:{self.web_port}"
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        self.proc = None
