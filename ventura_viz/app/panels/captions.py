@@ -31,6 +31,7 @@ class CaptionsPanel(Panel):
             self.count = gui.add_text("Covering", "", disabled=True)
         self._ids: dict[str, int] = {}
         self._setting = False
+        self._key = None
         self.choice.on_update(lambda _: self._load())
         buttons.on_click(g(lambda e: {"Save": self.save, "Add new": self.add,
                                       "Delete": self.delete}[e.target.value]()))
@@ -48,7 +49,11 @@ class CaptionsPanel(Panel):
         caps = self._caps()
         self._ids = {f"#{c.id} [{c.kind}] {c.text[:40]}": c.id for c in caps}
         options = list(self._ids) + [NEW]
-        keep = self.choice.value if self.choice.value in options else options[0]
+        key = (self.s.row.id if self.s.row else None, self.s.frame)
+        # A new frame shows its first caption; a store change on the same frame keeps the choice.
+        keep = (self.choice.value if key == self._key and self.choice.value in options
+                else options[0])
+        self._key = key
         self._setting = True
         self.choice.options = options
         self.choice.value = keep

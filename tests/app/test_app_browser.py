@@ -1,0 +1,173 @@
+"""The labelling app in a real browser: scrub, layers, polygon edit + undo, captions that survive
+reload and restart, review ranges, export from the UI."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from tests.app.conftest import AppProcess, Page
+
+pytestmark = pytest.mark.browser
+
+# Canvas placement for the default view at this viewport (the app resets the view on connect).
+VIEWPORT = {"width": 1400, "height": 850}
+
+
+def canvas_box(page) -> tuple[float, float, float, float]:
+    """Screen box of the image canvas, found from the rendered page: the app draws the canvas
+    centred vertically, left of the 3D map; the box is measured from a screenshot."""
+    import io
+
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(int)
+    nonwhite = np.abs(img - 255).sum(axis=2) > 30
+    # rows from a central band (viser's notifications sit at the top left)
+    band = nonwhite[:, int(VIEWPORT["width"] * 0.25): int(VIEWPORT["width"] * 0.45)]
+    rows = np.nonzero(band.mean(axis=1) > 0.9)[0]
+    cols = np.nonzero(nonwhite[rows.min():rows.max(), : int(VIEWPORT["width"] * 0.55)]
+                      .mean(axis=0) > 0.9)[0]
+    return cols.min(), rows.min(), cols.max(), rows.max()
+
+
+@pytest.fixture
+def app(labelled_workspace, episodes_dir):
+    a = AppProcess(labelled_workspace.root).start()
+    yield a
+    a.stop()
+
+
+def test_scrub_layers_polygon_undo_review_caption_export(app, browser, labelled_workspace):
+    ws = labelled_workspace
+    store = ws.store
+    row = store.recordings()[0]
+    page = browser.new_page(viewport=VIEWPORT)
+    ui = Page(page)
+    ui.goto(app.url)
+    ui.wait_text_input("Shown", "frame 0 /")
+
+    # scrub
+    ui.set_number("Frame", 40)
+    ui.wait_text_input("Shown", "frame 40 /")
+
+    # toggle a layer: the canvas changes
+    before = page.screenshot()
+    ui.label("Ground-truth mask").click()
+    time.sleep(1.0)
+    assert page.screenshot() != before
+
+    # add a polygon in the sky (certainly not path) and see the stored mask change
+    auto = store.get_mask(row.id, 40, "auto")[0]
+    ui.tab("Label")
+    ui.button("Add polygon")
+    x0, y0, x1, y1 = canvas_box(page)
+    w, h = x1 - x0, y1 - y0
+    for fx, fy in ((0.35, 0.08), (0.65, 0.08), (0.65, 0.25), (0.35, 0.25)):
+        page.mouse.click(x0 + fx * w, y0 + fy * h)
+        time.sleep(0.4)
+    ui.wait_text_input("Tool", "4 vertices")
+    ui.button("Apply polygon")
+    deadline = time.time() + 10
+    while time.time() < deadline and store.get_mask(row.id, 40)[1] != "edited":
+        time.sleep(0.2)
+    edited, prov, _ = store.get_mask(row.id, 40)
+    assert prov == "edited"
+    added = edited & ~auto
+    assert added.sum() > 200 and added[: edited.shape[0] // 3].mean() > 0.01
+    ui.wait_text_input("Edited keyframes", "40")
+
+    # undo it
+    page.get_by_role("button", name="Undo").click()
+    deadline = time.time() + 10
+    while time.time() < deadline and store.get_mask(row.id, 40)[1] == "edited":
+        time.sleep(0.2)
+    assert store.get_mask(row.id, 40)[1] == "auto"
+
+    # accept a range
+    ui.set_number("Range from", 10)
+    ui.set_number("Range to", 30)
+    page.get_by_role("button", name="Accept range").click()
+    deadline = time.time() + 10
+    while time.time() < deadline and store.review_status(row.id)[20] != "accepted":
+        time.sleep(0.2)
+    status = store.review_status(row.id)
+    assert (status[10:31] == "accepted").all() and status[9] == "unreviewed"
+
+    # edit a caption, see it after a reload
+    ui.tab("Captions")
+    text = "drive to the <b>orange</b> cone *now*"
+    box = ui.textarea("Text")
+    box.fill(text)
+    page.get_by_role("button", name="Save").click()
+    deadline = time.time() + 10
+    while time.time() < deadline and not any(c.text == text for c in store.captions(row.id, 40)):
+        time.sleep(0.2)
+    assert any(c.text == text for c in store.captions(row.id, 40))
+    page.reload()
+    ui.wait_text_input("Shown", "frame 0 /")
+    ui.set_number("Frame", 40)
+    ui.wait_text_input("Shown", "frame 40 /")
+    ui.tab("Captions")
+    deadline = time.time() + 15
+    while time.time() < deadline and ui.textarea("Text").input_value() != text:
+        time.sleep(0.2)
+    assert ui.textarea("Text").input_value() == text
+    # typed markup stays text: no <b> element appears in the page
+    assert page.locator("b", has_text="orange").count() == 0
+
+    # export from the UI, then read it back
+    ui.tab("Export")
+    name = ui.input("Name")
+    name.fill("ui-export")
+    name.press("Enter")
+    page.get_by_role("button", name="Export", exact=True).click()
+    deadline = time.time() + 60
+    out = ws.exports_dir / "ui-export"
+    while time.time() < deadline and not (out / "dataset.json").exists():
+        time.sleep(0.3)
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(out / "samples.parquet").to_pylist()
+    table = store.mask_table(row.id)
+    expected = {f for f in range(10, 31)
+                if f in table["edited"] or table["auto"].get(f, {}).get("success")}
+    assert expected and {r["frame"] for r in rows} == expected  # failed auto labels stay out
+    assert all(r["review_status"] == "accepted" for r in rows)
+    page.close()
+
+
+def test_caption_survives_app_restart_and_second_tab_sees_edits(labelled_workspace, browser):
+    ws = labelled_workspace
+    row = ws.store.recordings()[0]
+    app = AppProcess(ws.root).start()
+    try:
+        a, b = Page(browser.new_page(viewport=VIEWPORT)), Page(browser.new_page(viewport=VIEWPORT))
+        a.goto(app.url)
+        b.goto(app.url)
+        a.tab("Captions")
+        a.input("Caption").click()
+        a.page.get_by_role("option", name="(new caption)").click()
+        a.textarea("Text").fill("keep to the sidewalk please")
+        a.page.get_by_role("button", name="Add new").click()
+        deadline = time.time() + 10
+        while time.time() < deadline and not any(
+                c.text == "keep to the sidewalk please" for c in ws.store.captions(row.id, 0)):
+            time.sleep(0.2)
+        # the other tab picks the edit up from the store
+        b.tab("Captions")
+        b.wait_text_input("Covering", str(len(ws.store.captions(row.id, 0))), timeout=15)
+    finally:
+        app.stop()
+    app2 = AppProcess(ws.root).start()
+    try:
+        c = Page(browser.new_page(viewport=VIEWPORT))
+        c.goto(app2.url)
+        c.tab("Captions")
+        c.input("Caption").click()
+        assert c.page.get_by_role("option", name="keep to the sidewalk please").count() >= 1 or \
+            c.page.get_by_text("keep to the sidewalk please").count() >= 1
+    finally:
+        app2.stop()
