@@ -191,7 +191,7 @@ class Session:
                 pts = np.vstack([[0, 0, 0], latest["waypoints"]])
                 uv, ok = project_robot_points(pts, self.mount, self.rec.intrinsics)
                 wps.append((uv[ok], (0, 220, 255)))
-        scale = 2 if self.size[1] <= 300 else 1
+        scale = 1
         img = compose(frame, self.layers, masks=masks, crumbs=crumbs, trails=trails,
                       waypoints_px=wps, polygon=self.edit.polygon or None,
                       polygon_colour=(255, 255, 255) if self.edit.mode != "subtract"
@@ -294,7 +294,8 @@ class Session:
         q = Rotation.from_matrix(R).as_quat()
         fov = (2 * np.arctan(self.size[1] / 2 / self.rec.intrinsics.fy)
                if self.rec.intrinsics is not None else 1.0)
-        thumb = frame[::2, ::2] if frame.shape[0] > 200 else frame
+        step = max(1, frame.shape[0] // 90)  # a small thumbnail: it is a second texture upload
+        thumb = np.ascontiguousarray(frame[::step, ::step])
         scene.add_camera_frustum("/world/frustum", fov=float(fov),
                                  aspect=self.size[0] / self.size[1], scale=0.25,
                                  image=thumb, format="jpeg", jpeg_quality=70,

@@ -12,6 +12,13 @@ class Panel:
         """The frame changed, or the store did."""
 
 
+def set_if_changed(handle, value, attr: str = "value") -> None:
+    """Assign a widget property only when it changes: every assignment is a message to the
+    browser and a re-render there, which is what scrubbing latency is made of."""
+    if getattr(handle, attr) != value:
+        setattr(handle, attr, value)
+
+
 def escape_markdown(text: str) -> str:
     """Text shown inside markdown must stay text: escape markup and HTML."""
     out = str(text).replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")

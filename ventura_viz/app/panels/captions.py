@@ -5,7 +5,7 @@ Caption text is shown only in text fields, never as markdown or HTML.
 
 from __future__ import annotations
 
-from ventura_viz.app.panels import Panel
+from ventura_viz.app.panels import Panel, set_if_changed
 from ventura_viz.sim.world import TASK_TYPES
 
 NEW = "(new caption)"
@@ -55,10 +55,10 @@ class CaptionsPanel(Panel):
                 else options[0])
         self._key = key
         self._setting = True
-        self.choice.options = options
-        self.choice.value = keep
+        set_if_changed(self.choice, tuple(options), "options")
+        set_if_changed(self.choice, keep)
         self._setting = False
-        self.count.value = f"{len(caps)} caption(s) cover frame {self.s.frame}"
+        set_if_changed(self.count, f"{len(caps)} caption(s) cover frame {self.s.frame}")
         self._load()
 
     def _load(self) -> None:
@@ -67,15 +67,17 @@ class CaptionsPanel(Panel):
         cid = self._ids.get(self.choice.value)
         s = self.s
         if cid is None:
-            self.text.value = ""
-            self.kind.value = "new (human)"
-            self.start.value, self.end.value = s.frame, (s.row.frames - 1 if s.row else 0)
+            set_if_changed(self.text, "")
+            set_if_changed(self.kind, "new (human)")
+            set_if_changed(self.start, s.frame)
+            set_if_changed(self.end, s.row.frames - 1 if s.row else 0)
             return
         c = s.store.caption(cid)
-        self.text.value = c.text
-        self.task.value = c.task_type if c.task_type in TASK_TYPES else "(none)"
-        self.kind.value = f"{c.kind} by {c.author}"
-        self.start.value, self.end.value = c.frame_start, c.frame_end
+        set_if_changed(self.text, c.text)
+        set_if_changed(self.task, c.task_type if c.task_type in TASK_TYPES else "(none)")
+        set_if_changed(self.kind, f"{c.kind} by {c.author}")
+        set_if_changed(self.start, c.frame_start)
+        set_if_changed(self.end, c.frame_end)
 
     def _task(self):
         return None if self.task.value == "(none)" else self.task.value

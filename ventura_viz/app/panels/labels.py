@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ventura_viz.app.panels import Panel
+from ventura_viz.app.panels import Panel, set_if_changed
 from ventura_viz.app.render import polygon_to_mask, rect_to_mask
 
 MODES = {"add": "Add polygon", "subtract": "Subtract polygon", "erase": "Erase rectangle",
@@ -175,5 +175,5 @@ class LabelsPanel(Panel):
 
     def on_frame(self) -> None:
         edited = sorted(self.s.mask_table.get("edited", {}))
-        self.keyframes.value = (", ".join(map(str, edited[:40])) + (" ..." if len(edited) > 40
-                                                                     else "")) or "none"
+        set_if_changed(self.keyframes, (", ".join(map(str, edited[:40])) +
+                                        (" ..." if len(edited) > 40 else "")) or "none")

@@ -7,7 +7,7 @@ from __future__ import annotations
 import threading
 import time
 
-from ventura_viz.app.panels import Panel
+from ventura_viz.app.panels import Panel, set_if_changed
 
 
 class PlannerPanel(Panel):
@@ -81,8 +81,8 @@ class PlannerPanel(Panel):
         runs = s.plan_runs.get((s.row.id, s.frame), []) if s.row else []
         options = [f"{i + 1}: {r['instruction'] or '(task-agnostic)'}"[:60]
                    for i, r in enumerate(runs)] or ["(none)"]
-        self.history.options = options
-        self.history.value = options[-1]
+        set_if_changed(self.history, tuple(options), "options")
+        set_if_changed(self.history, options[-1])
 
     def _pick(self) -> None:
         s = self.s

@@ -1,0 +1,71 @@
+"""Shared by the screenshot script and the latency benchmark: start the app, open Chromium."""
+
+from __future__ import annotations
+
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextmanager
+def running_app(workspace: Path, *args: str):
+    """Start `ventura-viz app` on a free loopback port; yields (url, process)."""
+    exe = Path(sys.executable).with_name("ventura-viz")
+    port = free_port()
+    proc = subprocess.Popen([str(exe), "app", *args, "-w", str(workspace), "--port", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.time() + 300
+        url = None
+        while time.time() < deadline:
+            line = proc.stdout.readline()
+            if "ventura-viz app: http" in line:
+                url = line.split()[2]
+                break
+            if proc.poll() is not None:
+                raise RuntimeError("app exited: " + proc.stdout.read())
+        if url is None:
+            raise RuntimeError("app did not start")
+        yield url, proc
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+@contextmanager
+def chromium():
+    from playwright.sync_api import sync_playwright
+
+    exe = shutil.which("chromium")
+    if exe is None:
+        raise SystemExit("Debian chromium is needed: make setup installs it")
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
+        try:
+            yield browser
+        finally:
+            browser.close()
+
+
+def wait_shown(page, needle: str, timeout_ms: int = 60000) -> None:
+    """Wait until the app's 'Shown' field contains `needle` (checked every animation frame)."""
+    page.wait_for_function(
+        """(needle) => [...document.querySelectorAll('input')].some(
+               i => i.value && i.value.includes(needle) && i.value.startsWith('frame '))""",
+        arg=needle, polling="raf", timeout=timeout_ms)

@@ -1,0 +1,86 @@
+"""Make the README's pictures with the project's own code: the app in headless Chromium, and
+example masks (auto label vs ground truth, breadcrumbs coloured by drop time).
+
+    python apps/make_screenshots.py --out docs/images
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from browser import chromium, running_app, wait_shown  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def example_masks(ws, out: Path) -> None:
+    from ventura_viz.app.render import MASK_COLOURS, Layers, blend_mask, compose
+    from ventura_viz.rerun_log import crumbs_at
+
+    tiles = []
+    for row in ws.store.recordings()[:3]:
+        rec = ws.open_recording(row.id)
+        crumbs = ws.store.latest_track_set(row.id).crumbs
+        for f in (len(rec) // 5, len(rec) // 2):
+            auto = ws.store.get_mask(row.id, f, "auto")[0]
+            gt = ws.store.get_mask(row.id, f, "ground_truth")[0]
+            pos, col, trails = crumbs_at(crumbs, f, len(rec))
+            img = compose(rec.frame(f), Layers(), masks={"auto": auto}, crumbs=(pos, col),
+                          trails=trails, scale=1)
+            cnts, _ = cv2.findContours(gt.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                       cv2.CHAIN_APPROX_SIMPLE)
+            cv2.drawContours(img, cnts, -1, MASK_COLOURS["ground_truth"], 2, cv2.LINE_AA)
+            tiles.append(img)
+    rows = [np.hstack(tiles[i:i + 3]) for i in range(0, len(tiles), 3)]
+    cv2.imwrite(str(out / "example_masks.png"), cv2.cvtColor(np.vstack(rows), cv2.COLOR_RGB2BGR))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "images")
+    ap.add_argument("--data", type=Path, default=ROOT / "sample_data")
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    from ventura_viz.labels.autolabel import AutolabelConfig, autolabel_recording
+    from ventura_viz.store import Workspace
+
+    with tempfile.TemporaryDirectory() as tmp:
+        ws = Workspace(Path(tmp) / "ws")
+        files = sorted(args.data.glob("*.mcap"))[:4]
+        for f in files:
+            autolabel_recording(ws, f, AutolabelConfig())
+        example_masks(ws, args.out)
+        with running_app(ws.root) as (url, _), chromium() as browser:
+            page = browser.new_page(viewport={"width": 1500, "height": 900})
+            page.goto(url)
+            wait_shown(page, "frame 0 ")
+            box = page.locator("label:visible", has_text="Frame").first.locator(
+                "xpath=following::input[not(@type='hidden')][1]")
+            box.fill("60")
+            box.press("Enter")
+            wait_shown(page, "frame 60 ")
+            time.sleep(1.5)
+            page.screenshot(path=str(args.out / "app_browse.png"))
+            page.get_by_role("tab", name="Label").click()
+            time.sleep(0.8)
+            page.screenshot(path=str(args.out / "app_label.png"))
+            page.get_by_role("tab", name="Plan").click()
+            time.sleep(0.5)
+            page.get_by_role("button", name="Plan", exact=True).click()
+            page.wait_for_function("""() => [...document.querySelectorAll('input')].some(
+                i => i.value && i.value.startsWith('planned in'))""", timeout=120000)
+            time.sleep(1.5)
+            page.screenshot(path=str(args.out / "app_plan.png"))
+    print(f"wrote screenshots to {args.out}")
+
+
+if __name__ == "__main__":
+    main()
