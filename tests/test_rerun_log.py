@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from conftest import run_cli
+from helpers import run_cli
 
 
 def read_columns(path, contents):

@@ -1,56 +1,11 @@
-"""Start the real app (the console script) and drive it with Playwright in Debian's Chromium."""
+"""Playwright driving Debian's Chromium (never `playwright install`)."""
 
 from __future__ import annotations
 
-import re
 import shutil
-import socket
-import subprocess
-import sys
-import time
-from pathlib import Path
 
 import pytest
-
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class AppProcess:
-    def __init__(self, workspace: Path, paths: list[Path] = (), extra: list[str] = ()):
-        self.workspace, self.paths, self.extra = workspace, list(paths), list(extra)
-        self.port = free_port()
-        self.proc = None
-
-    def start(self) -> "AppProcess":
-        exe = Path(sys.executable).with_name("ventura-viz")
-        self.proc = subprocess.Popen(
-            [str(exe), "app", *map(str, self.paths), "-w", str(self.workspace), "--port",
-             str(self.port), *self.extra], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            text=True)
-        deadline = time.time() + 120
-        while time.time() < deadline:
-            line = self.proc.stdout.readline()
-            if "ventura-viz app: http" in line:
-                self.url = line.split()[2]
-                return self
-            if self.proc.poll() is not None:
-                raise RuntimeError("app exited:\n" + self.proc.stdout.read())
-        raise RuntimeError("app did not start")
-
-    def stop(self) -> None:
-        if self.proc and self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
+from browser_helpers import CHROMIUM_ARGS
 
 
 @pytest.fixture
@@ -64,56 +19,3 @@ def browser():
         b = p.chromium.launch(executable_path=shutil.which("chromium"), args=CHROMIUM_ARGS)
         yield b
         b.close()
-
-
-class Page:
-    """Helpers for viser's GUI: inputs are found by their label text."""
-
-    def __init__(self, page):
-        self.page = page
-
-    def goto(self, url: str) -> None:
-        self.page.goto(url)
-        self.wait_text_input("Shown", "frame", timeout=60)
-
-    def label(self, label: str):
-        """The visible label whose whole text is `label` (has_text alone matches substrings)."""
-        return self.page.locator("label:visible").filter(
-            has_text=re.compile(rf"^\s*{re.escape(label)}\s*$")).first
-
-    def input(self, label: str):
-        return self.label(label).locator("xpath=following::input[not(@type='hidden')][1]")
-
-    def textarea(self, label: str):
-        return self.label(label).locator("xpath=following::textarea[1]")
-
-    def value(self, label: str) -> str:
-        return self.input(label).input_value()
-
-    def wait_text_input(self, label: str, needle: str, timeout: float = 30) -> str:
-        deadline = time.time() + timeout
-        last = ""
-        while time.time() < deadline:
-            try:
-                last = self.value(label)
-                if needle in last:
-                    return last
-            except Exception:  # not rendered yet
-                pass
-            time.sleep(0.1)
-        raise AssertionError(f"{label!r} never showed {needle!r} (last: {last!r})")
-
-    def set_number(self, label: str, value) -> None:
-        box = self.input(label)
-        box.fill(str(value))
-        box.press("Enter")
-        box.press("Tab")  # number inputs commit on blur
-        time.sleep(0.4)
-
-    def tab(self, name: str) -> None:
-        self.page.get_by_role("tab", name=name).click()
-        time.sleep(0.3)
-
-    def button(self, name: str) -> None:
-        self.page.get_by_role("button", name=name, exact=True).first.click()
-        time.sleep(0.3)

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from tests.app.conftest import AppProcess, Page
+from browser_helpers import AppProcess, Page
 
 pytestmark = pytest.mark.browser
 
@@ -171,3 +171,46 @@ def test_caption_survives_app_restart_and_second_tab_sees_edits(labelled_workspa
             c.page.get_by_text("keep to the sidewalk please").count() >= 1
     finally:
         app2.stop()
+
+
+def test_plan_from_the_app(app, browser, labelled_workspace):
+    """Type an instruction, plan with the bundled model, see the overlay; the run is logged."""
+    from ventura_viz.planner.bundled import BUNDLED_PLANNER
+
+    if not (BUNDLED_PLANNER / "planner_config.json").exists():
+        pytest.fail("the bundled planner is missing from ventura_viz/models")
+    page = browser.new_page(viewport=VIEWPORT)
+    ui = Page(page)
+    ui.goto(app.url)
+    ui.set_number("Frame", 15)
+    ui.wait_text_input("Shown", "frame 15 /")
+    ui.tab("Plan")
+    x0, y0, x1, y1 = canvas_box(page)
+
+    def canvas():
+        import io
+
+        from PIL import Image
+
+        img = Image.open(io.BytesIO(page.screenshot())).convert("RGB")
+        return np.asarray(img)[y0:y1, x0:x1].astype(int)
+
+    before = canvas()
+    box = ui.input("Instruction")
+    box.fill("go to the blue trash can")
+    box.press("Enter")
+    page.get_by_role("button", name="Plan", exact=True).click()
+    ui.wait_text_input("Status", "planned in", timeout=120)
+    time.sleep(1.5)
+    after = canvas()
+    assert np.abs(after - before).mean() > 2.0, "the plan overlay should change the canvas"
+    assert "go to the blue trash can" in ui.value("Runs on this frame")
+    rrd = labelled_workspace.rerun_dir / "planner_runs.rrd"
+    deadline = time.time() + 20
+    while time.time() < deadline and not rrd.exists():
+        time.sleep(0.3)
+    from rerun.chunk import RrdReader
+
+    df = RrdReader(rrd).stream().collect().reader(index="run", contents=["/**"]).to_pandas()
+    assert "/world/robot/camera/mask_predicted:SegmentationImage:buffer" in df.columns
+    assert any("go to the blue trash can" in str(t) for t in df["/log:TextLog:text"].dropna())

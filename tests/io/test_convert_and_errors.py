@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import run_cli, synthetic_frame
+from helpers import run_cli, synthetic_frame
 from ventura_viz.errors import RecordingError
 from ventura_viz.io import open_recording
 from ventura_viz.io.mcap_writer import Ros2McapWriter

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import DT_NS, H, K, W, pose_at, synthetic_frame
+from helpers import DT_NS, H, K, W, pose_at, synthetic_frame
 from ventura_viz.io import open_recording
 
 

@@ -9,7 +9,7 @@ from http.server import BaseHTTPRequestHandler, HTTPServer
 import numpy as np
 import pytest
 
-from conftest import run_cli
+from helpers import run_cli
 from ventura_viz.errors import VenturaError
 from ventura_viz.labels.autolabel import AutolabelConfig, autolabel_recording, mask_iou
 from ventura_viz.labels.captions import ChatEndpoint, paraphrase
@@ -79,7 +79,7 @@ def test_short_and_static_recordings_get_clear_messages(make_ros2_mcap, tmp_path
     assert "Traceback" not in proc.stdout + proc.stderr
 
     from ventura_viz.io.mcap_writer import Ros2McapWriter
-    from conftest import synthetic_frame
+    from helpers import synthetic_frame
     from ventura_viz.io.codecs import encode_jpeg
 
     static = tmp_path / "static.mcap"

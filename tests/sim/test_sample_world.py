@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import run_cli
+from helpers import run_cli
 from ventura_viz.io import open_recording
 from ventura_viz.io.summary import GROUND_TRUTH_MASK_TOPIC, GROUND_TRUTH_TASK_TOPIC
 from ventura_viz.sim.episode import EpisodeConfig, footprint_mask, generate_episode, intrinsics_for

@@ -8,7 +8,7 @@ import pickle
 import numpy as np
 import pytest
 
-from conftest import run_cli
+from helpers import run_cli
 from ventura_viz.errors import VenturaError
 from ventura_viz.store.export import ExportOptions, export_dataset, split_recordings
 

@@ -1,0 +1,140 @@
+"""Planner: shapes, determinism, guidance, ensembling, conv_in widening, loss, save/load, and
+one real (tiny) training run through the same code path as the big preset."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from ventura_viz.errors import VenturaError
+from ventura_viz.planner import PathPlanPipeline
+from ventura_viz.planner.model import make_scheduler, tiny_unet, widen_conv_in
+from ventura_viz.planner.train import diffusion_loss
+
+
+@pytest.fixture(scope="module")
+def pipe():
+    torch.manual_seed(0)
+    return PathPlanPipeline.tiny(resolution=(48, 64))
+
+
+@pytest.fixture
+def image():
+    rng = np.random.default_rng(0)
+    return (rng.random((120, 160, 3)) * 255).astype(np.uint8)
+
+
+def run(pipe, image, text="go to the cone", seed=0, **kw):
+    return pipe(image, text, generator=torch.Generator().manual_seed(seed), **kw)
+
+
+def test_shapes_and_seeded_determinism(pipe, image):
+    a, b = run(pipe, image), run(pipe, image)
+    assert a.likelihood.shape == (120, 160) and a.likelihood.dtype == np.float32
+    assert a.mask.dtype == bool and 0 <= a.likelihood.min() and a.likelihood.max() <= 1
+    np.testing.assert_array_equal(a.likelihood, b.likelihood)
+    assert not np.array_equal(a.likelihood, run(pipe, image, seed=1).likelihood)
+    assert set(a.timings_ms) == {"text", "vae_encode", "unet", "decode"}
+    steps = []
+    run(pipe, image, num_steps=3, callback=lambda k, n: steps.append((k, n)))
+    assert steps == [(1, 3), (2, 3), (3, 3)]
+
+
+def test_guidance(pipe, image):
+    # the empty prompt's conditional and unconditional predictions coincide: guidance is a no-op
+    np.testing.assert_allclose(run(pipe, image, "", guidance=3.0).likelihood,
+                               run(pipe, image, "", guidance=1.0).likelihood, atol=1e-5)
+    assert not np.allclose(run(pipe, image, guidance=3.0).likelihood,
+                           run(pipe, image, guidance=1.0).likelihood, atol=1e-4)
+
+
+def test_ensembling_averages_members(pipe, image):
+    g = torch.Generator().manual_seed(5)
+    members = [pipe(image, "avoid the vest", generator=g).likelihood for _ in range(3)]
+    ens = pipe(image, "avoid the vest", ensemble=3, generator=torch.Generator().manual_seed(5))
+    np.testing.assert_allclose(ens.likelihood, np.mean(members, axis=0), atol=2e-3)
+
+
+def test_conv_in_widening_keeps_pretrained_output():
+    from diffusers import UNet2DConditionModel
+
+    torch.manual_seed(0)
+    base = UNet2DConditionModel(sample_size=8, in_channels=4, out_channels=4,
+                                block_out_channels=(32, 64), layers_per_block=1,
+                                down_block_types=("DownBlock2D", "CrossAttnDownBlock2D"),
+                                up_block_types=("CrossAttnUpBlock2D", "UpBlock2D"),
+                                cross_attention_dim=32, attention_head_dim=8, norm_num_groups=16)
+    x = torch.randn(2, 4, 8, 8)
+    ctx = torch.randn(2, 5, 32)
+    with torch.no_grad():
+        before = base(x, 10, encoder_hidden_states=ctx).sample
+        wide = widen_conv_in(base, 8)
+        after = wide(torch.cat([x, x], dim=1), 10, encoder_hidden_states=ctx).sample
+    assert wide.conv_in.in_channels == 8 and wide.config.in_channels == 8
+    torch.testing.assert_close(after, before, atol=1e-5, rtol=1e-4)
+
+
+def test_loss_decreases_on_a_fixed_batch():
+    torch.manual_seed(0)
+    unet = tiny_unet(384, (12, 16))
+    sched = make_scheduler("v_prediction")
+    z0, cond = torch.randn(4, 4, 12, 16), torch.randn(4, 4, 12, 16)
+    ctx, noise = torch.randn(4, 16, 384), torch.randn(4, 4, 12, 16)
+    t = torch.tensor([50, 300, 600, 900])
+    opt = torch.optim.Adam(unet.parameters(), lr=1e-3)
+    first = float(diffusion_loss(unet, sched, z0, cond, ctx, t, noise))
+    for _ in range(15):
+        loss = diffusion_loss(unet, sched, z0, cond, ctx, t, noise)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(diffusion_loss(unet, sched, z0, cond, ctx, t, noise)) < 0.6 * first
+
+
+def test_save_load_round_trip(pipe, image, tmp_path):
+    pipe.save_pretrained(tmp_path / "p")
+    assert (tmp_path / "p" / "unet" / "config.json").exists()
+    assert "ventura-viz planner" in (tmp_path / "p" / "README.md").read_text()
+    loaded = PathPlanPipeline.from_pretrained(tmp_path / "p")
+    np.testing.assert_allclose(run(loaded, image).likelihood, run(pipe, image).likelihood,
+                               atol=1e-5)
+    with pytest.raises(VenturaError, match="not a ventura-viz planner"):
+        PathPlanPipeline.from_pretrained(tmp_path)
+
+
+def test_sd2_without_weights_says_how_to_get_them(tmp_path):
+    with pytest.raises(VenturaError, match="Stable Diffusion 2 weights are not available"):
+        PathPlanPipeline.sd2(tmp_path / "no-sd2-here")
+
+
+def test_train_planner_and_grounding_end_to_end(labelled_workspace, tmp_path):
+    """A real (tiny, few-step) run of `train planner`, `train grounding` and `eval` on an
+    export made from auto-labelled sample episodes: the same code path as the bundled model."""
+    from helpers import run_cli
+    from ventura_viz.store.export import ExportOptions, export_dataset
+
+    export_dataset(labelled_workspace, tmp_path / "ds",
+                   ExportOptions(statuses=("unreviewed",), mask_source="ground_truth",
+                                 stride=6, fractions=(0.34, 0.33, 0.33)))
+    run_cli("train", "planner", "--data", tmp_path / "ds", "--out", tmp_path / "planner",
+            "--steps", "6", "--vae-steps", "4", "--batch-size", "2", "--val-every", "3",
+            "--resolution", "48", "64", check=True)
+    assert (tmp_path / "planner" / "training.rrd").exists()
+    assert (tmp_path / "planner" / "checkpoint" / "state.pt").exists()
+    run_cli("train", "grounding", "--data", tmp_path / "ds", "--planner", tmp_path / "planner",
+            "--out", tmp_path / "gnd", "--steps", "5", "--max-samples", "4", check=True)
+    proc = run_cli("eval", "--data", tmp_path / "ds", "--planner", tmp_path / "planner",
+                   "--grounding", tmp_path / "gnd", "--split", "all", "--max-samples", "4",
+                   "--json", check=True)
+    import json
+
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    for key in ("mean_l2_m", "hausdorff_m", "mask_iou", "baseline_straight_mean_l2_m",
+                "baseline_empty_prompt_mean_l2_m", "baseline_gt_mask_mean_l2_m"):
+        assert key in res and res[key] is not None
+    assert res["samples"] == 4 and "per_task" in res and "seen_unseen" in res
+    # resuming a finished run does no more steps but still writes the model
+    run_cli("train", "planner", "--data", tmp_path / "ds", "--out", tmp_path / "planner",
+            "--steps", "6", "--vae-steps", "4", "--batch-size", "2", "--resolution", "48", "64",
+            check=True)

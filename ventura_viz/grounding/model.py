@@ -1,0 +1,141 @@
+"""`GroundingPolicy`: a ResNet (transformers, plain torch) encodes the image; its feature map is
+stacked with the resized plan; a spatial softmax turns that into keypoints; an MLP predicts
+8 x 3 waypoints in the robot frame, normalised by the waypoint spacing."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from ventura_viz.errors import VenturaError
+
+CONFIG_NAME = "grounding_config.json"
+WEIGHTS_NAME = "grounding.pt"
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+PRESETS = {
+    # ResNet-34 (the paper's encoder), microsoft/resnet-34 layout
+    "resnet34": {"depths": [3, 4, 6, 3], "hidden_sizes": [64, 128, 256, 512],
+                 "layer_type": "basic", "embedding_size": 64},
+    # a shallow ResNet for CPU-sized training
+    "tiny": {"depths": [1, 1, 1, 1], "hidden_sizes": [16, 32, 64, 96], "layer_type": "basic",
+             "embedding_size": 16},
+}
+
+
+@dataclass
+class GroundingConfig:
+    preset: str = "tiny"
+    resnet: dict = field(default_factory=lambda: dict(PRESETS["tiny"]))
+    feature_stage: int = 2          # hidden_states index: 2 = stride 8
+    keypoints: int = 32
+    mlp_hidden: int = 256
+    num_waypoints: int = 8
+    spacing_m: float = 0.4
+    resolution: tuple[int, int] = (96, 128)
+    pretrained_resnet: str | None = None
+
+
+class SpatialSoftmax(nn.Module):
+    """Finn et al. 2016: 1x1 conv to K maps, softmax over H*W, expected (x, y) in [-1, 1]."""
+
+    def __init__(self, in_channels: int, keypoints: int):
+        super().__init__()
+        self.conv = nn.Conv2d(in_channels, keypoints, 1)
+        self.log_temperature = nn.Parameter(torch.zeros(1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, _, h, w = x.shape
+        maps = self.conv(x).flatten(2) / self.log_temperature.exp()
+        p = maps.softmax(dim=-1).view(b, -1, h, w)
+        ys = torch.linspace(-1, 1, h, device=x.device)
+        xs = torch.linspace(-1, 1, w, device=x.device)
+        ex = (p.sum(dim=2) * xs).sum(dim=-1)
+        ey = (p.sum(dim=3) * ys).sum(dim=-1)
+        return torch.stack([ex, ey], dim=-1).flatten(1)  # (B, 2K)
+
+
+class GroundingPolicy(nn.Module):
+    def __init__(self, config: GroundingConfig | None = None):
+        super().__init__()
+        from transformers import ResNetConfig, ResNetModel
+
+        self.config = config or GroundingConfig()
+        c = self.config
+        if c.pretrained_resnet:
+            try:
+                self.resnet = ResNetModel.from_pretrained(c.pretrained_resnet)
+            except OSError as exc:
+                raise VenturaError(f"cannot load ResNet weights {c.pretrained_resnet!r} "
+                                   f"({exc}); pass a local folder in the microsoft/resnet-34 "
+                                   "layout or drop --resnet-pretrained") from exc
+        else:
+            self.resnet = ResNetModel(ResNetConfig(num_channels=3, **c.resnet))
+        sizes = [self.resnet.config.embedding_size] + list(self.resnet.config.hidden_sizes)
+        feat = sizes[c.feature_stage]
+        self.softmax = SpatialSoftmax(feat + 1, c.keypoints)
+        self.mlp = nn.Sequential(nn.Linear(2 * c.keypoints, c.mlp_hidden), nn.ReLU(),
+                                 nn.Linear(c.mlp_hidden, c.mlp_hidden), nn.ReLU(),
+                                 nn.Linear(c.mlp_hidden, c.num_waypoints * 3))
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1))
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1))
+
+    def forward(self, image: torch.Tensor, plan: torch.Tensor) -> torch.Tensor:
+        """image (B, 3, H, W) in [0, 1], plan (B, 1, H, W) in [0, 1] -> waypoints (B, 8, 3) in
+        units of the spacing (multiply by `spacing_m` for metres)."""
+        x = (image - self.mean) / self.std
+        hs = self.resnet(x, output_hidden_states=True).hidden_states[self.config.feature_stage]
+        p = F.interpolate(plan, size=hs.shape[-2:], mode="area")
+        kp = self.softmax(torch.cat([hs, p], dim=1))
+        return self.mlp(kp).view(-1, self.config.num_waypoints, 3)
+
+    @torch.no_grad()
+    def predict(self, image_rgb: np.ndarray, plan: np.ndarray) -> np.ndarray:
+        """Waypoints (8, 3) in metres for one RGB uint8 image and an (H, W) plan in [0, 1]."""
+        import cv2
+
+        h, w = self.config.resolution
+        img = cv2.resize(image_rgb, (w, h), interpolation=cv2.INTER_AREA)
+        pl = cv2.resize(plan.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
+        it = torch.from_numpy(img).permute(2, 0, 1)[None].float() / 255
+        pt = torch.from_numpy(pl)[None, None]
+        dev = next(self.parameters()).device
+        out = self(it.to(dev), pt.to(dev))[0].cpu().numpy()
+        return (out * self.config.spacing_m).astype(np.float32)
+
+    def save_pretrained(self, folder: str | Path, *, half: bool = False) -> Path:
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        cfg = asdict(self.config)
+        cfg["pretrained_resnet"] = None  # the weights below include the encoder
+        (folder / CONFIG_NAME).write_text(json.dumps(cfg, indent=1))
+        state = {k: (v.half() if half and v.is_floating_point() else v)
+                 for k, v in self.state_dict().items()}
+        torch.save(state, folder / WEIGHTS_NAME)
+        (folder / "README.md").write_text(
+            f"# ventura-viz grounding policy ({self.config.preset})\n\nResNet image features "
+            "stacked with the plan, spatial softmax, MLP to "
+            f"{self.config.num_waypoints} waypoints spaced {self.config.spacing_m} m (robot "
+            "frame, x forward, y left). Load with `GroundingPolicy.from_pretrained(folder)`.\n")
+        return folder
+
+    @classmethod
+    def from_pretrained(cls, folder: str | Path) -> "GroundingPolicy":
+        folder = Path(folder)
+        if not (folder / CONFIG_NAME).exists():
+            raise VenturaError("not a grounding policy folder (no grounding_config.json); "
+                               "train one with `ventura-viz train grounding`", folder)
+        d = json.loads((folder / CONFIG_NAME).read_text())
+        d["resolution"] = tuple(d["resolution"])
+        model = cls(GroundingConfig(**d))
+        state = torch.load(folder / WEIGHTS_NAME, map_location="cpu")
+        model.load_state_dict({k: v.float() if v.is_floating_point() else v
+                               for k, v in state.items()})
+        return model.eval()

@@ -1,0 +1,117 @@
+"""Training the grounding policy with the planner frozen: inputs are the planner's predicted
+plans (so it learns to cope with the planner's errors), or the labels with `plans="labels"`;
+MSE on waypoints normalised by the spacing."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ventura_viz.errors import VenturaError
+
+
+@dataclass
+class GroundingTrainConfig:
+    preset: str = "tiny"
+    pretrained_resnet: str | None = None
+    plans: str = "predicted"       # predicted | labels
+    planner_steps: int = 4
+    steps: int = 2000
+    batch_size: int = 32
+    lr: float = 1e-3
+    max_samples: int = 1500
+    seed: int = 0
+
+
+def collect(ds, pipe, cfg: GroundingTrainConfig, progress: bool = True):
+    """(images [0,1], plans [0,1], waypoints / spacing, valid) for up to max_samples samples."""
+    from tqdm import tqdm
+
+    from ventura_viz.grounding.model import GroundingConfig
+
+    res = GroundingConfig().resolution
+    rng = np.random.default_rng(cfg.seed)
+    valid_idx = [i for i, r in enumerate(ds.rows) if r["waypoints_complete"]]
+    if not valid_idx:
+        raise VenturaError("no sample in the export has complete waypoints (no odometry?)")
+    idx = rng.permutation(valid_idx)[: cfg.max_samples]
+    imgs, plans, wps = [], [], []
+    for i in tqdm(idx, desc=f"plans ({cfg.plans})", disable=not progress):
+        img = ds.load_image(int(i))
+        if cfg.plans == "labels":
+            plan = ds.load_mask(int(i))
+        else:
+            out = pipe(img, ds.rows[int(i)]["caption"], num_steps=cfg.planner_steps,
+                       generator=torch.Generator().manual_seed(int(i)))
+            plan = out.likelihood
+        import cv2
+
+        imgs.append(cv2.resize(img, (res[1], res[0]), interpolation=cv2.INTER_AREA))
+        plans.append(cv2.resize(plan.astype(np.float32), (res[1], res[0]),
+                                interpolation=cv2.INTER_AREA))
+        wps.append(np.asarray(ds.rows[int(i)]["waypoints"], np.float32).reshape(8, 3))
+    imgs = torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2).float() / 255
+    plans = torch.from_numpy(np.stack(plans))[:, None]
+    return imgs, plans, torch.from_numpy(np.stack(wps))
+
+
+def train_grounding(data: str | Path, planner_dir: str | Path | None, out: str | Path,
+                    cfg: GroundingTrainConfig, *, progress: bool = True) -> dict:
+    from tqdm import tqdm
+
+    from ventura_viz.data import PathPlanDataset
+    from ventura_viz.grounding.model import PRESETS, GroundingConfig, GroundingPolicy
+    from ventura_viz.planner.pipeline import PathPlanPipeline
+    from ventura_viz.rerun_log import RerunFile
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+    pipe = None
+    if cfg.plans == "predicted":
+        if planner_dir is None:
+            raise VenturaError("--plans predicted needs --planner (a trained planner folder)")
+        pipe = PathPlanPipeline.from_pretrained(planner_dir)
+    train = PathPlanDataset(data, "train")
+    val = PathPlanDataset(data, "val")
+    model = GroundingPolicy(GroundingConfig(preset=cfg.preset, resnet=dict(PRESETS[cfg.preset]),
+                                            pretrained_resnet=cfg.pretrained_resnet))
+    spacing = model.config.spacing_m
+    imgs, plans, wps = collect(train, pipe, cfg, progress)
+    target = wps / spacing
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, cfg.steps)
+    g = torch.Generator().manual_seed(cfg.seed)
+    rr = RerunFile(out / "training.rrd", application_id="ventura_viz_grounding")
+    losses = []
+    model.train()
+    for step in tqdm(range(cfg.steps), desc="grounding", disable=not progress):
+        idx = torch.randint(0, len(imgs), (cfg.batch_size,), generator=g)
+        pred = model(imgs[idx], plans[idx])
+        loss = F.mse_loss(pred, target[idx])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        losses.append(float(loss))
+        if step % 10 == 0:
+            rr.stream.set_time("step", sequence=step)
+            rr.log_scalar("train/grounding_loss", float(loss))
+    rr.close()
+    model.eval()
+    summary = {"steps": cfg.steps, "final_loss": float(np.mean(losses[-50:])),
+               "train_samples": len(imgs), "config": asdict(cfg)}
+    if len(val):
+        vcfg = GroundingTrainConfig(**{**asdict(cfg), "max_samples": 200})
+        vi, vp, vw = collect(val, pipe, vcfg, progress=False)
+        with torch.no_grad():
+            pv = model(vi, vp) * spacing
+        summary["val_mean_l2_m"] = float((pv - vw).norm(dim=-1).mean())
+    model.save_pretrained(out)
+    (out / "training_summary.json").write_text(json.dumps(summary, indent=1))
+    return summary

@@ -1,0 +1,202 @@
+"""`PathPlanPipeline`: image + instruction -> path likelihood map and binary plan.
+
+The diffusers way: networks with configs (UNet, VAE), a scheduler, and one `__call__` with the
+denoising loop written out. Masks are VAE-encoded like images (mask in [0, 1] -> [-1, 1],
+repeated to 3 channels) and decoded back (3 channels averaged, clipped, mapped to [0, 1]).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ventura_viz.errors import VenturaError
+from ventura_viz.planner.text import InstructionEncoder
+
+CONFIG_NAME = "planner_config.json"
+
+
+@dataclass
+class PlanOutput:
+    """likelihood: (H, W) float32 in [0, 1] at the input image size; mask: (H, W) bool (0.5);
+    timings_ms: text, vae_encode, unet (all steps), decode."""
+
+    likelihood: np.ndarray
+    mask: np.ndarray
+    timings_ms: dict = field(default_factory=dict)
+    waypoints: np.ndarray | None = None
+
+
+def image_to_tensor(image: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
+    """RGB uint8 H x W x 3 -> (1, 3, h, w) in [-1, 1] at `size` = (h, w)."""
+    img = cv2.resize(image, (size[1], size[0]), interpolation=cv2.INTER_AREA)
+    t = torch.from_numpy(img).permute(2, 0, 1).float() / 127.5 - 1.0
+    return t[None]
+
+
+class PathPlanPipeline:
+    def __init__(self, unet, vae, text_encoder: InstructionEncoder, scheduler, *,
+                 resolution: tuple[int, int] = (96, 128), preset: str = "tiny",
+                 threshold: float = 0.5, device: str = "cpu"):
+        self.unet, self.vae, self.text_encoder = unet, vae, text_encoder
+        self.scheduler = scheduler
+        self.resolution = tuple(int(v) for v in resolution)
+        self.preset, self.threshold = preset, threshold
+        self.device = device
+        self.vae.requires_grad_(False).eval()
+        self.unet.eval()
+
+    # -- construction --------------------------------------------------------------------------
+    @classmethod
+    def tiny(cls, resolution=(96, 128), device: str = "cpu") -> "PathPlanPipeline":
+        from ventura_viz.planner.model import make_scheduler, tiny_unet, tiny_vae
+
+        text = InstructionEncoder({"type": "minilm", "max_length": 16}, device=device)
+        lat = (resolution[0] // 4, resolution[1] // 4)
+        return cls(tiny_unet(text.dim, lat).to(device), tiny_vae().to(device), text,
+                   make_scheduler("v_prediction"), resolution=resolution, preset="tiny",
+                   device=device)
+
+    @classmethod
+    def sd2(cls, pretrained: str | Path, resolution=(144, 192), device: str = "cpu"
+            ) -> "PathPlanPipeline":
+        from ventura_viz.planner.model import load_sd2
+
+        unet, vae, spec, scheduler = load_sd2(pretrained)
+        return cls(unet.to(device), vae.to(device), InstructionEncoder(spec, device=device),
+                   scheduler, resolution=resolution, preset="sd2", device=device)
+
+    def save_pretrained(self, folder: str | Path) -> Path:
+        """diffusers layout: unet/, vae/, scheduler/, planner_config.json, README.md."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        self.unet.save_pretrained(folder / "unet")
+        self.vae.save_pretrained(folder / "vae")
+        self.scheduler.save_pretrained(folder / "scheduler")
+        cfg = {"preset": self.preset, "resolution": list(self.resolution),
+               "threshold": self.threshold, "text_encoder": self.text_encoder.spec,
+               "format": "ventura-viz planner v1"}
+        (folder / CONFIG_NAME).write_text(json.dumps(cfg, indent=1))
+        (folder / "README.md").write_text(model_card(cfg, self))
+        return folder
+
+    @classmethod
+    def from_pretrained(cls, folder: str | Path, *, device: str = "cpu",
+                        torch_dtype=torch.float32) -> "PathPlanPipeline":
+        from diffusers import AutoencoderKL, DDPMScheduler, UNet2DConditionModel
+
+        folder = Path(folder)
+        cfg_path = folder / CONFIG_NAME
+        if not cfg_path.exists():
+            raise VenturaError("not a ventura-viz planner folder (no planner_config.json); "
+                               "train one with `ventura-viz train planner`", folder)
+        cfg = json.loads(cfg_path.read_text())
+        unet = UNet2DConditionModel.from_pretrained(folder / "unet", torch_dtype=torch_dtype)
+        vae = AutoencoderKL.from_pretrained(folder / "vae", torch_dtype=torch_dtype)
+        scheduler = DDPMScheduler.from_pretrained(folder / "scheduler")
+        text = InstructionEncoder(cfg["text_encoder"], device=device)
+        return cls(unet.float().to(device), vae.float().to(device), text, scheduler,
+                   resolution=tuple(cfg["resolution"]), preset=cfg["preset"],
+                   threshold=cfg.get("threshold", 0.5), device=device)
+
+    # -- codecs --------------------------------------------------------------------------------
+    @property
+    def latent_scale(self) -> float:
+        return float(getattr(self.vae.config, "scaling_factor", 1.0))
+
+    def encode_rgb(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, 3, h, w) in [-1, 1] -> latents (posterior mean x scaling factor)."""
+        return self.vae.encode(images.to(self.device)).latent_dist.mean * self.latent_scale
+
+    def encode_mask(self, masks: torch.Tensor) -> torch.Tensor:
+        """(B, 1, h, w) in [0, 1] -> latents."""
+        return self.encode_rgb((masks * 2 - 1).repeat(1, 3, 1, 1))
+
+    def decode_mask(self, latents: torch.Tensor) -> torch.Tensor:
+        """latents -> (B, h, w) likelihood in [0, 1]."""
+        x = self.vae.decode(latents / self.latent_scale).sample
+        return (x.mean(dim=1).clamp(-1, 1) + 1) / 2
+
+    # -- inference -----------------------------------------------------------------------------
+    def _predict(self, x: torch.Tensor, t, context: torch.Tensor) -> torch.Tensor:
+        return self.unet(x, t, encoder_hidden_states=context).sample
+
+    @torch.no_grad()
+    def __call__(self, image: np.ndarray, instruction: str, *, num_steps: int = 4,
+                 guidance: float = 1.0, ensemble: int = 1,
+                 generator: torch.Generator | None = None,
+                 callback: Callable[[int, int], None] | None = None) -> PlanOutput:
+        from diffusers import DDIMScheduler
+
+        if image.ndim != 3 or image.shape[2] != 3:
+            raise VenturaError(f"image must be H x W x 3 RGB, got shape {image.shape}")
+        if num_steps < 1 or ensemble < 1:
+            raise VenturaError("num_steps and ensemble must be at least 1")
+        timings = {}
+        # 1. instruction -> context (and the empty prompt for guidance)
+        t0 = time.perf_counter()
+        cond = self.text_encoder([instruction.strip()]).to(self.device)
+        use_cfg = abs(guidance - 1.0) > 1e-6
+        uncond = self.text_encoder([""]).to(self.device) if use_cfg else None
+        timings["text"] = (time.perf_counter() - t0) * 1000
+        # 2. image -> latent
+        t0 = time.perf_counter()
+        img_lat = self.encode_rgb(image_to_tensor(image, self.resolution))
+        timings["vae_encode"] = (time.perf_counter() - t0) * 1000
+        # 3. DDIM, trailing timesteps, eta 0
+        ddim = DDIMScheduler.from_config(self.scheduler.config)
+        ddim.set_timesteps(num_steps, device=self.device)
+        img_lat = img_lat.repeat(ensemble, 1, 1, 1)
+        latents = torch.randn(img_lat.shape, generator=generator, device="cpu").to(self.device)
+        ctx = cond.repeat(ensemble, 1, 1)
+        t0 = time.perf_counter()
+        for k, t in enumerate(ddim.timesteps):
+            x = torch.cat([img_lat, latents], dim=1)
+            if use_cfg:
+                both = self._predict(torch.cat([x, x]), t,
+                                     torch.cat([uncond.repeat(ensemble, 1, 1), ctx]))
+                pred_u, pred_c = both.chunk(2)
+                pred = pred_u + guidance * (pred_c - pred_u)
+            else:
+                pred = self._predict(x, t, ctx)
+            latents = ddim.step(pred, t, latents, eta=0.0).prev_sample
+            if callback is not None:
+                callback(k + 1, num_steps)
+        timings["unet"] = (time.perf_counter() - t0) * 1000
+        # 4. decode, average the ensemble's continuous maps, back to the input size
+        t0 = time.perf_counter()
+        like = self.decode_mask(latents).mean(dim=0).float().cpu().numpy()
+        like = cv2.resize(like, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_LINEAR)
+        timings["decode"] = (time.perf_counter() - t0) * 1000
+        like = np.clip(like, 0.0, 1.0).astype(np.float32)
+        return PlanOutput(likelihood=like, mask=like >= self.threshold, timings_ms=timings)
+
+
+def model_card(cfg: dict, pipe: "PathPlanPipeline") -> str:
+    params = sum(p.numel() for p in pipe.unet.parameters()) / 1e6
+    return f"""---
+library_name: diffusers
+tags: [ventura-viz, path-planning, image-diffusion, navigation]
+---
+# ventura-viz planner ({cfg['preset']})
+
+Language-conditioned path planner in the manner of VENTURA: a UNet denoises a path-mask latent
+conditioned on the camera image latent (8 input channels, Marigold widening) and on the token
+embeddings of the instruction ({cfg['text_encoder'].get('type')}).
+
+- resolution: {cfg['resolution'][0]} x {cfg['resolution'][1]} (H x W)
+- UNet parameters: {params:.1f} M
+- scheduler: DDPM 1000 steps, trailing spacing, zero terminal SNR,
+  prediction type {pipe.scheduler.config.prediction_type}; DDIM at inference
+- output: likelihood map in [0, 1] and a binary plan (threshold {cfg['threshold']})
+
+Load with `ventura_viz.planner.PathPlanPipeline.from_pretrained(folder)`.
+"""

@@ -1,0 +1,316 @@
+"""Training the planner: (tiny only) a VAE stage on the export's images and masks, then the
+UNet with the DDPM objective, instruction dropped with probability 0.05.
+
+Adam with linear warm-up and exponential decay, gradient accumulation, mixed precision where
+the device supports it, resume from `OUT/checkpoint`, periodic validation IoU on the val split,
+loss curves and sample predictions in `OUT/training.rrd`. Runs under `accelerate launch`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ventura_viz.errors import VenturaError
+
+
+@dataclass
+class PlannerTrainConfig:
+    """Planner training settings (paper values where it gives them: lr 3e-4, p_drop 0.05).
+
+    Attributes:
+        preset: `tiny` (trains its own VAE) or `sd2` (needs `pretrained`).
+        pretrained: SD2 folder or hub id for the sd2 preset.
+        resolution: (H, W) processing resolution.
+        steps: optimiser steps for the UNet; vae_steps: steps of the tiny VAE stage.
+        batch_size, grad_accum: per-step batch and accumulation.
+        lr, warmup, final_lr_frac: Adam schedule (warm-up, then exponential decay).
+        drop_prob: probability of training with the empty instruction (for guidance).
+        multires_noise: Marigold multi-resolution noise strength (0 disables), annealed in t.
+        mixed_precision: `auto`, `no`, `fp16`, `bf16`.
+        val_every, val_samples: validation cadence and size; checkpoint_every: resume points.
+    """
+
+    preset: str = "tiny"
+    pretrained: str | None = None
+    resolution: tuple[int, int] = (96, 128)
+    steps: int = 3000
+    vae_steps: int = 1500
+    batch_size: int = 8
+    grad_accum: int = 1
+    lr: float = 3e-4
+    warmup: int = 100
+    final_lr_frac: float = 0.1
+    drop_prob: float = 0.05
+    multires_noise: float = 0.9
+    mixed_precision: str = "auto"
+    val_every: int = 500
+    val_samples: int = 16
+    checkpoint_every: int = 500
+    seed: int = 0
+
+
+def lr_lambda(cfg: PlannerTrainConfig):
+    def f(step: int) -> float:
+        if step < cfg.warmup:
+            return (step + 1) / cfg.warmup
+        frac = (step - cfg.warmup) / max(cfg.steps - cfg.warmup, 1)
+        return cfg.final_lr_frac ** frac
+    return f
+
+
+def multires_noise(shape, strength: float, t_frac: torch.Tensor, generator=None) -> torch.Tensor:
+    """Gaussian noise plus coarser octaves (Marigold), their weight annealed with t / T."""
+    noise = torch.randn(shape, generator=generator)
+    if strength <= 0:
+        return noise
+    b, c, h, w = shape
+    s = strength * t_frac.view(-1, 1, 1, 1)
+    for i in range(1, 6):
+        hh, ww = max(1, h >> i), max(1, w >> i)
+        if hh == 1 and ww == 1:
+            break
+        coarse = torch.randn((b, c, hh, ww), generator=generator)
+        noise = noise + F.interpolate(coarse, (h, w), mode="bilinear", align_corners=False) * \
+            s ** i
+    return noise / noise.std(dim=(1, 2, 3), keepdim=True)
+
+
+def diffusion_loss(unet, noise_scheduler, mask_latents: torch.Tensor, image_latents: torch.Tensor,
+                   context: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+    """DDPM objective on mask latents conditioned on image latents (channel-concatenated):
+    MSE against the noise, or the velocity for v-prediction schedulers."""
+    zt = noise_scheduler.add_noise(mask_latents, noise, t)
+    if noise_scheduler.config.prediction_type == "v_prediction":
+        target = noise_scheduler.get_velocity(mask_latents, noise, t)
+    else:
+        target = noise
+    pred = unet(torch.cat([image_latents, zt], dim=1), t, encoder_hidden_states=context).sample
+    return F.mse_loss(pred.float(), target.float())
+
+
+def _load_split(data: Path, split: str, resolution):
+    from ventura_viz.data import PathPlanDataset
+
+    ds = PathPlanDataset(data, split, size=tuple(resolution), normalise="minus_one_one")
+    return ds
+
+
+def _tensors(ds, idx=None):
+    idx = range(len(ds)) if idx is None else idx
+    imgs, masks, caps = [], [], []
+    for i in idx:
+        item = ds[i]
+        imgs.append(item["image"])
+        masks.append(item["mask"])
+        r = ds.rows[i]
+        caps.append([r["caption"]] + list(r["caption_variants"] or []))
+    return torch.stack(imgs), torch.stack(masks), caps
+
+
+def train_vae(vae, images: torch.Tensor, masks: torch.Tensor, steps: int, *, batch: int = 8,
+              lr: float = 1e-3, progress=None, log=None) -> float:
+    """Fit the tiny VAE to the export's images and (3-channel) masks; returns the latent
+    scaling factor (1 / std of the latents), stored in the VAE config."""
+    vae.requires_grad_(True)
+    opt = torch.optim.Adam(vae.parameters(), lr=lr)
+    data = torch.cat([images, (masks * 2 - 1).repeat(1, 3, 1, 1)])
+    g = torch.Generator().manual_seed(0)
+    vae.train()
+    for step in range(steps):
+        idx = torch.randint(0, len(data), (batch,), generator=g)
+        x = data[idx]
+        post = vae.encode(x).latent_dist
+        rec = vae.decode(post.sample()).sample
+        # masks weigh more: they are what the planner must decode crisply
+        w = torch.where(idx >= len(images), 3.0, 1.0).view(-1, 1, 1, 1)
+        loss = (w * (rec - x).abs()).mean() + 1e-6 * post.kl().mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if progress:
+            progress(step, float(loss))
+        if log and step % 25 == 0:
+            log("train/vae_loss", float(loss), step)
+    vae.requires_grad_(False).eval()
+    with torch.no_grad():
+        z = torch.cat([vae.encode(data[i:i + 64]).latent_dist.mean for i in range(0, len(data),
+                                                                                  64)])
+    scale = float(1.0 / z.std())
+    vae.register_to_config(scaling_factor=scale)
+    return scale
+
+
+def mask_iou(pred: np.ndarray, label: np.ndarray) -> float:
+    union = np.logical_or(pred, label).sum()
+    return float(np.logical_and(pred, label).sum() / union) if union else 1.0
+
+
+def validate(pipe, ds, n: int, seed: int = 0) -> tuple[float, list]:
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(len(ds), size=min(n, len(ds)), replace=False) if len(ds) else []
+    ious, samples = [], []
+    for i in idx:
+        img = ds.load_image(int(i))
+        label = ds.load_mask(int(i)) > 0.5
+        out = pipe(img, ds.rows[int(i)]["caption"], num_steps=4,
+                   generator=torch.Generator().manual_seed(seed))
+        ious.append(mask_iou(out.mask, label))
+        samples.append((img, out.likelihood, label, ds.rows[int(i)]["caption"]))
+    return (float(np.mean(ious)) if ious else float("nan")), samples
+
+
+def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
+                  progress: bool = True) -> dict:
+    """Train on a `ventura` export at `data`; writes a diffusers-layout planner to `out`."""
+    from accelerate import Accelerator
+    from tqdm import tqdm
+
+    from ventura_viz.planner.pipeline import PathPlanPipeline
+    from ventura_viz.rerun_log import RerunFile
+
+    data, out = Path(data), Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+    mp = cfg.mixed_precision
+    if mp == "auto":
+        mp = ("bf16" if torch.cuda.is_bf16_supported() else "fp16") if torch.cuda.is_available() \
+            else "no"
+    acc = Accelerator(mixed_precision=mp, gradient_accumulation_steps=cfg.grad_accum)
+    device = str(acc.device)
+    train = _load_split(data, "train", cfg.resolution)
+    val = _load_split(data, "val", cfg.resolution)
+    if len(train) == 0:
+        raise VenturaError("the export has no training samples", data)
+    if cfg.preset == "tiny":
+        pipe = PathPlanPipeline.tiny(tuple(cfg.resolution), device=device)
+    elif cfg.preset == "sd2":
+        if not cfg.pretrained:
+            raise VenturaError("--preset sd2 needs --pretrained (an SD2 folder or hub id)")
+        pipe = PathPlanPipeline.sd2(cfg.pretrained, tuple(cfg.resolution), device=device)
+    else:
+        raise VenturaError(f"unknown preset {cfg.preset!r} (tiny or sd2)")
+    ckpt = out / "checkpoint"
+    rr = RerunFile(out / "training.rrd", application_id="ventura_viz_training")
+
+    def log(path: str, value: float, step: int) -> None:
+        rr.stream.set_time("step", sequence=step)
+        rr.log_scalar(path, value)
+
+    images, masks, captions = _tensors(train)
+    # 1. VAE stage (tiny): once, then kept in the checkpoint
+    vae_dir = ckpt / "vae"
+    if cfg.preset == "tiny":
+        from diffusers import AutoencoderKL
+
+        if vae_dir.exists():
+            pipe.vae = AutoencoderKL.from_pretrained(vae_dir).to(device)
+        else:
+            bar = tqdm(total=cfg.vae_steps, desc="VAE stage", disable=not progress)
+
+            def p(step, loss):
+                bar.update(1)
+                bar.set_postfix(loss=f"{loss:.4f}")
+
+            train_vae(pipe.vae, images.to(device), masks.to(device), cfg.vae_steps,
+                      progress=p, log=log)
+            bar.close()
+            pipe.vae.save_pretrained(vae_dir)
+        pipe.vae.requires_grad_(False).eval()
+    # 2. latents and text embeddings, computed once with the frozen VAE and text encoder
+    with torch.no_grad():
+        img_lat = torch.cat([pipe.encode_rgb(images[i:i + 32]) for i in range(0, len(images), 32)])
+        mask_lat = torch.cat([pipe.encode_mask(masks[i:i + 32]) for i in range(0, len(masks),
+                                                                                32)])
+    texts = sorted({c for opts in captions for c in opts} | {""})
+    emb = {}
+    for i in range(0, len(texts), 64):
+        chunk = texts[i:i + 64]
+        for t, e in zip(chunk, pipe.text_encoder(chunk)):
+            emb[t] = e
+    # 3. UNet
+    unet = pipe.unet
+    unet.train()
+    opt = torch.optim.Adam(unet.parameters(), lr=cfg.lr)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(cfg))
+    start = 0
+    if (ckpt / "state.pt").exists():
+        state = torch.load(ckpt / "state.pt", map_location="cpu", weights_only=False)
+        unet.load_state_dict(state["unet"])
+        opt.load_state_dict(state["opt"])
+        sched.load_state_dict(state["sched"])
+        start = int(state["step"])
+    unet, opt = acc.prepare(unet, opt)
+    noise_sched = pipe.scheduler
+    T = noise_sched.config.num_train_timesteps
+    g = torch.Generator().manual_seed(cfg.seed + start)
+    rng = np.random.default_rng(cfg.seed + start)
+    history = {"loss": [], "val_iou": []}
+    bar = tqdm(total=cfg.steps, initial=start, desc="planner", disable=not progress)
+    step = start
+    try:
+        while step < cfg.steps:
+            with acc.accumulate(unet):
+                idx = torch.randint(0, len(img_lat), (cfg.batch_size,), generator=g)
+                z0 = mask_lat[idx].to(device)
+                cond = img_lat[idx].to(device)
+                t = torch.randint(0, T, (cfg.batch_size,), generator=g)
+                noise = multires_noise(z0.shape, cfg.multires_noise, t.float() / T,
+                                       generator=g).to(device)
+                texts_b = ["" if rng.random() < cfg.drop_prob else
+                           captions[int(i)][int(rng.integers(len(captions[int(i)])))]
+                           for i in idx]
+                ctx = torch.stack([emb[tx] for tx in texts_b]).to(device)
+                with acc.autocast():
+                    loss = diffusion_loss(unet, noise_sched, z0, cond, ctx, t.to(device), noise)
+                acc.backward(loss)
+                opt.step()
+                sched.step()
+                opt.zero_grad()
+            if acc.sync_gradients:
+                step += 1
+                bar.update(1)
+                lv = float(loss)
+                history["loss"].append(lv)
+                bar.set_postfix(loss=f"{lv:.4f}", lr=f"{sched.get_last_lr()[0]:.1e}")
+                if step % 10 == 0:
+                    log("train/loss", lv, step)
+                    log("train/lr", sched.get_last_lr()[0], step)
+                if step % cfg.val_every == 0 or step == cfg.steps:
+                    pipe.unet = acc.unwrap_model(unet)
+                    pipe.unet.eval()
+                    iou, samples = validate(pipe, val if len(val) else train, cfg.val_samples)
+                    pipe.unet.train()
+                    history["val_iou"].append((step, iou))
+                    log("val/mask_iou", iou, step)
+                    for k, (img, like, label, cap) in enumerate(samples[:4]):
+                        rr.stream.log(f"val/sample_{k}/image", rr.rr.Image(img))
+                        rr.stream.log(f"val/sample_{k}/likelihood",
+                                      rr.rr.DepthImage(like.astype(np.float32)))
+                        rr.stream.log(f"val/sample_{k}/label",
+                                      rr.rr.SegmentationImage(label.astype(np.uint8)))
+                        rr.stream.log(f"val/sample_{k}/caption",
+                                      rr.rr.TextDocument(cap, media_type="text/plain"))
+                if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+                    ckpt.mkdir(parents=True, exist_ok=True)
+                    tmp = ckpt / "state.pt.partial"
+                    torch.save({"unet": acc.unwrap_model(unet).state_dict(),
+                                "opt": opt.state_dict(), "sched": sched.state_dict(),
+                                "step": step}, tmp)
+                    tmp.replace(ckpt / "state.pt")
+    finally:
+        bar.close()
+        rr.close()
+    pipe.unet = acc.unwrap_model(unet).eval()
+    pipe.save_pretrained(out)
+    summary = {"steps": step, "final_loss": float(np.mean(history["loss"][-50:]))
+               if history["loss"] else None, "val_iou": history["val_iou"],
+               "config": asdict(cfg), "train_samples": len(train), "val_samples": len(val)}
+    (out / "training_summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    return summary
