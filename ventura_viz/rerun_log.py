@@ -167,7 +167,7 @@ class RerunFile:
         self.stream.log("log", self.rr.TextLog(text, level=level))
 
 
-def crumbs_at(crumbs, frame: int, n_frames: int, trail: int = 6
+def crumbs_at(crumbs, frame: int, n_frames: int, trail: int = 3
               ) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
     """Visible crumbs at `frame` dropped later than it (they trace the future path), their
     drop-time colours, and trails towards their drop frames."""

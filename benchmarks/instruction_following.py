@@ -1,0 +1,46 @@
+"""Instruction following of the planner on held-out sample-world scenes (see
+ventura_viz.planner.probe): for scenes with two objects of different kinds, the plan for
+"go to the X" should head for X. Keys: success_rate, scenes_with_different_plans. The baseline
+in the same run is chance (0.5) and the same planner with the instruction swapped for the empty
+prompt (`empty_prompt_success_rate`, which cannot depend on the named object)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import emit  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--scenes", type=int, default=16)
+    ap.add_argument("--planner", type=Path)
+    args = ap.parse_args()
+    import numpy as np
+    import torch
+
+    from ventura_viz.planner.bundled import load_bundled
+    from ventura_viz.planner.probe import heading_x, make_scene, probe
+
+    system = load_bundled(args.planner)
+    res = probe(system, args.scenes)
+    hits = total = 0
+    for s in range(args.scenes):
+        sc = make_scene(s)
+        like = system.planner(sc.image, "", generator=torch.Generator().manual_seed(s)).likelihood
+        hx = heading_x(like)
+        for k in range(2):
+            total += 1
+            hits += int(hx is not None and abs(hx - sc.pixel_x[k]) < abs(hx - sc.pixel_x[1 - k]))
+    emit({"scenes": args.scenes, "instructions": res["instructions"],
+          "success_rate": round(res["success_rate"], 3),
+          "scenes_with_different_plans": res["scenes_with_different_plans"],
+          "empty_prompt_success_rate": round(hits / max(total, 1), 3), "chance": 0.5}, args.json)
+
+
+if __name__ == "__main__":
+    main()

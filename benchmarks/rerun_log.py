@@ -1,0 +1,55 @@
+"""Rerun logging: frames/s written and .rrd bytes per frame against the JPEG bytes per frame of
+the same recording (the baseline: a recording's own camera stream).
+
+A sample-world episode is auto-labelled, then logged with everything (image, pinhole, pose,
+trajectory, crumbs with trails, auto and ground-truth masks, waypoints, captions, quality).
+Keys: fps_logged, rrd_bytes_per_frame, jpeg_bytes_per_frame, bytes_ratio (target <= 1.2),
+bytes_ratio_images_only (the recording without labels).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import emit  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    from ventura_viz.io import open_recording
+    from ventura_viz.labels.autolabel import AutolabelConfig, autolabel_recording
+    from ventura_viz.rerun_log import log_recording
+    from ventura_viz.sim.episode import EpisodeConfig, generate_episode
+    from ventura_viz.store import Workspace
+
+    with tempfile.TemporaryDirectory() as tmp:
+        ep = Path(tmp) / "ep.mcap"
+        generate_episode(EpisodeConfig(seed=8, task_type="obstacle_avoidance"), ep)
+        ws = Workspace(Path(tmp) / "ws")
+        autolabel_recording(ws, ep, AutolabelConfig())
+        row = ws.store.recordings()[0]
+        rec = open_recording(ep)
+        jpeg = sum(len(rec.encoded(i).data) for i in range(len(rec))) / len(rec)
+        out = Path(tmp) / "all.rrd"
+        t0 = time.perf_counter()
+        log_recording(rec, out, store=ws.store, recording_id=row.id)
+        dt = time.perf_counter() - t0
+        plain = Path(tmp) / "plain.rrd"
+        log_recording(open_recording(ep), plain)
+        per_frame = out.stat().st_size / len(rec)
+        emit({"frames": len(rec), "fps_logged": round(len(rec) / dt, 1),
+              "rrd_bytes_per_frame": round(per_frame), "jpeg_bytes_per_frame": round(jpeg),
+              "bytes_ratio": round(per_frame / jpeg, 3),
+              "bytes_ratio_images_only": round(plain.stat().st_size / len(rec) / jpeg, 3),
+              "target_bytes_ratio": 1.2}, args.json)
+
+
+if __name__ == "__main__":
+    main()
