@@ -3,21 +3,14 @@
 from __future__ import annotations
 
 import re
-import shutil
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+# The browser flags and port helper are shared with the screenshot script and the benchmarks.
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "apps"))
+from browser import CHROMIUM_ARGS, free_port  # noqa: E402,F401
 
 
 class AppProcess:
