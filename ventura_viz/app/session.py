@@ -60,6 +60,9 @@ class Session:
         gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
         self.frame_label = gui.add_text("Shown", "no recording", disabled=True,
                                         hint="frame index, log time and label state")
+        self.jobs_text = gui.add_text("Jobs", "", disabled=True, visible=False,
+                                      hint="auto-labelling of recordings given at start")
+        self.jobs_bar = gui.add_progress_bar(0.0, visible=False, animated=True)
         tabs = gui.add_tab_group()
         with tabs.add_tab("Browse", icon="list"):
             self.recordings = recordings.RecordingsPanel(self, gui)
@@ -321,9 +324,32 @@ class Session:
             for p in self.panels:
                 p.on_frame()
 
+    def _show_jobs(self) -> None:
+        jobs = list(self.app.jobs)
+        active = [j for j in jobs if j.state in ("queued", "running")]
+        if not active:
+            if self.jobs_bar.visible:
+                self.jobs_bar.visible = False
+                done = [j for j in jobs if j.state == "done"]
+                failed = [j for j in jobs if j.state == "failed"]
+                self.jobs_text.value = (f"auto-labelled {len(done)} recording(s)"
+                                        + (f", {len(failed)} failed" if failed else ""))
+            return
+        total = sum(j.total for j in jobs) or 1
+        done = sum(j.done if j.state != "queued" else 0 for j in jobs)
+        running = next((j for j in jobs if j.state == "running"), active[0])
+        self.jobs_text.visible = self.jobs_bar.visible = True
+        self.jobs_text.value = (f"auto-labelling {running.name} "
+                                f"({len(jobs) - len(active) + 1}/{len(jobs)})")
+        self.jobs_bar.value = 100.0 * done / total
+
     def _watch_store(self) -> None:
         while not self.closed:
             time.sleep(1.0)
+            try:
+                self._show_jobs()
+            except Exception:  # the tab is closing
+                pass
             if self.row is None:
                 continue
             try:
