@@ -55,8 +55,11 @@ def floor_latency(browser, width: int, height: int, steps: int, viewport: dict) 
 
     from browser import free_port
 
+    import contextlib
+
     port = free_port()
-    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    with contextlib.redirect_stdout(sys.stderr):  # viser prints a banner: keep stdout JSON-only
+        server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
     rng = np.random.default_rng(0)
     img = (rng.random((height, width, 3)) * 255).astype(np.uint8)
 
@@ -81,7 +84,8 @@ def floor_latency(browser, width: int, height: int, steps: int, viewport: dict) 
         page.close()
         return lat
     finally:
-        server.stop()
+        with contextlib.redirect_stdout(sys.stderr):
+            server.stop()
 
 
 def main() -> None:
