@@ -179,3 +179,20 @@ def test_workspace_paths_stay_inside(tmp_path):
     for bad in ("../escape", "/etc/passwd", "exports/../../x"):
         with pytest.raises(VenturaError, match="leaves the workspace"):
             w.inside(bad)
+
+
+def test_workspace_cli_add_list_review(tmp_path, make_ros2_mcap):
+    import json
+
+    from helpers import run_cli
+
+    rec = make_ros2_mcap(name="drive.mcap", n=20)
+    ws = tmp_path / "ws"
+    assert "registered drive.mcap" in run_cli("workspace", "add", rec, "-w", ws, check=True).stdout
+    out = run_cli("workspace", "review", "-w", ws, "drive.mcap", "--frames", "2:9", "--status",
+                  "rejected", "--note", "blurry", check=True).stdout
+    assert "frames 2..9 marked rejected" in out
+    rows = json.loads(run_cli("workspace", "list", "-w", ws, "--json", check=True).stdout)
+    assert rows[0]["name"] == "drive.mcap" and rows[0]["rejected"] == 8
+    bad = run_cli("workspace", "review", "-w", ws, "drive.mcap", "--frames", "5:99")
+    assert bad.returncode == 2 and "outside 0..19" in bad.stderr

@@ -13,17 +13,19 @@ from ventura_viz.store.label_store import PROVENANCES, REVIEW_STATUSES
 
 @command("workspace", "register recordings in a workspace, list them, or mark review status")
 def _workspace_args(p: argparse.ArgumentParser):
-    add_workspace_arg(p)
-    p.add_argument("action", choices=["add", "list", "review"],
-                   help="add: register PATHs; list: show recordings; review: set the status of "
-                        "a frame range")
-    p.add_argument("paths", nargs="*", help="recordings to add (folders are searched), or for "
-                                            "review the recording name")
-    p.add_argument("--status", choices=REVIEW_STATUSES, default="accepted",
-                   help="review: status to set (default accepted)")
-    p.add_argument("--frames", default="all", help="review: START:END inclusive, or 'all'")
-    p.add_argument("--note", default="", help="review: optional note")
-    p.add_argument("--json", action="store_true", help="list: JSON output")
+    sub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    add = sub.add_parser("add", help="register recordings (folders are searched)")
+    add.add_argument("paths", nargs="+", help="recordings or folders")
+    ls = sub.add_parser("list", help="recordings with label and review counts")
+    ls.add_argument("--json", action="store_true", help="JSON output")
+    rv = sub.add_parser("review", help="set the review status of a frame range")
+    rv.add_argument("recording", help="recording name, path or id")
+    rv.add_argument("--status", choices=REVIEW_STATUSES, default="accepted",
+                    help="status to set (default accepted)")
+    rv.add_argument("--frames", default="all", help="START:END inclusive, or 'all'")
+    rv.add_argument("--note", default="", help="optional note")
+    for q in (add, ls, rv):
+        add_workspace_arg(q)
 
     def run(args: argparse.Namespace) -> int:
         from ventura_viz.io import expand_paths
@@ -35,9 +37,7 @@ def _workspace_args(p: argparse.ArgumentParser):
                 row = ws.store.register_recording(path)
                 print(f"registered {row.name} ({row.frames} frames) as id {row.id}")
         elif args.action == "review":
-            if len(args.paths) != 1:
-                raise VenturaError("review takes one recording name")
-            row = ws.store.find_recording(args.paths[0])
+            row = ws.store.find_recording(args.recording)
             start, end = parse_range(args.frames, row.frames)
             ws.store.set_review(row.id, start, end, args.status, note=args.note)
             print(f"{row.name}: frames {start}..{end} marked {args.status}")
