@@ -282,10 +282,3 @@ def build_recording(source: Path, fmt: str, scans: dict[str, TopicScan],
     return Recording(source=source, format=fmt, timestamps_ns=frame_times, images=images,
                      intrinsics=intrinsics, pose_track=pose_track, channels=channels,
                      texts=texts, metadata=metadata)
-
-
-def parse_json_text(text: str) -> Any:
-    try:
-        return json.loads(text)
-    except (TypeError, ValueError):
-        return text

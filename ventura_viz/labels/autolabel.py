@@ -24,7 +24,7 @@ from ventura_viz.labels.breadcrumbs import (
     track_breadcrumbs,
 )
 from ventura_viz.labels.captions import ChatEndpoint, paraphrase
-from ventura_viz.labels.masks import MaskFitConfig, fit_path_mask
+from ventura_viz.labels.masks import MaskFitConfig, fit_path_mask, mask_iou
 from ventura_viz.labels.waypoints import waypoints_from_poses
 from ventura_viz.store.workspace import Workspace
 from ventura_viz.tracking import make_tracker
@@ -73,11 +73,6 @@ class AutolabelResult:
     median_iou_vs_ground_truth: float | None = None
     waypoints: int = 0
     warnings: list[str] = field(default_factory=list)
-
-
-def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
-    union = np.logical_or(a, b).sum()
-    return float(np.logical_and(a, b).sum() / union) if union else 1.0
 
 
 def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *,
@@ -163,8 +158,6 @@ def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *
     result.warnings += _add_captions(store, row.id, rec, cfg, endpoint)
     params = {**asdict(cfg), "region": asdict(region), "tracker_params": tracker.params(),
               "horizon_frames": horizon, "window_frames": window}
-    params.pop("mask")
-    params["mask"] = asdict(cfg.mask)
     # Written last: its presence marks the recording as done.
     store.save_track_set(row.id, cfg.tracker, json.loads(json.dumps(params, default=str)),
                          crumbs)

@@ -30,7 +30,7 @@ def evaluate(data, system, *, split: str = "test", num_steps: int = 4, max_sampl
 
     from ventura_viz.data import PathPlanDataset
     from ventura_viz.errors import VenturaError
-    from ventura_viz.planner.train import mask_iou
+    from ventura_viz.labels.masks import mask_iou
 
     ds = PathPlanDataset(data, split)
     if len(ds) == 0:

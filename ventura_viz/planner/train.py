@@ -9,7 +9,6 @@ loss curves and sample predictions in `OUT/training.rrd`. Runs under `accelerate
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -18,6 +17,7 @@ import torch
 import torch.nn.functional as F
 
 from ventura_viz.errors import VenturaError
+from ventura_viz.labels.masks import mask_iou
 
 
 @dataclass
@@ -145,11 +145,6 @@ def train_vae(vae, images: torch.Tensor, masks: torch.Tensor, steps: int, *, bat
     scale = float(1.0 / z.std())
     vae.register_to_config(scaling_factor=scale)
     return scale
-
-
-def mask_iou(pred: np.ndarray, label: np.ndarray) -> float:
-    union = np.logical_or(pred, label).sum()
-    return float(np.logical_and(pred, label).sum() / union) if union else 1.0
 
 
 def validate(pipe, ds, n: int, seed: int = 0) -> tuple[float, list]:

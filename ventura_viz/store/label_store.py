@@ -366,13 +366,6 @@ class LabelStore:
         return TrackSet(id=r["id"], tracker=r["tracker"], params=json.loads(r["params_json"]),
                         crumbs=crumbs)
 
-    def set_disabled_crumbs(self, recording_id: int, track_set_id: int, disabled: np.ndarray,
-                            action: str = "delete tracks") -> None:
-        buf = io.BytesIO()
-        np.save(buf, np.asarray(disabled, bool))
-        with self._edit(recording_id, action) as e:
-            e.update("track_sets", {"id": track_set_id}, {"disabled": buf.getvalue()})
-
     def delete_crumbs_and_refit(self, recording_id: int, track_set_id: int,
                                 disabled: np.ndarray,
                                 masks: dict[int, tuple[np.ndarray, dict, bool]]) -> None:
