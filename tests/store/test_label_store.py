@@ -196,3 +196,71 @@ def test_workspace_cli_add_list_review(tmp_path, make_ros2_mcap):
     assert rows[0]["name"] == "drive.mcap" and rows[0]["rejected"] == 8
     bad = run_cli("workspace", "review", "-w", ws, "drive.mcap", "--frames", "5:99")
     assert bad.returncode == 2 and "outside 0..19" in bad.stderr
+
+
+def _crumbs(n, horizon, seed0=0):
+    from ventura_viz.labels.breadcrumbs import BandedTracks
+
+    rng = np.random.default_rng(n + seed0)
+    return BandedTracks(rng.random((n, horizon, 2), np.float32) * 50, rng.random((n, horizon)) > 0.3,
+                        np.arange(seed0, seed0 + n, dtype=np.int32), (np.arange(n) % 2).astype(np.int8),
+                        np.zeros(n, bool))
+
+
+def test_chunked_track_set_is_invisible_until_finished(ws):
+    store, rid = ws.store, ws.rec.id
+    ts = store.begin_track_set(rid, "lk", {"a": 1})
+    store.append_track_chunk(ts, 4, _crumbs(3, 5, seed0=4))  # arrives out of order
+    store.append_track_chunk(ts, 0, _crumbs(4, 5))
+    assert not store.has_track_set(rid) and store.latest_track_set(rid) is None
+    store.finish_track_set(ts)
+    got = store.latest_track_set(rid)
+    assert store.has_track_set(rid) and got.params == {"a": 1}
+    np.testing.assert_array_equal(got.crumbs.seed_frame, np.arange(7))
+    np.testing.assert_allclose(got.crumbs.tracks[:4], _crumbs(4, 5).tracks)
+    assert got.crumbs.disabled.shape == (7,)
+    # an interrupted run's leftovers are dropped when the next run begins
+    dangling = store.begin_track_set(rid, "lk", {})
+    store.append_track_chunk(dangling, 0, _crumbs(2, 5))
+    store.begin_track_set(rid, "lk", {})
+    conn = sqlite3.connect(ws.root / "labels.sqlite")
+    assert conn.execute("SELECT COUNT(*) FROM track_chunks WHERE track_set_id = ?",
+                        (dangling,)).fetchone()[0] == 0
+    conn.close()
+    assert store.latest_track_set(rid).id == ts
+
+
+def test_schema_v1_database_is_migrated_and_keeps_its_track_set(tmp_path, make_ros2_mcap):
+    """A label store written by the first release (whole track set in one blob) opens, is
+    migrated in place to the current schema, and its crumbs read back unchanged."""
+    import io
+
+    from ventura_viz.store.schema import MIGRATIONS
+
+    root = tmp_path / "ws"
+    w = Workspace(root)
+    rid = w.store.register_recording(make_ros2_mcap(n=12)).id
+    rows = [tuple(r) for r in sqlite3.connect(root / "labels.sqlite").execute(
+        "SELECT * FROM recordings")]
+    w.store.close()
+    for f in root.glob("labels.sqlite*"):
+        f.unlink()
+    old = _crumbs(6, 4)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, tracks=old.tracks, visibility=old.visibility,
+                        seed_frame=old.seed_frame, side=old.side)
+    conn = sqlite3.connect(root / "labels.sqlite")
+    conn.executescript(MIGRATIONS[1])
+    conn.execute("INSERT INTO meta VALUES('schema_version', '1')")
+    conn.executemany(f"INSERT INTO recordings VALUES ({','.join('?' * len(rows[0]))})", rows)
+    conn.execute("INSERT INTO track_sets(recording_id, tracker, params_json, data, created_at) "
+                 "VALUES (?, 'lk', '{}', ?, 0)", (rid, buf.getvalue()))
+    conn.commit()
+    conn.close()
+    store = Workspace(root).store
+    got = store.latest_track_set(rid)
+    np.testing.assert_allclose(got.crumbs.tracks, old.tracks)
+    np.testing.assert_array_equal(got.crumbs.visibility, old.visibility)
+    version = sqlite3.connect(root / "labels.sqlite").execute(
+        "SELECT value FROM meta WHERE key = 'schema_version'").fetchone()[0]
+    assert int(version) == SCHEMA_VERSION == 2

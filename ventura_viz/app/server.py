@@ -50,7 +50,7 @@ class LabelApp:
         pending = []
         for path in self.recordings:
             row = self.ws.store.register_recording(path)
-            if self.autolabel and self.ws.store.latest_track_set(row.id) is None:
+            if self.autolabel and not self.ws.store.has_track_set(row.id):
                 pending.append((path, row))
         self.server = viser.ViserServer(host=self.host, port=self.port,
                                         label="ventura-viz", verbose=False)

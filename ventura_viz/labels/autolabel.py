@@ -1,9 +1,10 @@
 """The auto-labelling job: breadcrumbs -> path masks, odometry -> waypoints, seed caption ->
 variants, all written to the workspace store with provenance.
 
-Resumable and interrupt-safe: masks are written window by window in transactions, and the track
-set is written last; a recording counts as done only once its track set exists, so an
-interrupted run is simply redone (its partial auto masks replaced).
+Resumable and interrupt-safe: masks and crumbs are written window by window in transactions,
+and the track set is marked complete last; a recording counts as done only once it has a
+complete track set, so an interrupted run is simply redone (its partial auto masks and crumbs
+replaced). Memory holds one tracking window of frames and crumbs, whatever the length.
 """
 
 from __future__ import annotations
@@ -86,7 +87,7 @@ def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *
     rec = open_recording(path)
     row = store.register_recording(path, rec)
     result = AutolabelResult(recording=row.name, status="labelled", frames=len(rec))
-    if not force and store.latest_track_set(row.id) is not None:
+    if not force and store.has_track_set(row.id):
         result.status = "skipped"
         table = store.mask_table(row.id)["auto"]
         result.labelled = sum(v["success"] for v in table.values())
@@ -139,53 +140,68 @@ def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *
         if progress:
             progress(done[0], len(rec))
 
-    crumbs = track_breadcrumbs(rec, tracker, region, interval_s=cfg.crumb_interval_s,
-                               horizon=horizon, window_seeds_frames=window, mount=mount,
-                               on_window=fit_window, progress=tick)
+    params = {**asdict(cfg), "region": asdict(region), "tracker_params": tracker.params(),
+              "horizon_frames": horizon, "window_frames": window}
+    track_set = store.begin_track_set(row.id, cfg.tracker,
+                                      json.loads(json.dumps(params, default=str)))
+    moves: list[float] = []
+
+    def on_chunk(first_crumb: int, chunk) -> None:
+        store.append_track_chunk(track_set, first_crumb, chunk)
+        moves.extend(_crumb_motions(chunk))
+
+    track_breadcrumbs(rec, tracker, region, interval_s=cfg.crumb_interval_s, horizon=horizon,
+                      window_seeds_frames=window, mount=mount, on_window=fit_window,
+                      on_chunk=on_chunk, progress=tick)
     if not rec.has_poses:
-        moved = _median_crumb_motion(crumbs)
+        moved = float(np.median(moves)) if moves else 0.0
         if moved < 2.0:
             result.warnings.append(f"crumbs barely move ({moved:.1f} px): the recording looks "
                                    "static; masks are flagged failed")
-    wps = {}
+    n_wps = 0
     if rec.has_poses:
         poses = rec.poses
-        for f in range(len(rec)):
-            wps[f] = waypoints_from_poses(poses, f, count=cfg.waypoint_count,
-                                          spacing_m=cfg.waypoint_spacing_m)
-        store.put_waypoints(row.id, "odometry", wps)
+        for a in range(0, len(rec), CHUNK_FRAMES):
+            store.put_waypoints(row.id, "odometry", {
+                f: waypoints_from_poses(poses, f, count=cfg.waypoint_count,
+                                        spacing_m=cfg.waypoint_spacing_m)
+                for f in range(a, min(a + CHUNK_FRAMES, len(rec)))})
+        n_wps = len(rec)
     _import_ground_truth(store, row.id, rec)
     result.warnings += _add_captions(store, row.id, rec, cfg, endpoint)
-    params = {**asdict(cfg), "region": asdict(region), "tracker_params": tracker.params(),
-              "horizon_frames": horizon, "window_frames": window}
-    # Written last: its presence marks the recording as done.
-    store.save_track_set(row.id, cfg.tracker, json.loads(json.dumps(params, default=str)),
-                         crumbs)
+    # Last: marks the recording as done.
+    store.finish_track_set(track_set)
     result.labelled, result.failed = stats["ok"], stats["failed"]
     result.mean_inside_fraction = float(np.mean(stats["inside"])) if stats["inside"] else 0.0
     result.median_iou_vs_ground_truth = (float(np.median(stats["iou"])) if stats["iou"]
                                          else None)
-    result.waypoints = len(wps)
+    result.waypoints = n_wps
     result.warnings += [w for w in rec.metadata.get("warnings", [])]
     return result
 
 
-def _median_crumb_motion(crumbs) -> float:
+CHUNK_FRAMES = 500  # frames of waypoints / ground truth per transaction
+
+
+def _crumb_motions(crumbs, samples: int = 8) -> list[float]:
+    """How far a few of the chunk's crumbs travel over their tracks, in pixels."""
     moves = []
-    for n in range(0, len(crumbs.seed_frame), max(1, len(crumbs.seed_frame) // 200)):
+    for n in range(0, len(crumbs.seed_frame), max(1, len(crumbs.seed_frame) // samples)):
         v = np.nonzero(crumbs.visibility[n])[0]
         if len(v) >= 2:
-            moves.append(np.linalg.norm(crumbs.tracks[n, v[-1]] - crumbs.tracks[n, v[0]]))
-    return float(np.median(moves)) if moves else 0.0
+            moves.append(float(np.linalg.norm(crumbs.tracks[n, v[-1]] - crumbs.tracks[n, v[0]])))
+    return moves
 
 
 def _import_ground_truth(store, recording_id: int, rec) -> None:
     gt = rec.channels.get(GROUND_TRUTH_MASK_TOPIC)
     if gt is None:
         return
-    store.put_masks(recording_id, "ground_truth",
-                    {f: (gt.get(f)[:, :, 0] > 127, {}, True) for f in range(len(rec))
-                     if gt.has(f)}, replace_all=True)
+    for a in range(0, len(rec), CHUNK_FRAMES):
+        store.put_masks(recording_id, "ground_truth",
+                        {f: (gt.get(f)[:, :, 0] > 127, {}, True)
+                         for f in range(a, min(a + CHUNK_FRAMES, len(rec))) if gt.has(f)},
+                        replace_all=a == 0)
 
 
 def _add_captions(store, recording_id: int, rec, cfg: AutolabelConfig,

@@ -113,60 +113,95 @@ class BandedTracks:
         return self.tracks[n, hs]
 
 
+def concat_tracks(parts: list["BandedTracks"], horizon: int) -> "BandedTracks":
+    """Chunks (in crumb order) joined into one set."""
+    if not parts:
+        return BandedTracks(np.zeros((0, horizon, 2), np.float32), np.zeros((0, horizon), bool),
+                            np.zeros(0, np.int32), np.zeros(0, np.int8), np.zeros(0, bool))
+    if len(parts) == 1:
+        return parts[0]
+    return BandedTracks(*(np.concatenate([getattr(p, k) for p in parts])
+                          for k in ("tracks", "visibility", "seed_frame", "side", "disabled")))
+
+
 def track_breadcrumbs(rec: Recording, tracker: Tracker, region: FootprintRegion, *,
                       interval_s: float = 0.25, horizon: int = 120, window_seeds_frames: int = 100,
                       mount: CameraMount | None = None,
                       on_window: Callable[[int, int, "BandedTracks"], None] | None = None,
-                      progress: Callable[[int], None] | None = None) -> BandedTracks:
+                      on_chunk: Callable[[int, "BandedTracks"], None] | None = None,
+                      progress: Callable[[int], None] | None = None) -> "BandedTracks | None":
     """Seed and track every crumb of `rec` through its reversed video, window by window.
 
     Windows are cut in forward frames [a, b) of seeds; each window's clip is frames
     [a - horizon, b) played backwards, so memory holds one window of frames. After each window
-    `on_window(a, b, tracks_so_far)` is called: frames [a, b) then have all the crumbs they need.
+    `on_window(a, b, live)` is called: frames [a, b) then have all the crumbs they need in
+    `live` (the crumbs of the windows that can still be seen, in crumb order).
+
+    Without `on_chunk`, every crumb is returned at the end as one BandedTracks. With it, each
+    window's crumbs are handed over as `on_chunk(first_crumb_index, chunk)` as soon as no
+    earlier frame can see them and then forgotten, so memory does not grow with the
+    recording's length; the function then returns None.
     """
     width, height = rec.image_size
     base_pts, base_sides = region.points(width, height)
     seeds = seed_frames(rec.timestamps_ns, interval_s)
     K = len(base_pts)
-    N = len(seeds) * K
-    tracks = np.zeros((N, horizon, 2), np.float32)
-    vis = np.zeros((N, horizon), bool)
-    seed_of = np.repeat(seeds, K).astype(np.int32)
-    side_of = np.tile(base_sides, len(seeds))
-    banded = BandedTracks(tracks, vis, seed_of, side_of, np.zeros(N, bool))
     poses = rec.poses
     T = len(rec)
+    live: list[tuple[int, BandedTracks]] = []   # newest window (earliest seeds) last
+    kept: list[tuple[int, BandedTracks]] = []
+
+    def hand_over(item: tuple[int, BandedTracks]) -> None:
+        if on_chunk is not None:
+            on_chunk(*item)
+        else:
+            kept.append(item)
+
     b = T
     last_frame = None
     while b > 0:
         a = max(0, b - window_seeds_frames)
-        in_window = np.nonzero((seed_of >= a) & (seed_of < b))[0]
+        s0, s1 = np.searchsorted(seeds, a), np.searchsorted(seeds, b)
+        n = (s1 - s0) * K
         lo = max(0, a - horizon + 1)
         frames = list(range(b - 1, lo - 1, -1))  # reversed time
-        if len(in_window):
+        if n:
+            seed_of = np.repeat(seeds[s0:s1], K).astype(np.int32)
+            chunk = BandedTracks(np.zeros((n, horizon, 2), np.float32), np.zeros((n, horizon), bool),
+                                 seed_of, np.tile(base_sides, s1 - s0), np.zeros(n, bool))
             clip = []
             for f in frames:
                 last_frame = _frame_or_previous(rec, f, last_frame)
                 clip.append(last_frame)
             video = np.stack(clip)
-            queries = np.c_[(b - 1 - seed_of[in_window]).astype(np.float32),
-                            base_pts[np.arange(len(in_window)) % K]]
+            del clip
+            queries = np.c_[(b - 1 - seed_of).astype(np.float32), base_pts[np.arange(n) % K]]
             context = {}
             if tracker.needs_geometry:
                 context = {"poses": None if poses is None else poses[frames],
                            "intrinsics": rec.intrinsics, "mount": mount}
             tr, vi = tracker.track(video, queries, **context)
-            for j, n in enumerate(in_window):
-                t0 = b - 1 - int(seed_of[n])               # reversed index of the drop frame
-                span = min(horizon, len(frames) - t0)
-                tracks[n, :span] = tr[t0:t0 + span, j]
-                vis[n, :span] = vi[t0:t0 + span, j]
+            del video
+            t0 = b - 1 - seed_of                         # reversed index of each drop frame
+            for j in range(n):
+                span = min(horizon, len(frames) - int(t0[j]))
+                chunk.tracks[j, :span] = tr[t0[j]:t0[j] + span, j]
+                chunk.visibility[j, :span] = vi[t0[j]:t0[j] + span, j]
+            live.append((int(s0) * K, chunk))
         if on_window is not None:
-            on_window(a, b, banded)
+            on_window(a, b, concat_tracks([c for _, c in reversed(live)], horizon))
         if progress is not None:
             progress(b - a)
+        # Frames still to come are < a; one sees crumbs dropped before it + horizon only.
+        while live and int(live[0][1].seed_frame.min()) >= a - 1 + horizon:
+            hand_over(live.pop(0))
         b = a
-    return banded
+    for item in live:
+        hand_over(item)
+    if on_chunk is not None:
+        return None
+    kept.sort(key=lambda item: item[0])
+    return concat_tracks([c for _, c in kept], horizon)
 
 
 def _frame_or_previous(rec: Recording, index: int, fallback: np.ndarray | None) -> np.ndarray:

@@ -340,29 +340,74 @@ class LabelStore:
 
     # -- track sets ----------------------------------------------------------------------------
     def save_track_set(self, recording_id: int, tracker: str, params: dict, crumbs) -> int:
-        data = _npz(tracks=crumbs.tracks.astype(np.float16 if crumbs.tracks.size > 1 << 22
-                                                else np.float32),
-                    visibility=crumbs.visibility, seed_frame=crumbs.seed_frame.astype(np.int32),
-                    side=crumbs.side.astype(np.int8))
+        """A whole track set in one transaction (complete at once)."""
+        with self.transaction():
+            ts = self.begin_track_set(recording_id, tracker, params)
+            self.append_track_chunk(ts, 0, crumbs)
+            self.finish_track_set(ts)
+        return ts
+
+    def begin_track_set(self, recording_id: int, tracker: str, params: dict) -> int:
+        """Start a track set to be written chunk by chunk; it stays invisible (incomplete) until
+        `finish_track_set`. Incomplete sets left by an interrupted run are dropped here."""
         with self.transaction() as conn:
+            conn.execute("DELETE FROM track_sets WHERE recording_id = ? AND complete = 0",
+                         (recording_id,))
             cur = conn.execute("INSERT INTO track_sets(recording_id, tracker, params_json, data, "
-                               "created_at) VALUES (?, ?, ?, ?, ?)",
-                               (recording_id, tracker, json.dumps(params), data, time.time()))
+                               "created_at, complete) VALUES (?, ?, ?, ?, ?, 0)",
+                               (recording_id, tracker, json.dumps(params), b"", time.time()))
             return int(cur.lastrowid)
 
+    def append_track_chunk(self, track_set_id: int, first_crumb: int, crumbs) -> None:
+        """Crumbs `first_crumb ...` of a set (a BandedTracks slice), in one transaction."""
+        data = _npz(tracks=crumbs.tracks.astype(np.float32), visibility=crumbs.visibility,
+                    seed_frame=crumbs.seed_frame.astype(np.int32),
+                    side=crumbs.side.astype(np.int8))
+        with self.transaction() as conn:
+            conn.execute("INSERT OR REPLACE INTO track_chunks(track_set_id, first_crumb, data) "
+                         "VALUES (?, ?, ?)", (track_set_id, int(first_crumb), data))
+
+    def finish_track_set(self, track_set_id: int) -> None:
+        with self.transaction() as conn:
+            conn.execute("UPDATE track_sets SET complete = 1 WHERE id = ?", (track_set_id,))
+
+    def has_track_set(self, recording_id: int) -> bool:
+        """Is there a complete track set (the auto-labeller finished this recording)?"""
+        return self._conn().execute("SELECT 1 FROM track_sets WHERE recording_id = ? AND "
+                                    "complete = 1 LIMIT 1", (recording_id,)).fetchone() is not None
+
     def latest_track_set(self, recording_id: int) -> TrackSet | None:
+        """The newest complete track set, its chunks joined in crumb order."""
         from ventura_viz.labels.breadcrumbs import BandedTracks
 
-        r = self._conn().execute("SELECT * FROM track_sets WHERE recording_id = ? ORDER BY id "
-                                 "DESC LIMIT 1", (recording_id,)).fetchone()
+        conn = self._conn()
+        r = conn.execute("SELECT * FROM track_sets WHERE recording_id = ? AND complete = 1 "
+                         "ORDER BY id DESC LIMIT 1", (recording_id,)).fetchone()
         if r is None:
             return None
-        z = np.load(io.BytesIO(r["data"]))
-        n = z["seed_frame"].shape[0]
-        disabled = (np.load(io.BytesIO(r["disabled"])) if r["disabled"] is not None
-                    else np.zeros(n, bool))
-        crumbs = BandedTracks(tracks=z["tracks"].astype(np.float32), visibility=z["visibility"],
-                              seed_frame=z["seed_frame"], side=z["side"], disabled=disabled)
+        if r["data"]:  # schema v1: the whole set in one blob
+            parts = [np.load(io.BytesIO(r["data"]))]
+        else:
+            parts = [np.load(io.BytesIO(c["data"])) for c in conn.execute(
+                "SELECT data FROM track_chunks WHERE track_set_id = ? ORDER BY first_crumb",
+                (r["id"],))]
+        horizon = max((int(z["tracks"].shape[1]) for z in parts), default=1)
+
+        def cat(key, dtype, shape):
+            arrays = [z[key] for z in parts]
+            if key in ("tracks", "visibility"):  # chunks may differ in horizon only if v1
+                arrays = [np.pad(a, [(0, 0), (0, horizon - a.shape[1])] + [(0, 0)] * (a.ndim - 2))
+                          for a in arrays]
+            return (np.concatenate(arrays).astype(dtype) if arrays
+                    else np.zeros(shape, dtype))
+
+        crumbs = BandedTracks(tracks=cat("tracks", np.float32, (0, horizon, 2)),
+                              visibility=cat("visibility", bool, (0, horizon)),
+                              seed_frame=cat("seed_frame", np.int32, (0,)),
+                              side=cat("side", np.int8, (0,)), disabled=np.zeros(0, bool))
+        n = crumbs.seed_frame.shape[0]
+        crumbs.disabled = (np.load(io.BytesIO(r["disabled"])) if r["disabled"] is not None
+                           else np.zeros(n, bool))
         return TrackSet(id=r["id"], tracker=r["tracker"], params=json.loads(r["params_json"]),
                         crumbs=crumbs)
 

@@ -1,12 +1,14 @@
 """SQLite schema of the label store, with numbered migrations.
 
-Version 1 is the first schema. A database from a newer release (higher version) is refused,
-never modified.
+Version 1 is the first schema; version 2 stores a track set as chunks of crumbs (so the
+auto-labeller can write crumbs as it goes and keep only a window of them in memory) and marks
+a set complete once every chunk is in. A database from a newer release (higher version) is
+refused, never modified.
 """
 
 from __future__ import annotations
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 MIGRATIONS: dict[int, str] = {
     1: """
@@ -99,5 +101,15 @@ CREATE TABLE history (
     undone INTEGER NOT NULL DEFAULT 0
 );
 CREATE INDEX history_by_recording ON history(recording_id, id);
+""",
+    2: """
+ALTER TABLE track_sets ADD COLUMN complete INTEGER NOT NULL DEFAULT 1;
+
+CREATE TABLE track_chunks (
+    track_set_id INTEGER NOT NULL REFERENCES track_sets(id) ON DELETE CASCADE,
+    first_crumb INTEGER NOT NULL,  -- index of the chunk's first crumb in the whole set
+    data BLOB NOT NULL,            -- npz: tracks n x horizon x 2, visibility, seed_frame, side
+    PRIMARY KEY (track_set_id, first_crumb)
+);
 """,
 }
