@@ -128,3 +128,35 @@ def test_sample_cli_writes_episodes_and_index(tmp_path):
     assert info["width"] == 64 and info["task"]["task_type"] == "object_goal"
     assert "/ground_truth/path_mask" in info["ground_truth"]
     assert "object_goal" in proc.stdout
+
+
+def test_choice_scene_same_view_different_goal(tmp_path):
+    """`--goal-choices`: the same scene named object by object gives (nearly) the same first
+    image, different captions and different ground-truth paths, each reaching its object."""
+    frames, masks, caps = [], [], []
+    for k in range(3):
+        scene, route = build_task("object_goal", np.random.default_rng(77), goal_index=k)
+        assert scene.task["success"], scene.task
+        caps.append(scene.task["caption"])
+        out = tmp_path / f"g{k}.mcap"
+        info = generate_episode(EpisodeConfig(seed=77, task_type="object_goal", goal_index=k,
+                                              max_duration_s=0.3, **SMALL), out)
+        assert info["frames"] == 4
+        rec = open_recording(out)
+        frames.append(rec.frame(0).astype(int))
+        masks.append(rec.channels[GROUND_TRUTH_MASK_TOPIC].get(0)[:, :, 0] > 127)
+    assert len(set(caps)) == 3
+    assert all(np.abs(f - frames[0]).mean() < 12 for f in frames[1:])
+    ious = [np.logical_and(masks[0], m).sum() / np.logical_or(masks[0], m).sum()
+            for m in masks[1:]]
+    assert max(ious) < 0.9, ious
+
+
+def test_sample_cli_goal_choices(tmp_path):
+    run_cli("sample", "--out", tmp_path / "eps", "--episodes", "1", "--tasks", "object_goal",
+            "--goal-choices", "2", "--max-duration", "0.2", "--width", "64", "--height", "48",
+            "--jobs", "1", check=True)
+    names = sorted(p.name for p in (tmp_path / "eps").glob("*.mcap"))
+    assert names == ["episode_000_object_goal_g0.mcap", "episode_000_object_goal_g1.mcap"]
+    bad = run_cli("sample", "--out", tmp_path / "x", "--goal-choices", "1")
+    assert bad.returncode == 2 and "--goal-choices" in bad.stderr

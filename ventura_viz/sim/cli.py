@@ -13,18 +13,30 @@ from ventura_viz.errors import VenturaError
 from ventura_viz.sim.world import TASK_TYPES
 
 
-def episode_plan(episodes: int, seed: int, tasks: list[str]) -> list[tuple[int, str, str]]:
-    """(seed, task type, file name) per episode; task types cycle so every type appears."""
-    return [(seed * 1000 + i, tasks[i % len(tasks)], f"episode_{i:03d}_{tasks[i % len(tasks)]}.mcap")
-            for i in range(episodes)]
+def episode_plan(episodes: int, seed: int, tasks: list[str], goal_choices: int = 0
+                 ) -> list[tuple[int, str, str, int | None]]:
+    """(seed, task type, file name, goal index) per episode; task types cycle so every type
+    appears. With `goal_choices` K >= 2 each object_goal scene is rendered K times, naming each
+    of its K objects in turn (files ..._g0, ..._g1, ...)."""
+    plan = []
+    for i in range(episodes):
+        task = tasks[i % len(tasks)]
+        if task == "object_goal" and goal_choices >= 2:
+            plan += [(seed * 1000 + i, task, f"episode_{i:03d}_{task}_g{k}.mcap", k)
+                     for k in range(goal_choices)]
+        else:
+            plan.append((seed * 1000 + i, task, f"episode_{i:03d}_{task}.mcap", None))
+    return plan
 
 
 def _render(job: tuple) -> dict:
     from ventura_viz.sim.episode import EpisodeConfig, generate_episode
 
-    seed, task, out, width, height, rate = job
+    seed, task, out, width, height, rate, goal_index, goal_choices, max_duration = job
     return generate_episode(EpisodeConfig(seed=seed, task_type=task, width=width, height=height,
-                                          rate_hz=rate), out)
+                                          rate_hz=rate, goal_index=goal_index,
+                                          goal_choices=max(goal_choices, 2),
+                                          max_duration_s=max_duration), out)
 
 
 @command("sample", "generate sample-world episodes (MuJoCo) as ROS 2 MCAP with ground truth")
@@ -37,6 +49,11 @@ def _sample_args(p: argparse.ArgumentParser):
     p.add_argument("--rate", type=float, default=10.0, help="frame rate in Hz (default 10)")
     p.add_argument("--tasks", nargs="+", choices=TASK_TYPES, default=list(TASK_TYPES),
                    help="task types to cycle through (default: all)")
+    p.add_argument("--goal-choices", type=int, default=0, metavar="K",
+                   help="object_goal scenes with K goal objects of different kinds, rendered K "
+                        "times naming each in turn (contrastive training data; default off)")
+    p.add_argument("--max-duration", type=float, default=None, metavar="S",
+                   help="stop each episode after S seconds (default: drive to the goal)")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                    help="parallel rendering processes (default: CPU count)")
 
@@ -47,9 +64,15 @@ def _sample_args(p: argparse.ArgumentParser):
             raise VenturaError("--episodes must be at least 1")
         if args.width < 16 or args.height < 16 or args.rate <= 0:
             raise VenturaError("--width/--height must be >= 16 and --rate > 0")
+        if args.goal_choices == 1 or args.goal_choices < 0 or args.goal_choices > 5:
+            raise VenturaError("--goal-choices must be 0 (off) or 2 to 5")
+        if args.max_duration is not None and args.max_duration <= 0:
+            raise VenturaError("--max-duration must be positive")
         args.out.mkdir(parents=True, exist_ok=True)
-        jobs = [(s, t, args.out / name, args.width, args.height, args.rate)
-                for s, t, name in episode_plan(args.episodes, args.seed, args.tasks)]
+        jobs = [(s, t, args.out / name, args.width, args.height, args.rate, k,
+                 args.goal_choices, args.max_duration)
+                for s, t, name, k in episode_plan(args.episodes, args.seed, args.tasks,
+                                                  args.goal_choices)]
         results = []
         with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
             futures = [pool.submit(_render, j) for j in jobs]

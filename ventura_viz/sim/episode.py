@@ -41,6 +41,9 @@ class EpisodeConfig:
     accel_mps2: float = 0.6
     hold_s: float = 1.5
     jpeg_quality: int = 90
+    goal_index: int | None = None  # object_goal: name the k-th object of a choice scene
+    goal_choices: int = 3
+    max_duration_s: float | None = None  # stop recording early (the masks still see the route)
 
 
 def intrinsics_for(cfg: EpisodeConfig) -> CameraIntrinsics:
@@ -206,13 +209,17 @@ class SceneRenderer:
 def generate_episode(cfg: EpisodeConfig, out: str | Path) -> dict:
     """Render `cfg` into the MCAP file `out`; returns a summary dict."""
     rng = np.random.default_rng(cfg.seed)
-    scene, route = build_task(cfg.task_type, rng)
+    scene, route = build_task(cfg.task_type, rng, goal_index=cfg.goal_index,
+                              goal_choices=cfg.goal_choices)
     v_max = float(rng.uniform(0.6, 1.3))
     dt = 1.0 / cfg.rate_hz
     seg = np.linalg.norm(np.diff(route, axis=0), axis=1)
     arc = np.concatenate([[0.0], np.cumsum(seg)])
     length = float(arc[-1])
     s_t, v_t = speed_profile(length, v_max, cfg.accel_mps2, dt, cfg.hold_s)
+    if cfg.max_duration_s is not None:
+        keep = max(2, int(round(cfg.max_duration_s / dt)) + 1)
+        s_t, v_t = s_t[:keep], v_t[:keep]
     xy = np.stack([np.interp(s_t, arc, route[:, 0]), np.interp(s_t, arc, route[:, 1])], 1)
     tangent = np.gradient(route, axis=0)
     yaw_route = np.unwrap(np.arctan2(tangent[:, 1], tangent[:, 0]))

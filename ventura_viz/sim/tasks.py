@@ -90,8 +90,34 @@ def _terrain_extra(scene: Scene, predicate, weight: float, margin_m: float = 0.0
     return np.where(bad > 0, weight, 0.0)
 
 
-def build_task(task_type: str, rng: np.random.Generator) -> tuple[Scene, np.ndarray]:
-    """A scene, its task dict (in `scene.task`) and the planned (M, 2) route."""
+def _choice_objects(rng: np.random.Generator, n: int) -> list[SceneObject]:
+    """`n` goal objects of different kinds spread across the view 4.5-11 m ahead, at least
+    1.8 m apart sideways, so naming one of them decides where the route goes."""
+    kinds = [str(k) for k in rng.choice(GOAL_KINDS, size=n, replace=False)]
+    for _ in range(100):
+        ys = np.sort(rng.uniform(-3.5, 3.5, n))
+        if n < 2 or np.diff(ys).min() >= 1.8:
+            break
+    else:
+        ys = np.linspace(-2.7, 2.7, n)
+    rng.shuffle(ys)
+    objs = []
+    for kind, y in zip(kinds, ys):
+        colour = str(rng.choice(KINDS[kind]["colours"]))
+        x = float(rng.uniform(4.5, 11))
+        objs.append(SceneObject(kind, colour, x, float(y), float(rng.uniform(0, 6.28))))
+    return objs
+
+
+def build_task(task_type: str, rng: np.random.Generator, goal_index: int | None = None,
+               goal_choices: int = 3) -> tuple[Scene, np.ndarray]:
+    """A scene, its task dict (in `scene.task`) and the planned (M, 2) route.
+
+    `goal_index` (object_goal only): a choice scene with `goal_choices` goal objects of
+    different kinds, of which the `goal_index`-th is named. The scene depends on the rng only,
+    so the same seed with each index gives the same images with different instructions and
+    routes: the contrast that makes a planner read the instruction.
+    """
     scene = _base_scene(rng)
     goal_y = float(rng.uniform(-1.5, 1.5))
     goal = (float(rng.uniform(13, 16)), goal_y)
@@ -102,6 +128,37 @@ def build_task(task_type: str, rng: np.random.Generator) -> tuple[Scene, np.ndar
         _scatter(rng, scene, 2, [(0, 0, 1.5), (*goal, 1.0)], FLAT_KINDS, (4, 12), (-1.0, 1.0))
         _scatter(rng, scene, 3, [(0, 0, 1.5), (*goal, 1.0)], set())
         caption = str(rng.choice(CAPTIONS["task_agnostic"]))
+    elif task_type == "object_goal" and goal_index is not None:
+        # Leave straight ahead before turning: the route's first heading (the camera's yaw in
+        # the first frames) is then the same whichever object is named.
+        extra = _grid_extra(scene, lambda X, Y: np.where(
+            (X > -0.5) & (X < 1.2) & (np.abs(Y) > 0.2), 50.0, 0.0))
+        base_objects = list(scene.objects)
+        for _attempt in range(20):
+            # Every object must be reachable, checked for all of them whichever is named, so
+            # the scene (and the rng) is the same for every goal index.
+            scene.objects = list(base_objects)
+            choices = _choice_objects(rng, max(2, goal_choices))
+            scene.objects.extend(choices)
+            _scatter(rng, scene, 1, [(0, 0, 1.5)] + [(o.x, o.y, 1.2) for o in choices],
+                     {o.kind for o in choices} | FLAT_KINDS, (4, 14))
+            goals = []
+            for o in choices:
+                d = np.hypot(o.x, o.y)
+                stand_off = o.radius + 0.45
+                goals.append((o.x - o.x / d * stand_off, o.y - o.y / d * stand_off))
+            routes = []
+            try:
+                for g in goals:
+                    routes.append(plan_route(scene, g, extra))
+            except ValueError:
+                continue
+            break
+        else:
+            raise ValueError("no choice scene with every object reachable in 20 attempts")
+        k = goal_index % len(choices)
+        target, goal = choices[k], goals[k]
+        caption = str(rng.choice(CAPTIONS["object_goal"])).format(name=target.name)
     elif task_type == "object_goal":
         kind, colour = random_object(rng, GOAL_KINDS)
         tx, ty = float(rng.uniform(7, 12)), float(rng.uniform(-3.5, 3.5))
