@@ -4,7 +4,8 @@ Generates fresh sample-world episodes in the run (not only the committed ones), 
 every tracker available offline (lk, geometric baseline), and scores fitted masks by IoU against
 /ground_truth/path_mask on frames whose true path covers >= 1% of the image.
 Keys: median_iou_lk (target >= 0.8), median_iou_geometric, frames_scored, failed_fraction, and
-per task type.
+per task type. `lk` uses the recording's odometry for its initial guesses (the default);
+`lk_pixels` is the same tracker from pixels alone (what a recording without odometry gets).
 """
 
 from __future__ import annotations
@@ -49,6 +50,8 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--trackers", nargs="+", default=["lk", "lk_pixels", "geometric"],
+                    choices=["lk", "lk_pixels", "geometric"])
     args = ap.parse_args()
     result: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -58,10 +61,12 @@ def main() -> None:
             generate_episode(EpisodeConfig(seed=args.seed * 100 + i,
                                            task_type=TASK_TYPES[i % len(TASK_TYPES)]), p)
             eps.append(p)
-        for tracker in ("lk", "geometric"):
+        for tracker in args.trackers:
             ws = Workspace(Path(tmp) / f"ws_{tracker}")
+            cfg = (AutolabelConfig(tracker="lk", tracker_options={"use_odometry": False})
+                   if tracker == "lk_pixels" else AutolabelConfig(tracker=tracker))
             for p in eps:
-                autolabel_recording(ws, p, AutolabelConfig(tracker=tracker))
+                autolabel_recording(ws, p, cfg)
             ious, per_task, failed, total = score(ws)
             result[f"median_iou_{tracker}"] = round(float(np.median(ious)), 4) if ious else 0.0
             result[f"failed_fraction_{tracker}"] = round(failed / max(total, 1), 4)

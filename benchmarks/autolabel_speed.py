@@ -3,7 +3,9 @@ track, fit masks, waypoints, write the store), and peak memory on a long recordi
 
 The long recording is made by looping a sample-world episode's frames and odometry to
 `--long-frames` (default 10 000) frames. Keys: fps_320x240 (target >= 50 on 2 cores),
-fps_640x480, long_frames, peak_rss_mb_short, peak_rss_mb_long (bounded: compare the two).
+fps_640x480, long_frames, peak_rss_mb_short, peak_rss_mb_mid (a third of the long length),
+peak_rss_mb_long (bounded: mid and long must match; short recordings never fill a whole tracking
+window, so they peak lower).
 """
 
 from __future__ import annotations
@@ -88,6 +90,9 @@ def main() -> None:
             result[f"fps_{w}x{h}"] = round(fps, 1)
             if w == 320:
                 result["peak_rss_mb_short"] = round(rss, 1)
+                mid = Path(tmp) / "mid.mcap"
+                make_long(p, mid, args.long_frames // 3)
+                result["peak_rss_mb_mid"] = round(run_child(mid)[1], 1)
                 long = Path(tmp) / "long.mcap"
                 make_long(p, long, args.long_frames)
                 fps_long, rss_long = run_child(long)

@@ -81,15 +81,33 @@ def test_loss_decreases_on_a_fixed_batch():
     sched = make_scheduler("v_prediction")
     z0, cond = torch.randn(4, 4, 12, 16), torch.randn(4, 4, 12, 16)
     ctx, noise = torch.randn(4, 16, 384), torch.randn(4, 4, 12, 16)
+    pooled = torch.nn.functional.normalize(torch.randn(4, 384), dim=-1)
     t = torch.tensor([50, 300, 600, 900])
     opt = torch.optim.Adam(unet.parameters(), lr=1e-3)
-    first = float(diffusion_loss(unet, sched, z0, cond, ctx, t, noise))
+    first = float(diffusion_loss(unet, sched, z0, cond, ctx, t, noise, pooled))
     for _ in range(15):
-        loss = diffusion_loss(unet, sched, z0, cond, ctx, t, noise)
+        loss = diffusion_loss(unet, sched, z0, cond, ctx, t, noise, pooled)
         opt.zero_grad()
         loss.backward()
         opt.step()
-    assert float(diffusion_loss(unet, sched, z0, cond, ctx, t, noise)) < 0.6 * first
+    assert float(diffusion_loss(unet, sched, z0, cond, ctx, t, noise, pooled)) < 0.6 * first
+
+
+def test_pooled_instruction_reaches_the_unet():
+    """The tiny UNet adds the pooled sentence embedding to its timestep embedding: a different
+    pooled vector alone (same tokens) changes the prediction; leaving it out is an error."""
+    from ventura_viz.planner.model import unet_forward
+
+    torch.manual_seed(0)
+    unet = tiny_unet(384, (12, 16)).eval()
+    x, ctx = torch.randn(1, 8, 12, 16), torch.randn(1, 16, 384)
+    p1, p2 = torch.nn.functional.normalize(torch.randn(2, 384), dim=-1).chunk(2)
+    with torch.no_grad():
+        a = unet_forward(unet, x, 500, ctx, p1)
+        b = unet_forward(unet, x, 500, ctx, p2)
+    assert (a - b).abs().max() > 1e-4
+    with pytest.raises(ValueError, match="pooled"):
+        unet_forward(unet, x, 500, ctx, None)
 
 
 def test_save_load_round_trip(pipe, image, tmp_path):
@@ -138,3 +156,14 @@ def test_train_planner_and_grounding_end_to_end(labelled_workspace, tmp_path):
     run_cli("train", "planner", "--data", tmp_path / "ds", "--out", tmp_path / "planner",
             "--steps", "6", "--vae-steps", "4", "--batch-size", "2", "--resolution", "48", "64",
             check=True)
+    # fine-tuning a trained planner: its VAE is kept (no VAE stage), the UNet starts from it
+    run_cli("train", "planner", "--data", tmp_path / "ds", "--out", tmp_path / "ft",
+            "--init-from", tmp_path / "planner", "--steps", "2", "--batch-size", "2",
+            "--resolution", "48", "64", check=True)
+    assert not (tmp_path / "ft" / "checkpoint" / "vae").exists()
+    ft_vae, base_vae = (json.loads((tmp_path / d / "vae" / "config.json").read_text())
+                        for d in ("ft", "planner"))
+    assert ft_vae["scaling_factor"] == base_vae["scaling_factor"]
+    bad = run_cli("train", "planner", "--data", tmp_path / "ds", "--out", tmp_path / "ft2",
+                  "--init-from", tmp_path / "ds")
+    assert bad.returncode == 2 and "--init-from" in bad.stderr

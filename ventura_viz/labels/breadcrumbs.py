@@ -72,6 +72,30 @@ def region_from_geometry(intr: CameraIntrinsics, mount: CameraMount, robot_width
                            height_frac=height_frac)
 
 
+def ground_ahead_m(points: np.ndarray, intr: CameraIntrinsics, mount: CameraMount) -> np.ndarray:
+    """How far ahead of the robot centre (metres, robot x) the ground seen at each seed pixel
+    lies; inf where the pixel does not see the ground."""
+    rays = np.c_[(points[:, 0] - intr.cx) / intr.fx, (points[:, 1] - intr.cy) / intr.fy,
+                 np.ones(len(points))]
+    T = mount.robot_from_camera()
+    d = rays @ T[:3, :3].T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(d[:, 2] < -1e-6, -T[2, 3] / d[:, 2], np.inf)
+    return np.where(np.isfinite(s), T[0, 3] + d[:, 0] * s, np.inf)
+
+
+def past_route_end(rec: Recording, seed_of: np.ndarray, ahead_m: np.ndarray) -> np.ndarray:
+    """Crumbs marking ground the robot never reaches: dropped `ahead_m` in front of it when less
+    than that is left to drive (the last metre of every recording, and while it stands still at
+    the end). Needs odometry; all False without it."""
+    poses = rec.poses
+    if poses is None:
+        return np.zeros(len(seed_of), bool)
+    xy = poses[:, :2, 3]
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    return (arc[-1] - arc[seed_of]) < ahead_m
+
+
 def seed_frames(timestamps_ns: np.ndarray, interval_s: float) -> np.ndarray:
     """Frames at which crumbs are dropped: the first frame at or after every `interval_s`."""
     t = (timestamps_ns - timestamps_ns[0]) / 1e9
@@ -129,6 +153,7 @@ def track_breadcrumbs(rec: Recording, tracker: Tracker, region: FootprintRegion,
                       mount: CameraMount | None = None,
                       on_window: Callable[[int, int, "BandedTracks"], None] | None = None,
                       on_chunk: Callable[[int, "BandedTracks"], None] | None = None,
+                      trim_past_end: bool = True,
                       progress: Callable[[int], None] | None = None) -> "BandedTracks | None":
     """Seed and track every crumb of `rec` through its reversed video, window by window.
 
@@ -141,6 +166,9 @@ def track_breadcrumbs(rec: Recording, tracker: Tracker, region: FootprintRegion,
     window's crumbs are handed over as `on_chunk(first_crumb_index, chunk)` as soon as no
     earlier frame can see them and then forgotten, so memory does not grow with the
     recording's length; the function then returns None.
+
+    With `trim_past_end` (and odometry, intrinsics) crumbs that mark ground beyond the end of
+    the robot's route are marked `disabled` from the start: see `past_route_end`.
     """
     width, height = rec.image_size
     base_pts, base_sides = region.points(width, height)
@@ -148,6 +176,9 @@ def track_breadcrumbs(rec: Recording, tracker: Tracker, region: FootprintRegion,
     K = len(base_pts)
     poses = rec.poses
     T = len(rec)
+    ahead = None
+    if trim_past_end and poses is not None and rec.intrinsics is not None:
+        ahead = ground_ahead_m(base_pts, rec.intrinsics, mount or CameraMount.for_recording(rec))
     live: list[tuple[int, BandedTracks]] = []   # newest window (earliest seeds) last
     kept: list[tuple[int, BandedTracks]] = []
 
@@ -167,8 +198,10 @@ def track_breadcrumbs(rec: Recording, tracker: Tracker, region: FootprintRegion,
         frames = list(range(b - 1, lo - 1, -1))  # reversed time
         if n:
             seed_of = np.repeat(seeds[s0:s1], K).astype(np.int32)
+            beyond = (past_route_end(rec, seed_of, np.tile(ahead, s1 - s0)) if ahead is not None
+                      else np.zeros(n, bool))
             chunk = BandedTracks(np.zeros((n, horizon, 2), np.float32), np.zeros((n, horizon), bool),
-                                 seed_of, np.tile(base_sides, s1 - s0), np.zeros(n, bool))
+                                 seed_of, np.tile(base_sides, s1 - s0), beyond)
             clip = []
             for f in frames:
                 last_frame = _frame_or_previous(rec, f, last_frame)

@@ -17,6 +17,9 @@ def _train_args(p: argparse.ArgumentParser):
     p.add_argument("--preset", default="tiny",
                    help="planner: tiny | sd2; grounding: tiny | resnet34 (default tiny)")
     p.add_argument("--pretrained", help="planner sd2: SD2 folder or hub id")
+    p.add_argument("--init-from", type=Path, metavar="PLANNER_DIR",
+                   help="planner: fine-tune a trained planner (its UNet and frozen VAE) with a "
+                        "fresh optimiser and schedule, instead of starting from scratch")
     p.add_argument("--resolution", type=int, nargs=2, default=[96, 128], metavar=("H", "W"))
     p.add_argument("--steps", type=int, help="optimiser steps (planner 3000, grounding 2000)")
     p.add_argument("--vae-steps", type=int, default=1500, help="tiny planner: VAE stage steps")
@@ -41,7 +44,8 @@ def _train_args(p: argparse.ArgumentParser):
                                      steps=args.steps or 3000, vae_steps=args.vae_steps,
                                      batch_size=args.batch_size or 8, grad_accum=args.grad_accum,
                                      lr=args.lr or 3e-4, mixed_precision=args.mixed_precision,
-                                     val_every=args.val_every, seed=args.seed)
+                                     val_every=args.val_every, seed=args.seed,
+                                     init_from=str(args.init_from) if args.init_from else None)
             summary = train_planner(args.data, args.out, cfg)
         else:
             from ventura_viz.grounding.train import GroundingTrainConfig, train_grounding

@@ -39,24 +39,47 @@ def widen_conv_in(unet, in_channels: int = 8):
     return unet
 
 
-def tiny_unet(cross_attention_dim: int = 384, sample_size=(24, 32)):
+def tiny_unet(cross_attention_dim: int = 384, sample_size=(24, 32), pooled_dim: int | None = 384):
+    """Cross-attention on the instruction's tokens at the two coarse levels and, with
+    `pooled_dim`, the pooled sentence embedding projected and added to the timestep embedding
+    (diffusers' `class_embed_type="projection"`)."""
     from diffusers import UNet2DConditionModel
 
+    extra = {}
+    if pooled_dim:
+        extra = {"class_embed_type": "projection",
+                 "projection_class_embeddings_input_dim": pooled_dim}
     return UNet2DConditionModel(
         sample_size=sample_size, in_channels=8, out_channels=4,
         block_out_channels=(32, 64, 128), layers_per_block=1,
         down_block_types=("DownBlock2D", "CrossAttnDownBlock2D", "CrossAttnDownBlock2D"),
         up_block_types=("CrossAttnUpBlock2D", "CrossAttnUpBlock2D", "UpBlock2D"),
-        cross_attention_dim=cross_attention_dim, attention_head_dim=8, norm_num_groups=16)
+        cross_attention_dim=cross_attention_dim, attention_head_dim=8, norm_num_groups=16,
+        **extra)
 
 
 def tiny_vae():
+    """4x downsampling, 4 latent channels; narrow at full resolution and without the mid-block
+    attention, because encode + decode run on every plan (about 45 ms at 128 x 160 on 2 CPU
+    cores, against 100 ms for the 32-channel version)."""
     from diffusers import AutoencoderKL
 
-    return AutoencoderKL(in_channels=3, out_channels=3, block_out_channels=(32, 64, 64),
+    return AutoencoderKL(in_channels=3, out_channels=3, block_out_channels=(16, 32, 64),
                          down_block_types=("DownEncoderBlock2D",) * 3,
                          up_block_types=("UpDecoderBlock2D",) * 3, latent_channels=4,
-                         layers_per_block=1, norm_num_groups=16, sample_size=128)
+                         layers_per_block=1, norm_num_groups=16, sample_size=128,
+                         mid_block_add_attention=False)
+
+
+def unet_forward(unet, x: torch.Tensor, t, context: torch.Tensor,
+                 pooled: torch.Tensor | None = None):
+    """The UNet's prediction; the pooled instruction goes in as `class_labels` when the UNet
+    has a projection class embedding (tiny), and is ignored otherwise (SD2)."""
+    if getattr(unet.config, "class_embed_type", None) == "projection":
+        if pooled is None:
+            raise ValueError("this UNet needs the pooled instruction embedding")
+        return unet(x, t, encoder_hidden_states=context, class_labels=pooled).sample
+    return unet(x, t, encoder_hidden_states=context).sample
 
 
 def make_scheduler(prediction_type: str = "v_prediction", beta_schedule: str = "scaled_linear"):

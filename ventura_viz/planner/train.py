@@ -18,6 +18,7 @@ import torch.nn.functional as F
 
 from ventura_viz.errors import VenturaError
 from ventura_viz.labels.masks import mask_iou
+from ventura_viz.planner.model import unet_forward
 
 
 @dataclass
@@ -35,6 +36,8 @@ class PlannerTrainConfig:
         multires_noise: Marigold multi-resolution noise strength (0 disables), annealed in t.
         mixed_precision: `auto`, `no`, `fp16`, `bf16`.
         val_every, val_samples: validation cadence and size; checkpoint_every: resume points.
+        init_from: a trained planner folder to fine-tune (UNet and VAE taken from it; no VAE
+            stage), with a fresh optimiser and schedule.
     """
 
     preset: str = "tiny"
@@ -54,6 +57,7 @@ class PlannerTrainConfig:
     val_samples: int = 16
     checkpoint_every: int = 500
     seed: int = 0
+    init_from: str | None = None
 
 
 def lr_lambda(cfg: PlannerTrainConfig):
@@ -83,7 +87,8 @@ def multires_noise(shape, strength: float, t_frac: torch.Tensor, generator=None)
 
 
 def diffusion_loss(unet, noise_scheduler, mask_latents: torch.Tensor, image_latents: torch.Tensor,
-                   context: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+                   context: torch.Tensor, t: torch.Tensor, noise: torch.Tensor,
+                   pooled: torch.Tensor | None = None) -> torch.Tensor:
     """DDPM objective on mask latents conditioned on image latents (channel-concatenated):
     MSE against the noise, or the velocity for v-prediction schedulers."""
     zt = noise_scheduler.add_noise(mask_latents, noise, t)
@@ -91,7 +96,7 @@ def diffusion_loss(unet, noise_scheduler, mask_latents: torch.Tensor, image_late
         target = noise_scheduler.get_velocity(mask_latents, noise, t)
     else:
         target = noise
-    pred = unet(torch.cat([image_latents, zt], dim=1), t, encoder_hidden_states=context).sample
+    pred = unet_forward(unet, torch.cat([image_latents, zt], dim=1), t, context, pooled)
     return F.mse_loss(pred.float(), target.float())
 
 
@@ -114,34 +119,49 @@ def _tensors(ds, idx=None):
     return torch.stack(imgs), torch.stack(masks), caps
 
 
+def detail_weights(x: torch.Tensor, strength: float = 20.0) -> torch.Tensor:
+    """Per-pixel loss weights that stand out where the image differs from its blurred self
+    (objects, edges, colour): the things a planner must see are a few percent of the pixels,
+    and a plain L1 reconstruction trades them away for the grass and the sky first."""
+    blur = F.avg_pool2d(F.pad(x, (3, 3, 3, 3), mode="replicate"), 7, stride=1)
+    return 1.0 + strength * (x - blur).abs().mean(dim=1, keepdim=True)
+
+
 def train_vae(vae, images: torch.Tensor, masks: torch.Tensor, steps: int, *, batch: int = 8,
               lr: float = 1e-3, progress=None, log=None) -> float:
     """Fit the tiny VAE to the export's images and (3-channel) masks; returns the latent
-    scaling factor (1 / std of the latents), stored in the VAE config."""
+    scaling factor (1 / std of the latents), stored in the VAE config. Image pixels are
+    weighted by `detail_weights`, so small objects keep their colour and shape in the latent
+    (the planner only sees the image through it)."""
     vae.requires_grad_(True)
     opt = torch.optim.Adam(vae.parameters(), lr=lr)
     data = torch.cat([images, (masks * 2 - 1).repeat(1, 3, 1, 1)])
     g = torch.Generator().manual_seed(0)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda k: min(1.0, (k + 1) / 50) * 0.1 ** (k / max(steps, 1)))
     vae.train()
     for step in range(steps):
         idx = torch.randint(0, len(data), (batch,), generator=g)
         x = data[idx]
         post = vae.encode(x).latent_dist
         rec = vae.decode(post.sample()).sample
+        is_mask = (idx >= len(images)).view(-1, 1, 1, 1)
         # masks weigh more: they are what the planner must decode crisply
-        w = torch.where(idx >= len(images), 3.0, 1.0).view(-1, 1, 1, 1)
+        w = torch.where(is_mask, 3.0, detail_weights(x))
         loss = (w * (rec - x).abs()).mean() + 1e-6 * post.kl().mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
+        sched.step()
         if progress:
             progress(step, float(loss))
         if log and step % 25 == 0:
             log("train/vae_loss", float(loss), step)
     vae.requires_grad_(False).eval()
     with torch.no_grad():
-        z = torch.cat([vae.encode(data[i:i + 64]).latent_dist.mean for i in range(0, len(data),
-                                                                                  64)])
+        sample = data[torch.randperm(len(data), generator=g)[:2048]]
+        z = torch.cat([vae.encode(sample[i:i + 64]).latent_dist.mean
+                       for i in range(0, len(sample), 64)])
     scale = float(1.0 / z.std())
     vae.register_to_config(scaling_factor=scale)
     return scale
@@ -183,7 +203,13 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
     val = _load_split(data, "val", cfg.resolution)
     if len(train) == 0:
         raise VenturaError("the export has no training samples", data)
-    if cfg.preset == "tiny":
+    if cfg.init_from:
+        if not (Path(cfg.init_from) / "planner_config.json").exists():
+            raise VenturaError("--init-from needs a planner folder (with planner_config.json)",
+                               cfg.init_from)
+        pipe = PathPlanPipeline.from_pretrained(cfg.init_from, device=device)
+        pipe.resolution = tuple(cfg.resolution)
+    elif cfg.preset == "tiny":
         pipe = PathPlanPipeline.tiny(tuple(cfg.resolution), device=device)
     elif cfg.preset == "sd2":
         if not cfg.pretrained:
@@ -201,7 +227,7 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
     images, masks, captions = _tensors(train)
     # 1. VAE stage (tiny): once, then kept in the checkpoint
     vae_dir = ckpt / "vae"
-    if cfg.preset == "tiny":
+    if cfg.preset == "tiny" and not cfg.init_from:
         from diffusers import AutoencoderKL
 
         if vae_dir.exists():
@@ -224,11 +250,11 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
         mask_lat = torch.cat([pipe.encode_mask(masks[i:i + 32]) for i in range(0, len(masks),
                                                                                 32)])
     texts = sorted({c for opts in captions for c in opts} | {""})
-    emb = {}
+    emb, pooled = {}, {}
     for i in range(0, len(texts), 64):
         chunk = texts[i:i + 64]
-        for t, e in zip(chunk, pipe.text_encoder(chunk)):
-            emb[t] = e
+        for t, e, p in zip(chunk, pipe.text_encoder(chunk), pipe.text_encoder.pooled(chunk)):
+            emb[t], pooled[t] = e, p
     # 3. UNet
     unet = pipe.unet
     unet.train()
@@ -262,8 +288,10 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                            captions[int(i)][int(rng.integers(len(captions[int(i)])))]
                            for i in idx]
                 ctx = torch.stack([emb[tx] for tx in texts_b]).to(device)
+                pool = torch.stack([pooled[tx] for tx in texts_b]).to(device)
                 with acc.autocast():
-                    loss = diffusion_loss(unet, noise_sched, z0, cond, ctx, t.to(device), noise)
+                    loss = diffusion_loss(unet, noise_sched, z0, cond, ctx, t.to(device), noise,
+                                          pool)
                 acc.backward(loss)
                 opt.step()
                 sched.step()

@@ -19,7 +19,8 @@ def _workspace_args(p: argparse.ArgumentParser):
     ls = sub.add_parser("list", help="recordings with label and review counts")
     ls.add_argument("--json", action="store_true", help="JSON output")
     rv = sub.add_parser("review", help="set the review status of a frame range")
-    rv.add_argument("recording", help="recording name, path or id")
+    rv.add_argument("recordings", nargs="+", metavar="RECORDING",
+                    help="recording names, paths or ids (the same range in each)")
     rv.add_argument("--status", choices=REVIEW_STATUSES, default="accepted",
                     help="status to set (default accepted)")
     rv.add_argument("--frames", default="all", help="START:END inclusive, or 'all'")
@@ -37,10 +38,13 @@ def _workspace_args(p: argparse.ArgumentParser):
                 row = ws.store.register_recording(path)
                 print(f"registered {row.name} ({row.frames} frames) as id {row.id}")
         elif args.action == "review":
-            row = ws.store.find_recording(args.recording)
-            start, end = parse_range(args.frames, row.frames)
-            ws.store.set_review(row.id, start, end, args.status, note=args.note)
-            print(f"{row.name}: frames {start}..{end} marked {args.status}")
+            rows = [ws.store.find_recording(r) for r in args.recordings]
+            ranges = [parse_range(args.frames, row.frames) for row in rows]  # all valid first
+            with ws.store.transaction():
+                for row, (start, end) in zip(rows, ranges):
+                    ws.store.set_review(row.id, start, end, args.status, note=args.note)
+            for row, (start, end) in zip(rows, ranges):
+                print(f"{row.name}: frames {start}..{end} marked {args.status}")
         else:
             rows = []
             for r in ws.store.recordings():

@@ -362,7 +362,7 @@ class LabelStore:
         """Crumbs `first_crumb ...` of a set (a BandedTracks slice), in one transaction."""
         data = _npz(tracks=crumbs.tracks.astype(np.float32), visibility=crumbs.visibility,
                     seed_frame=crumbs.seed_frame.astype(np.int32),
-                    side=crumbs.side.astype(np.int8))
+                    side=crumbs.side.astype(np.int8), disabled=crumbs.disabled.astype(bool))
         with self.transaction() as conn:
             conn.execute("INSERT OR REPLACE INTO track_chunks(track_set_id, first_crumb, data) "
                          "VALUES (?, ?, ?)", (track_set_id, int(first_crumb), data))
@@ -406,8 +406,12 @@ class LabelStore:
                               seed_frame=cat("seed_frame", np.int32, (0,)),
                               side=cat("side", np.int8, (0,)), disabled=np.zeros(0, bool))
         n = crumbs.seed_frame.shape[0]
-        crumbs.disabled = (np.load(io.BytesIO(r["disabled"])) if r["disabled"] is not None
-                           else np.zeros(n, bool))
+        if r["disabled"] is not None:  # as a person left it
+            crumbs.disabled = np.load(io.BytesIO(r["disabled"]))
+        elif parts and all("disabled" in z for z in parts):  # as the labeller wrote it
+            crumbs.disabled = cat("disabled", bool, (0,))
+        else:
+            crumbs.disabled = np.zeros(n, bool)
         return TrackSet(id=r["id"], tracker=r["tracker"], params=json.loads(r["params_json"]),
                         crumbs=crumbs)
 
