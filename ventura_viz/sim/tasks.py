@@ -123,6 +123,7 @@ def build_task(task_type: str, rng: np.random.Generator, goal_index: int | None 
     goal = (float(rng.uniform(13, 16)), goal_y)
     extra = None
     target = None
+    route = None
     if task_type == "task_agnostic":
         # Obstacles near the straight line, so the route has to swerve.
         _scatter(rng, scene, 2, [(0, 0, 1.5), (*goal, 1.0)], FLAT_KINDS, (4, 12), (-1.0, 1.0))
@@ -157,7 +158,7 @@ def build_task(task_type: str, rng: np.random.Generator, goal_index: int | None 
         else:
             raise ValueError("no choice scene with every object reachable in 20 attempts")
         k = goal_index % len(choices)
-        target, goal = choices[k], goals[k]
+        target, goal, route = choices[k], goals[k], routes[k]
         caption = str(rng.choice(CAPTIONS["object_goal"])).format(name=target.name)
     elif task_type == "object_goal":
         kind, colour = random_object(rng, GOAL_KINDS)
@@ -217,7 +218,8 @@ def build_task(task_type: str, rng: np.random.Generator, goal_index: int | None 
         target_side = side
     else:
         raise ValueError(f"unknown task type {task_type!r}")
-    route = plan_route(scene, goal, extra)
+    if route is None:  # choice scenes planned theirs while checking every goal
+        route = plan_route(scene, goal, extra)
     task = {"task_type": task_type, "caption": caption, "goal": list(goal)}
     if isinstance(target, SceneObject):
         task["target"] = target.name

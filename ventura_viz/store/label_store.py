@@ -378,7 +378,7 @@ class LabelStore:
 
     def latest_track_set(self, recording_id: int) -> TrackSet | None:
         """The newest complete track set, its chunks joined in crumb order."""
-        from ventura_viz.labels.breadcrumbs import BandedTracks
+        from ventura_viz.labels.breadcrumbs import BandedTracks, concat_tracks
 
         conn = self._conn()
         r = conn.execute("SELECT * FROM track_sets WHERE recording_id = ? AND complete = 1 "
@@ -391,27 +391,15 @@ class LabelStore:
             parts = [np.load(io.BytesIO(c["data"])) for c in conn.execute(
                 "SELECT data FROM track_chunks WHERE track_set_id = ? ORDER BY first_crumb",
                 (r["id"],))]
-        horizon = max((int(z["tracks"].shape[1]) for z in parts), default=1)
-
-        def cat(key, dtype, shape):
-            arrays = [z[key] for z in parts]
-            if key in ("tracks", "visibility"):  # chunks may differ in horizon only if v1
-                arrays = [np.pad(a, [(0, 0), (0, horizon - a.shape[1])] + [(0, 0)] * (a.ndim - 2))
-                          for a in arrays]
-            return (np.concatenate(arrays).astype(dtype) if arrays
-                    else np.zeros(shape, dtype))
-
-        crumbs = BandedTracks(tracks=cat("tracks", np.float32, (0, horizon, 2)),
-                              visibility=cat("visibility", bool, (0, horizon)),
-                              seed_frame=cat("seed_frame", np.int32, (0,)),
-                              side=cat("side", np.int8, (0,)), disabled=np.zeros(0, bool))
-        n = crumbs.seed_frame.shape[0]
+        # One horizon per set (v1 sets are a single part): chunks join in crumb order.
+        chunks = [BandedTracks(tracks=z["tracks"].astype(np.float32), visibility=z["visibility"],
+                               seed_frame=z["seed_frame"], side=z["side"],
+                               disabled=z["disabled"] if "disabled" in z  # as the labeller wrote
+                               else np.zeros(z["seed_frame"].shape[0], bool)) for z in parts]
+        horizon = int(parts[0]["tracks"].shape[1]) if parts else 1
+        crumbs = concat_tracks(chunks, horizon)
         if r["disabled"] is not None:  # as a person left it
             crumbs.disabled = np.load(io.BytesIO(r["disabled"]))
-        elif parts and all("disabled" in z for z in parts):  # as the labeller wrote it
-            crumbs.disabled = cat("disabled", bool, (0,))
-        else:
-            crumbs.disabled = np.zeros(n, bool)
         return TrackSet(id=r["id"], tracker=r["tracker"], params=json.loads(r["params_json"]),
                         crumbs=crumbs)
 
