@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -95,3 +97,56 @@ def test_image_folder_and_gnm(image_folder, gnm_folder):
     assert gnm.format == "gnm" and len(gnm) == 12 and gnm.has_poses
     assert gnm.fps == pytest.approx(4.0)
     assert gnm.path_length_m == pytest.approx(11 * 0.25)
+
+
+
+_RSS_AFTER_OPEN = """
+import sys
+from ventura_viz.io import open_recording
+rec = open_recording(sys.argv[1])
+assert len(rec) > 0
+print(int(open("/proc/self/statm").read().split()[1]) * 4096)
+"""
+
+
+def _write_long(path, n):
+    from ventura_viz.io.codecs import encode_jpeg
+    from ventura_viz.io.mcap_writer import Ros2McapWriter
+    from ventura_viz.io.recording import CameraIntrinsics
+
+    jpeg = encode_jpeg(synthetic_frame(0, 320, 240), 90)
+    with Ros2McapWriter(path) as w:
+        for i in range(n):
+            t = i * DT_NS
+            w.compressed_image("/camera/image/compressed", t, jpeg)
+            w.camera_info("/camera/camera_info", t, CameraIntrinsics(K, W, H))
+            w.odometry("/odom", t, *pose_at(i))
+    return path
+
+
+@pytest.mark.skipif(not Path("/proc/self/statm").exists(), reason="needs /proc (Linux)")
+def test_memory_of_an_open_recording_does_not_grow_with_length(tmp_path):
+    """An open recording keeps a compact index (times, payload references, poses), not the
+    decoded camera-info and odometry messages: those cost ~8 KB of resident memory per frame,
+    so labelling a 10 000-frame log peaked 55 MB above a 3 000-frame one."""
+    import subprocess
+    import sys
+
+    rss = {}
+    for n in (1500, 4500):  # both fill the reader's (bounded) cache of decompressed chunks
+        path = _write_long(tmp_path / f"rec_{n}.mcap", n)
+        out = subprocess.run([sys.executable, "-c", _RSS_AFTER_OPEN, str(path)],
+                             capture_output=True, text=True, check=True)
+        rss[n] = int(out.stdout.split()[-1])
+    per_frame = (rss[4500] - rss[1500]) / 3000
+    print(f"resident memory per frame after open: {per_frame:.0f} bytes")
+    assert per_frame < 1000, f"{per_frame:.0f} bytes per frame"
+
+
+def test_long_recording_index_is_exact(tmp_path):
+    path = _write_long(tmp_path / "rec.mcap", 500)
+    rec = open_recording(path)
+    assert len(rec) == 500 and rec.poses.shape == (500, 4, 4)
+    np.testing.assert_allclose(rec.poses[499, :3, 3], pose_at(499)[0], atol=1e-9)
+    np.testing.assert_allclose(rec.intrinsics.K, K)
+    np.testing.assert_array_equal(rec.timestamps_ns, np.arange(500) * DT_NS)

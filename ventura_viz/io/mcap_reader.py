@@ -107,11 +107,10 @@ def _scan_indexed(path: Path, summary, f) -> tuple[dict[str, TopicScan], Payload
             if s is None:
                 continue
             n += 1
-            s.times.append(rec.log_time)
             if is_small_type(s.msgtype):
-                s.messages.append(s.decode(rec.data))
+                s.add_small(rec.log_time, rec.data)
             else:
-                s.refs.append((ci.chunk_start_offset, k))
+                s.add_ref(rec.log_time, (ci.chunk_start_offset, k))
     return scans, payloads, n
 
 
@@ -141,11 +140,10 @@ def _scan_linear(path: Path) -> tuple[dict[str, TopicScan], PayloadAccess, int, 
             if s is None:
                 return
             n += 1
-            s.times.append(rec.log_time)
             if is_small_type(s.msgtype):
-                s.messages.append(s.decode(rec.data))
+                s.add_small(rec.log_time, rec.data)
             else:
-                s.refs.append(spill.add(rec.data))
+                s.add_ref(rec.log_time, spill.add(rec.data))
         elif isinstance(rec, Metadata):
             metadata[rec.name] = dict(rec.metadata)
 

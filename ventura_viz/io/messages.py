@@ -13,7 +13,7 @@ import json
 import os
 import tempfile
 import threading
-from dataclasses import dataclass, field
+from array import array
 from pathlib import Path
 from typing import Any, Callable
 
@@ -50,24 +50,67 @@ def is_small_type(msgtype: str) -> bool:
     return t in CAMERA_INFO_TYPES | ODOM_TYPES | POSE_TYPES | STRING_TYPES
 
 
-@dataclass
 class TopicScan:
-    """What a reader found on one topic."""
+    """What a reader found on one topic, kept compact: a recording's index must stay small
+    next to the frames it points to (decoded ROS messages cost ~8 KB per frame in Python
+    objects, which made memory grow with length on long logs).
 
-    topic: str
-    msgtype: str
-    decode: Callable[[bytes], Any]
-    times: list[int] = field(default_factory=list)
-    refs: list[Any] = field(default_factory=list)  # payload references (image-like topics)
-    messages: list[Any] = field(default_factory=list)  # decoded messages (small topics)
+    Per message: its time (int64); for image-like topics a payload reference (two ints); for
+    small topics only what a Recording uses: the first camera info message, each pose as
+    position + quaternion, each string's text.
+    """
+
+    def __init__(self, topic: str, msgtype: str, decode: Callable[[bytes], Any]):
+        self.topic, self.msgtype, self.decode = topic, msgtype, decode
+        self._times = array("q")
+        self._refs = array("q")  # flattened (a, b) reference pairs
+        self.first_message: Any = None  # camera info: the first one decoded, the rest counted
+        self._poses = array("d")  # flattened (x, y, z, qx, qy, qz, qw)
+        self.strings: list[str] = []
 
     @property
     def count(self) -> int:
-        return len(self.times)
+        return len(self._times)
 
     @property
     def kind(self) -> str:
         return normalise_type(self.msgtype)
+
+    @property
+    def times(self) -> np.ndarray:
+        return np.frombuffer(self._times, np.int64) if len(self._times) else \
+            np.zeros(0, np.int64)
+
+    @property
+    def refs(self) -> np.ndarray:
+        """(N, 2) int64 payload references."""
+        return (np.frombuffer(self._refs, np.int64).reshape(-1, 2) if len(self._refs)
+                else np.zeros((0, 2), np.int64))
+
+    @property
+    def poses(self) -> np.ndarray:
+        """(N, 7) float64: position xyz and quaternion xyzw."""
+        return (np.frombuffer(self._poses, np.float64).reshape(-1, 7) if len(self._poses)
+                else np.zeros((0, 7)))
+
+    def add_ref(self, t_ns: int, ref: tuple[int, int]) -> None:
+        self._times.append(int(t_ns))
+        self._refs.extend(ref)
+
+    def add_small(self, t_ns: int, data: bytes, decoded: Any = None) -> None:
+        """A small-topic message: decoded (with `self.decode` unless given) and reduced."""
+        kind = self.kind
+        if kind in CAMERA_INFO_TYPES:
+            if self.first_message is None:
+                self.first_message = decoded if decoded is not None else self.decode(data)
+        else:
+            msg = decoded if decoded is not None else self.decode(data)
+            if kind in STRING_TYPES:
+                self.strings.append(str(msg.data))
+            else:
+                p, q = _pose_from(kind, msg)
+                self._poses.extend(p + q)
+        self._times.append(int(t_ns))
 
 
 class PayloadAccess(abc.ABC):
@@ -136,14 +179,15 @@ class MessageImageSource(ImageSource):
     def __init__(self, scan: TopicScan, order: np.ndarray, payloads: PayloadAccess):
         self._kind = scan.kind
         self._decode_msg = scan.decode
-        self._refs = [scan.refs[i] for i in order]
+        self._refs = scan.refs[np.asarray(order, np.int64)]
         self._payloads = payloads
 
     def __len__(self) -> int:
         return len(self._refs)
 
     def encoded(self, index: int) -> EncodedImage:
-        msg = self._decode_msg(self._payloads.get(self._refs[index]))
+        a, b = self._refs[index]
+        msg = self._decode_msg(self._payloads.get((int(a), int(b))))
         return message_to_encoded(self._kind, msg)
 
 
@@ -210,7 +254,8 @@ def build_recording(source: Path, fmt: str, scans: dict[str, TopicScan],
         listing = ", ".join(f"{t} ({s.msgtype})" for t, s in sorted(scans.items())) or "none"
         raise RecordingError(f"no image topic found; topics: {listing}", source)
 
-    times = np.asarray(img.times, np.int64)
+    times = img.times
+    refs = img.refs
     order = np.argsort(times, kind="stable")
     backwards = int((np.diff(times) < 0).sum()) if len(times) > 1 else 0
     if backwards:
@@ -220,14 +265,14 @@ def build_recording(source: Path, fmt: str, scans: dict[str, TopicScan],
     # Unknown encodings must fail at open time with a clear message, not on the first scrub.
     if img.count:
         try:
-            message_to_encoded(img.kind, img.decode(payloads.get(img.refs[order[0]])))
+            message_to_encoded(img.kind, img.decode(payloads.get(tuple(map(int, refs[order[0]])))))
         except ValueError as exc:
             raise RecordingError(f"{img.topic}: {exc}", source) from exc
     if img.kind in COMPRESSED_TYPES:
         keep = []
         bad: list[int] = []
         for rank, i in enumerate(order):
-            msg = img.decode(payloads.get(img.refs[i]))
+            msg = img.decode(payloads.get(tuple(map(int, refs[i]))))
             data = _bytes(msg.data)
             try:
                 kind = compressed_kind(str(_field(msg, "format", default="")), data)
@@ -251,27 +296,27 @@ def build_recording(source: Path, fmt: str, scans: dict[str, TopicScan],
         cam = _pick(scans, CAMERA_INFO_TYPES, camera_info_topic, "camera info", source)
     else:
         cam = max(cams, key=lambda s: (_common_prefix(s.topic, img.topic), s.count), default=None)
-    if cam is not None and cam.messages:
-        intrinsics = _intrinsics_from(cam.kind, cam.messages[0])
+    if cam is not None and cam.first_message is not None:
+        intrinsics = _intrinsics_from(cam.kind, cam.first_message)
 
     pose_track = None
     pose = _pick(scans, ODOM_TYPES | POSE_TYPES, pose_topic, "pose", source,
                  lambda s: (s.kind in ODOM_TYPES, s.count))
-    if pose is not None and pose.messages:
-        ps, qs = zip(*(_pose_from(pose.kind, m) for m in pose.messages))
-        pose_track = PoseTrack(np.asarray(pose.times, np.int64), np.asarray(ps), np.asarray(qs))
+    if pose is not None and pose.count:
+        p = pose.poses
+        pose_track = PoseTrack(pose.times.copy(), p[:, :3].copy(), p[:, 3:].copy())
 
     channels: dict[str, AlignedChannel] = {}
     for s in scans.values():
         if s.kind in IMAGE_TYPES and s.topic != img.topic and s.count:
-            t = np.asarray(s.times, np.int64)
+            t = s.times
             o = np.argsort(t, kind="stable")
             channels[s.topic] = AlignedChannel(MessageImageSource(s, o, payloads), t[o],
                                                frame_times)
     texts = {}
     for s in scans.values():
-        if s.kind in STRING_TYPES and s.messages:
-            texts[s.topic] = sorted(zip(s.times, (str(m.data) for m in s.messages)))
+        if s.kind in STRING_TYPES and s.strings:
+            texts[s.topic] = sorted(zip(s.times.tolist(), s.strings))
 
     metadata.update({
         "image_topic": img.topic,

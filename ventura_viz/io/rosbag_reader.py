@@ -43,11 +43,10 @@ def read_rosbag(path: Path, **topics: Any) -> Recording:
         small = [c for c in reader.connections if is_small_type(c.msgtype)]
         for conn, t_ns, raw in reader.messages(connections=reader.connections):
             s = conns[conn.id]
-            s.times.append(int(t_ns))
             if conn in small:
-                s.messages.append(reader.deserialize(raw, conn.msgtype))
+                s.add_small(t_ns, raw, reader.deserialize(raw, conn.msgtype))
             else:
-                s.refs.append(spill.add(bytes(raw)))
+                s.add_ref(t_ns, spill.add(bytes(raw)))
         fmt = "rosbag1" if path.suffix == ".bag" else "rosbag2"
         return build_recording(path, fmt, scans, spill, **topics)
     finally:
