@@ -50,6 +50,21 @@ def test_every_task_type_plans_a_successful_route(task_type):
         assert np.linalg.norm(np.diff(route, axis=0), axis=1).sum() > 5.0
 
 
+def test_scene_without_a_route_is_drawn_again_deterministically():
+    """Seed 57's first object-goal draw leaves no route (the sample run of 900 episodes used to
+    die there, after 885, without writing its index); the scene is drawn again instead."""
+    from ventura_viz.sim.tasks import _build_task_once
+
+    with pytest.raises(ValueError, match="blocked"):
+        _build_task_once("object_goal", np.random.default_rng(57), None, 3)
+    scene, route = build_task("object_goal", np.random.default_rng(57))
+    again, route2 = build_task("object_goal", np.random.default_rng(57))
+    assert len(route) > 10 and np.array_equal(route, route2)
+    assert scene.task["caption"] == again.task["caption"]
+    with pytest.raises(ValueError, match="unknown task type"):
+        build_task("fly", np.random.default_rng(0))
+
+
 def test_avoidance_route_differs_from_task_agnostic_default():
     """The instruction changes the plan: the vest on the straight line is given a wide berth."""
     scene, route = build_task("obstacle_avoidance", np.random.default_rng(2))

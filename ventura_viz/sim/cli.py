@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
@@ -73,12 +74,17 @@ def _sample_args(p: argparse.ArgumentParser):
                  args.goal_choices, args.max_duration)
                 for s, t, name, k in episode_plan(args.episodes, args.seed, args.tasks,
                                                   args.goal_choices)]
-        results = []
+        results, failed = [], []
         with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-            futures = [pool.submit(_render, j) for j in jobs]
+            futures = {pool.submit(_render, j): j for j in jobs}
             for fut in tqdm(as_completed(futures), total=len(futures), desc="episodes",
                             unit="ep"):
-                results.append(fut.result())
+                try:
+                    results.append(fut.result())
+                except (ValueError, VenturaError) as exc:
+                    # one unlucky scene must not cost the others (or the index)
+                    j = futures[fut]
+                    failed.append(f"{Path(j[2]).name} (seed {j[0]}): {exc}")
         results.sort(key=lambda r: r["path"])
         index = args.out / "episodes.json"
         tmp = index.with_suffix(".json.partial")
@@ -87,6 +93,12 @@ def _sample_args(p: argparse.ArgumentParser):
         for r in results:
             print(f"{Path(r['path']).name:<44} {r['frames']:>4} frames  {r['duration_s']:>5.1f} s  "
                   f"{r['task_type']:<19} \"{r['caption']}\"")
+        for f in failed:
+            print(f"error: {f}", file=sys.stderr)
+        if failed:
+            print(f"{len(failed)} of {len(jobs)} episode(s) could not be generated; the other "
+                  f"{len(results)} are in {index}", file=sys.stderr)
+            return 1
         return 0
 
     return run

@@ -13,6 +13,7 @@ from ventura_viz.sim.textures import TERRAINS
 from ventura_viz.sim.world import (
     FLAT_KINDS,
     RES,
+    TASK_TYPES,
     Patch,
     Scene,
     free_spot,
@@ -110,14 +111,32 @@ def _choice_objects(rng: np.random.Generator, n: int) -> list[SceneObject]:
 
 
 def build_task(task_type: str, rng: np.random.Generator, goal_index: int | None = None,
-               goal_choices: int = 3) -> tuple[Scene, np.ndarray]:
+               goal_choices: int = 3, attempts: int = 10) -> tuple[Scene, np.ndarray]:
     """A scene, its task dict (in `scene.task`) and the planned (M, 2) route.
+
+    A random scene can leave no route (an object dropped on the goal, a wall of obstacles);
+    then the scene is drawn again from the same, advanced, rng, up to `attempts` times, so a
+    seed still gives one deterministic episode (and every goal index of a choice scene the
+    same scene, since whether a draw fails does not depend on the index).
 
     `goal_index` (object_goal only): a choice scene with `goal_choices` goal objects of
     different kinds, of which the `goal_index`-th is named. The scene depends on the rng only,
     so the same seed with each index gives the same images with different instructions and
     routes: the contrast that makes a planner read the instruction.
     """
+    if task_type not in TASK_TYPES:
+        raise ValueError(f"unknown task type {task_type!r}")
+    last = None
+    for _attempt in range(attempts):
+        try:
+            return _build_task_once(task_type, rng, goal_index, goal_choices)
+        except ValueError as exc:  # no route in this draw
+            last = exc
+    raise ValueError(f"no {task_type} scene with a route in {attempts} draws ({last})")
+
+
+def _build_task_once(task_type: str, rng: np.random.Generator, goal_index: int | None,
+                     goal_choices: int) -> tuple[Scene, np.ndarray]:
     scene = _base_scene(rng)
     goal_y = float(rng.uniform(-1.5, 1.5))
     goal = (float(rng.uniform(13, 16)), goal_y)
