@@ -146,8 +146,9 @@ def test_sample_cli_writes_episodes_and_index(tmp_path):
 
 
 def test_choice_scene_same_view_different_goal(tmp_path):
-    """`--goal-choices`: the same scene named object by object gives (nearly) the same first
-    image, different captions and different ground-truth paths, each reaching its object."""
+    """`--goal-choices`: the same scene named object by object gives exactly the same first
+    images (the route leaves straight ahead), different captions and different ground-truth
+    paths, each reaching its object."""
     frames, masks, caps = [], [], []
     for k in range(3):
         scene, route = build_task("object_goal", np.random.default_rng(77), goal_index=k)
@@ -158,10 +159,11 @@ def test_choice_scene_same_view_different_goal(tmp_path):
                                               max_duration_s=0.3, **SMALL), out)
         assert info["frames"] == 4
         rec = open_recording(out)
-        frames.append(rec.frame(0).astype(int))
+        frames.append(np.stack([rec.frame(i) for i in range(4)]))
         masks.append(rec.channels[GROUND_TRUTH_MASK_TOPIC].get(0)[:, :, 0] > 127)
     assert len(set(caps)) == 3
-    assert all(np.abs(f - frames[0]).mean() < 12 for f in frames[1:])
+    for f in frames[1:]:  # not one pixel may give the goal away
+        np.testing.assert_array_equal(f, frames[0])
     ious = [np.logical_and(masks[0], m).sum() / np.logical_or(masks[0], m).sum()
             for m in masks[1:]]
     assert max(ious) < 0.9, ious

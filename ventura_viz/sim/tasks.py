@@ -110,6 +110,19 @@ def _choice_objects(rng: np.random.Generator, n: int) -> list[SceneObject]:
     return objs
 
 
+def straight_start(route: np.ndarray, straight_m: float = 0.8, blend_m: float = 1.6
+                   ) -> np.ndarray:
+    """The route with its lateral offset faded to exactly 0 before `straight_m` (smoothstep up
+    to `blend_m`): the camera's heading in the first frames is then exactly 0 whichever goal a
+    choice scene names. A* + smoothing alone leave a start heading of a degree or two towards
+    the goal, and that was enough for a planner to read the goal off the image and ignore the
+    instruction."""
+    out = route.copy()
+    u = np.clip((out[:, 0] - straight_m) / (blend_m - straight_m), 0.0, 1.0)
+    out[:, 1] *= u * u * (3 - 2 * u)
+    return out
+
+
 def build_task(task_type: str, rng: np.random.Generator, goal_index: int | None = None,
                goal_choices: int = 3, attempts: int = 10) -> tuple[Scene, np.ndarray]:
     """A scene, its task dict (in `scene.task`) and the planned (M, 2) route.
@@ -177,7 +190,7 @@ def _build_task_once(task_type: str, rng: np.random.Generator, goal_index: int |
         else:
             raise ValueError("no choice scene with every object reachable in 20 attempts")
         k = goal_index % len(choices)
-        target, goal, route = choices[k], goals[k], routes[k]
+        target, goal, route = choices[k], goals[k], straight_start(routes[k])
         caption = str(rng.choice(CAPTIONS["object_goal"])).format(name=target.name)
     elif task_type == "object_goal":
         kind, colour = random_object(rng, GOAL_KINDS)
