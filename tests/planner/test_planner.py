@@ -10,7 +10,7 @@ import torch
 from ventura_viz.errors import VenturaError
 from ventura_viz.planner import PathPlanPipeline
 from ventura_viz.planner.model import make_scheduler, tiny_unet, widen_conv_in
-from ventura_viz.planner.train import diffusion_loss
+from ventura_viz.planner.train import contrast_weights, diffusion_loss, random_crops
 
 
 @pytest.fixture(scope="module")
@@ -93,6 +93,48 @@ def test_loss_decreases_on_a_fixed_batch():
     assert float(diffusion_loss(unet, sched, z0, cond, ctx, t, noise, pooled)) < 0.6 * first
 
 
+def test_contrast_weights_mark_where_labels_of_one_image_disagree():
+    """Two instructions for the same frame with different paths: only the pixels where their
+    masks differ get the extra weight; a frame labelled once gets none."""
+    g = torch.Generator().manual_seed(0)
+    img_a, img_b = torch.rand(3, 16, 16, generator=g), torch.rand(3, 16, 16, generator=g)
+    m1, m2, m3 = torch.zeros(3, 1, 16, 16)
+    m1[0, 8:, 4:8] = 1  # left path
+    m2[0, 8:, 8:12] = 1  # right path, same image
+    m3[0, 8:, 4:12] = 1
+    w, n = contrast_weights(torch.stack([img_a, img_a, img_b]), torch.stack([m1, m2, m3]),
+                            (4, 4), 10.0)
+    assert n == 2 and w.shape == (3, 1, 4, 4)
+    assert torch.all(w[2] == 1.0)
+    expect = torch.zeros(4, 4)
+    expect[2:, 1:3] = 10.0  # latent cells covering the symmetric difference
+    torch.testing.assert_close(w[0, 0] - 1.0, expect)
+    torch.testing.assert_close(w[0], w[1])
+    assert contrast_weights(torch.stack([img_a, img_b]), torch.stack([m1, m2]), (4, 4),
+                            10.0) == (None, 0)
+    # the weighted loss is a weighted mean: uniform weights give plain MSE
+    unet, sched = tiny_unet(384, (4, 4)), make_scheduler("v_prediction")
+    z0, cond, noise = torch.randn(3, 4, 4, 4), torch.randn(3, 4, 4, 4), torch.randn(3, 4, 4, 4)
+    ctx, pooled, t = torch.randn(3, 16, 384), torch.randn(3, 384), torch.tensor([10, 500, 900])
+    with torch.no_grad():
+        plain = diffusion_loss(unet, sched, z0, cond, ctx, t, noise, pooled)
+        flat = diffusion_loss(unet, sched, z0, cond, ctx, t, noise, pooled,
+                              torch.full((3, 1, 4, 4), 3.0))
+        weighted = diffusion_loss(unet, sched, z0, cond, ctx, t, noise, pooled, w)
+    torch.testing.assert_close(plain, flat)
+    assert not torch.isclose(plain, weighted)
+
+
+def test_random_crops_come_from_the_images():
+    x = torch.arange(2 * 3 * 8 * 10, dtype=torch.float32).reshape(2, 3, 8, 10)
+    c = random_crops(x, (4, 5), torch.Generator().manual_seed(1))
+    assert c.shape == (2, 3, 4, 5)
+    for i in range(2):
+        y0 = int((c[i, 0, 0, 0] - x[i, 0, 0, 0]) // 10)
+        x0 = int((c[i, 0, 0, 0] - x[i, 0, 0, 0]) % 10)
+        torch.testing.assert_close(c[i], x[i, :, y0:y0 + 4, x0:x0 + 5])
+
+
 def test_pooled_instruction_reaches_the_unet():
     """The tiny UNet adds the pooled sentence embedding to its timestep embedding: a different
     pooled vector alone (same tokens) changes the prediction; leaving it out is an error."""
@@ -137,7 +179,8 @@ def test_train_planner_and_grounding_end_to_end(labelled_workspace, tmp_path):
                                  stride=6, fractions=(0.34, 0.33, 0.33)))
     run_cli("train", "planner", "--data", tmp_path / "ds", "--out", tmp_path / "planner",
             "--steps", "6", "--vae-steps", "4", "--batch-size", "2", "--val-every", "3",
-            "--resolution", "48", "64", check=True)
+            "--resolution", "48", "64", "--vae-crop", "24", "32", "--contrast-weight", "5",
+            check=True)
     assert (tmp_path / "planner" / "training.rrd").exists()
     assert (tmp_path / "planner" / "checkpoint" / "state.pt").exists()
     run_cli("train", "grounding", "--data", tmp_path / "ds", "--planner", tmp_path / "planner",

@@ -23,6 +23,12 @@ def _train_args(p: argparse.ArgumentParser):
     p.add_argument("--resolution", type=int, nargs=2, default=[96, 128], metavar=("H", "W"))
     p.add_argument("--steps", type=int, help="optimiser steps (planner 3000, grounding 2000)")
     p.add_argument("--vae-steps", type=int, default=1500, help="tiny planner: VAE stage steps")
+    p.add_argument("--vae-crop", type=int, nargs=2, metavar=("H", "W"),
+                   help="tiny planner: train the VAE on random H x W crops (more steps for the "
+                        "same time; default whole frames)")
+    p.add_argument("--contrast-weight", type=float, default=0.0,
+                   help="planner: extra loss weight where labels of the same image disagree "
+                        "(several instructions per frame); 0 disables (default)")
     p.add_argument("--batch-size", type=int, help="batch size (planner 8, grounding 32)")
     p.add_argument("--grad-accum", type=int, default=1, help="gradient accumulation steps")
     p.add_argument("--lr", type=float, help="learning rate (planner 3e-4, grounding 1e-3)")
@@ -45,7 +51,9 @@ def _train_args(p: argparse.ArgumentParser):
                                      batch_size=args.batch_size or 8, grad_accum=args.grad_accum,
                                      lr=args.lr or 3e-4, mixed_precision=args.mixed_precision,
                                      val_every=args.val_every, seed=args.seed,
-                                     init_from=str(args.init_from) if args.init_from else None)
+                                     init_from=str(args.init_from) if args.init_from else None,
+                                     vae_crop=tuple(args.vae_crop) if args.vae_crop else None,
+                                     contrast_weight=args.contrast_weight)
             summary = train_planner(args.data, args.out, cfg)
         else:
             from ventura_viz.grounding.train import GroundingTrainConfig, train_grounding

@@ -140,13 +140,23 @@ class PathPlanPipeline:
 
         return unet_forward(self.unet, x, t, context, pooled)
 
+    def _ddim(self, num_steps: int):
+        """The DDIM sampler for `num_steps`, made once (building one costs more than a UNet
+        step of the tiny model would allow); stepping it changes no state, so runs share it."""
+        from diffusers import DDIMScheduler
+
+        cache = self.__dict__.setdefault("_ddim_cache", {})
+        if num_steps not in cache:
+            ddim = DDIMScheduler.from_config(self.scheduler.config)
+            ddim.set_timesteps(num_steps, device=self.device)
+            cache[num_steps] = ddim
+        return cache[num_steps]
+
     @torch.no_grad()
     def __call__(self, image: np.ndarray, instruction: str, *, num_steps: int = 4,
                  guidance: float = 1.0, ensemble: int = 1,
                  generator: torch.Generator | None = None,
                  callback: Callable[[int, int], None] | None = None) -> PlanOutput:
-        from diffusers import DDIMScheduler
-
         if image.ndim != 3 or image.shape[2] != 3:
             raise VenturaError(f"image must be H x W x 3 RGB, got shape {image.shape}")
         if num_steps < 1 or ensemble < 1:
@@ -165,8 +175,7 @@ class PathPlanPipeline:
         img_lat = self.encode_rgb(image_to_tensor(image, self.resolution))
         timings["vae_encode"] = (time.perf_counter() - t0) * 1000
         # 3. DDIM, trailing timesteps, eta 0
-        ddim = DDIMScheduler.from_config(self.scheduler.config)
-        ddim.set_timesteps(num_steps, device=self.device)
+        ddim = self._ddim(num_steps)
         img_lat = img_lat.repeat(ensemble, 1, 1, 1)
         latents = torch.randn(img_lat.shape, generator=generator, device="cpu").to(self.device)
         ctx = cond.repeat(ensemble, 1, 1)

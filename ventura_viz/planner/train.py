@@ -38,6 +38,10 @@ class PlannerTrainConfig:
         val_every, val_samples: validation cadence and size; checkpoint_every: resume points.
         init_from: a trained planner folder to fine-tune (UNet and VAE taken from it; no VAE
             stage), with a fresh optimiser and schedule.
+        vae_crop: (h, w) crops for the tiny VAE stage (None: whole frames).
+        contrast_weight: extra loss weight on the latent pixels where labels of the same image
+            disagree (several instructions for one frame): only the instruction can tell those
+            pixels apart, and without the weight they are a few percent of the loss. 0 disables.
     """
 
     preset: str = "tiny"
@@ -58,6 +62,8 @@ class PlannerTrainConfig:
     checkpoint_every: int = 500
     seed: int = 0
     init_from: str | None = None
+    vae_crop: tuple[int, int] | None = None
+    contrast_weight: float = 0.0
 
 
 def lr_lambda(cfg: PlannerTrainConfig):
@@ -88,16 +94,51 @@ def multires_noise(shape, strength: float, t_frac: torch.Tensor, generator=None)
 
 def diffusion_loss(unet, noise_scheduler, mask_latents: torch.Tensor, image_latents: torch.Tensor,
                    context: torch.Tensor, t: torch.Tensor, noise: torch.Tensor,
-                   pooled: torch.Tensor | None = None) -> torch.Tensor:
+                   pooled: torch.Tensor | None = None,
+                   weights: torch.Tensor | None = None) -> torch.Tensor:
     """DDPM objective on mask latents conditioned on image latents (channel-concatenated):
-    MSE against the noise, or the velocity for v-prediction schedulers."""
+    MSE against the noise, or the velocity for v-prediction schedulers. `weights` (B, 1, h, w)
+    at latent resolution make a weighted mean (normalised, so the scale stays that of MSE)."""
     zt = noise_scheduler.add_noise(mask_latents, noise, t)
     if noise_scheduler.config.prediction_type == "v_prediction":
         target = noise_scheduler.get_velocity(mask_latents, noise, t)
     else:
         target = noise
     pred = unet_forward(unet, torch.cat([image_latents, zt], dim=1), t, context, pooled)
-    return F.mse_loss(pred.float(), target.float())
+    if weights is None:
+        return F.mse_loss(pred.float(), target.float())
+    se = (pred.float() - target.float()) ** 2
+    w = weights.float().expand_as(se)
+    return (w * se).sum() / w.sum()
+
+
+def contrast_weights(images: torch.Tensor, masks: torch.Tensor, latent_size: tuple[int, int],
+                     weight: float) -> tuple[torch.Tensor | None, int]:
+    """Per-sample loss weights (N, 1, h, w) at latent resolution: 1 + `weight` where the masks
+    of samples with the same image (byte-identical frames labelled with different instructions)
+    disagree, 1 elsewhere. Returns (weights or None when no image has differing labels, number
+    of samples in such groups)."""
+    import hashlib
+
+    if weight <= 0:
+        return None, 0
+    groups: dict[bytes, list[int]] = {}
+    for i in range(len(images)):
+        key = hashlib.blake2b(images[i].numpy().tobytes(), digest_size=16).digest()
+        groups.setdefault(key, []).append(i)
+    region = torch.zeros(len(images), 1, *masks.shape[-2:])
+    n = 0
+    for idx in groups.values():
+        if len(idx) < 2:
+            continue
+        m = masks[idx] > 0.5
+        differ = m.any(dim=0) & ~m.all(dim=0)
+        if differ.any():
+            region[idx] = differ.float()
+            n += len(idx)
+    if n == 0:
+        return None, 0
+    return 1.0 + weight * F.adaptive_max_pool2d(region, latent_size), n
 
 
 def _load_split(data: Path, split: str, resolution):
@@ -127,12 +168,27 @@ def detail_weights(x: torch.Tensor, strength: float = 20.0) -> torch.Tensor:
     return 1.0 + strength * (x - blur).abs().mean(dim=1, keepdim=True)
 
 
+def random_crops(x: torch.Tensor, size: tuple[int, int], generator=None) -> torch.Tensor:
+    """One random `size` crop per image (the VAE is fully convolutional, so it can learn on
+    crops and still encode whole frames)."""
+    h, w = x.shape[-2:]
+    ch, cw = min(size[0], h), min(size[1], w)
+    ys = torch.randint(0, h - ch + 1, (len(x),), generator=generator)
+    xs = torch.randint(0, w - cw + 1, (len(x),), generator=generator)
+    return torch.stack([x[i, :, y:y + ch, c:c + cw] for i, (y, c) in
+                        enumerate(zip(ys.tolist(), xs.tolist()))])
+
+
 def train_vae(vae, images: torch.Tensor, masks: torch.Tensor, steps: int, *, batch: int = 8,
-              lr: float = 1e-3, progress=None, log=None) -> float:
+              lr: float = 1e-3, crop: tuple[int, int] | None = None, detail: float = 20.0,
+              progress=None, log=None) -> float:
     """Fit the tiny VAE to the export's images and (3-channel) masks; returns the latent
     scaling factor (1 / std of the latents), stored in the VAE config. Image pixels are
     weighted by `detail_weights`, so small objects keep their colour and shape in the latent
-    (the planner only sees the image through it)."""
+    (the planner only sees the image through it). With `crop` (h, w) each step trains on one
+    random crop per sample: about (H W) / (h w) times more steps for the same compute, which
+    is what the VAE needs to keep colour (measured: 1200 full-frame steps turn every object
+    dark and drop cones and balls)."""
     vae.requires_grad_(True)
     opt = torch.optim.Adam(vae.parameters(), lr=lr)
     data = torch.cat([images, (masks * 2 - 1).repeat(1, 3, 1, 1)])
@@ -143,11 +199,13 @@ def train_vae(vae, images: torch.Tensor, masks: torch.Tensor, steps: int, *, bat
     for step in range(steps):
         idx = torch.randint(0, len(data), (batch,), generator=g)
         x = data[idx]
+        if crop:
+            x = random_crops(x, crop, g)
         post = vae.encode(x).latent_dist
         rec = vae.decode(post.sample()).sample
         is_mask = (idx >= len(images)).view(-1, 1, 1, 1)
         # masks weigh more: they are what the planner must decode crisply
-        w = torch.where(is_mask, 3.0, detail_weights(x))
+        w = torch.where(is_mask, 3.0, detail_weights(x, detail))
         loss = (w * (rec - x).abs()).mean() + 1e-6 * post.kl().mean()
         opt.zero_grad()
         loss.backward()
@@ -240,7 +298,7 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                 bar.set_postfix(loss=f"{loss:.4f}")
 
             train_vae(pipe.vae, images.to(device), masks.to(device), cfg.vae_steps,
-                      progress=p, log=log)
+                      crop=tuple(cfg.vae_crop) if cfg.vae_crop else None, progress=p, log=log)
             bar.close()
             pipe.vae.save_pretrained(vae_dir)
         pipe.vae.requires_grad_(False).eval()
@@ -249,6 +307,8 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
         img_lat = torch.cat([pipe.encode_rgb(images[i:i + 32]) for i in range(0, len(images), 32)])
         mask_lat = torch.cat([pipe.encode_mask(masks[i:i + 32]) for i in range(0, len(masks),
                                                                                 32)])
+    loss_w, contrasted = contrast_weights(images, masks, tuple(mask_lat.shape[-2:]),
+                                          cfg.contrast_weight)
     texts = sorted({c for opts in captions for c in opts} | {""})
     emb, pooled = {}, {}
     for i in range(0, len(texts), 64):
@@ -289,9 +349,10 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                            for i in idx]
                 ctx = torch.stack([emb[tx] for tx in texts_b]).to(device)
                 pool = torch.stack([pooled[tx] for tx in texts_b]).to(device)
+                w_b = loss_w[idx].to(device) if loss_w is not None else None
                 with acc.autocast():
                     loss = diffusion_loss(unet, noise_sched, z0, cond, ctx, t.to(device), noise,
-                                          pool)
+                                          pool, w_b)
                 acc.backward(loss)
                 opt.step()
                 sched.step()
@@ -334,6 +395,7 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
     pipe.save_pretrained(out)
     summary = {"steps": step, "final_loss": float(np.mean(history["loss"][-50:]))
                if history["loss"] else None, "val_iou": history["val_iou"],
-               "config": asdict(cfg), "train_samples": len(train), "val_samples": len(val)}
+               "config": asdict(cfg), "train_samples": len(train), "val_samples": len(val),
+               "contrasted_samples": contrasted}
     (out / "training_summary.json").write_text(json.dumps(summary, indent=1, default=str))
     return summary
