@@ -180,7 +180,7 @@ def test_train_planner_and_grounding_end_to_end(labelled_workspace, tmp_path):
     run_cli("train", "planner", "--data", tmp_path / "ds", "--out", tmp_path / "planner",
             "--steps", "6", "--vae-steps", "4", "--batch-size", "2", "--val-every", "3",
             "--resolution", "48", "64", "--vae-crop", "24", "32", "--contrast-weight", "5",
-            check=True)
+            "--contrast-fraction", "0.5", check=True)
     assert (tmp_path / "planner" / "training.rrd").exists()
     assert (tmp_path / "planner" / "checkpoint" / "state.pt").exists()
     run_cli("train", "grounding", "--data", tmp_path / "ds", "--planner", tmp_path / "planner",

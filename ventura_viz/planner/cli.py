@@ -29,6 +29,8 @@ def _train_args(p: argparse.ArgumentParser):
     p.add_argument("--contrast-weight", type=float, default=0.0,
                    help="planner: extra loss weight where labels of the same image disagree "
                         "(several instructions per frame); 0 disables (default)")
+    p.add_argument("--contrast-fraction", type=float, default=0.0,
+                   help="planner: share of each batch drawn from those samples (default 0)")
     p.add_argument("--batch-size", type=int, help="batch size (planner 8, grounding 32)")
     p.add_argument("--grad-accum", type=int, default=1, help="gradient accumulation steps")
     p.add_argument("--lr", type=float, help="learning rate (planner 3e-4, grounding 1e-3)")
@@ -53,7 +55,8 @@ def _train_args(p: argparse.ArgumentParser):
                                      val_every=args.val_every, seed=args.seed,
                                      init_from=str(args.init_from) if args.init_from else None,
                                      vae_crop=tuple(args.vae_crop) if args.vae_crop else None,
-                                     contrast_weight=args.contrast_weight)
+                                     contrast_weight=args.contrast_weight,
+                                     contrast_fraction=args.contrast_fraction)
             summary = train_planner(args.data, args.out, cfg)
         else:
             from ventura_viz.grounding.train import GroundingTrainConfig, train_grounding

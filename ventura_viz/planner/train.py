@@ -42,6 +42,7 @@ class PlannerTrainConfig:
         contrast_weight: extra loss weight on the latent pixels where labels of the same image
             disagree (several instructions for one frame): only the instruction can tell those
             pixels apart, and without the weight they are a few percent of the loss. 0 disables.
+        contrast_fraction: share of each batch drawn from those samples (0: uniform sampling).
     """
 
     preset: str = "tiny"
@@ -64,6 +65,7 @@ class PlannerTrainConfig:
     init_from: str | None = None
     vae_crop: tuple[int, int] | None = None
     contrast_weight: float = 0.0
+    contrast_fraction: float = 0.0
 
 
 def lr_lambda(cfg: PlannerTrainConfig):
@@ -309,6 +311,9 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                                                                                 32)])
     loss_w, contrasted = contrast_weights(images, masks, tuple(mask_lat.shape[-2:]),
                                           cfg.contrast_weight)
+    contrast_pool = None
+    if loss_w is not None and cfg.contrast_fraction > 0:
+        contrast_pool = torch.nonzero(loss_w.flatten(1).amax(1) > 1.0).flatten()
     texts = sorted({c for opts in captions for c in opts} | {""})
     emb, pooled = {}, {}
     for i in range(0, len(texts), 64):
@@ -339,6 +344,11 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
         while step < cfg.steps:
             with acc.accumulate(unet):
                 idx = torch.randint(0, len(img_lat), (cfg.batch_size,), generator=g)
+                if contrast_pool is not None:
+                    pick = torch.rand(cfg.batch_size, generator=g) < cfg.contrast_fraction
+                    pool_idx = contrast_pool[torch.randint(0, len(contrast_pool),
+                                                           (cfg.batch_size,), generator=g)]
+                    idx = torch.where(pick, pool_idx, idx)
                 z0 = mask_lat[idx].to(device)
                 cond = img_lat[idx].to(device)
                 t = torch.randint(0, T, (cfg.batch_size,), generator=g)
