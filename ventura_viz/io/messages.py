@@ -52,8 +52,9 @@ def is_small_type(msgtype: str) -> bool:
 
 class TopicScan:
     """What a reader found on one topic, kept compact: a recording's index must stay small
-    next to the frames it points to (decoded ROS messages cost ~8 KB per frame in Python
-    objects, which made memory grow with length on long logs).
+    next to the frames it points to (keeping every decoded camera-info and odometry message cost
+    ~8-10 KB of resident memory per frame, which made memory grow with length on long logs).
+    Numpy views of the arrays are only taken once the scan is complete.
 
     Per message: its time (int64); for image-like topics a payload reference (two ints); for
     small topics only what a Recording uses: the first camera info message, each pose as
