@@ -98,20 +98,25 @@ class TopicScan:
         self._times.append(int(t_ns))
         self._refs.extend(ref)
 
-    def add_small(self, t_ns: int, data: bytes, decoded: Any = None) -> None:
-        """A small-topic message: decoded (with `self.decode` unless given) and reduced."""
+    def add_small(self, t_ns: int, data: bytes) -> None:
+        """A small-topic message: decoded with `self.decode` only if needed, and reduced."""
         kind = self.kind
         if kind in CAMERA_INFO_TYPES:
             if self.first_message is None:
-                self.first_message = decoded if decoded is not None else self.decode(data)
+                self.first_message = self.decode(data)
         else:
-            msg = decoded if decoded is not None else self.decode(data)
+            msg = self.decode(data)
             if kind in STRING_TYPES:
                 self.strings.append(str(msg.data))
             else:
                 p, q = _pose_from(kind, msg)
                 self._poses.extend(p + q)
         self._times.append(int(t_ns))
+
+
+def _ref(row: np.ndarray) -> tuple[int, int]:
+    """A row of `TopicScan.refs` as the (int, int) reference readers hand out."""
+    return int(row[0]), int(row[1])
 
 
 class PayloadAccess(abc.ABC):
@@ -187,8 +192,7 @@ class MessageImageSource(ImageSource):
         return len(self._refs)
 
     def encoded(self, index: int) -> EncodedImage:
-        a, b = self._refs[index]
-        msg = self._decode_msg(self._payloads.get((int(a), int(b))))
+        msg = self._decode_msg(self._payloads.get(_ref(self._refs[index])))
         return message_to_encoded(self._kind, msg)
 
 
@@ -266,14 +270,14 @@ def build_recording(source: Path, fmt: str, scans: dict[str, TopicScan],
     # Unknown encodings must fail at open time with a clear message, not on the first scrub.
     if img.count:
         try:
-            message_to_encoded(img.kind, img.decode(payloads.get(tuple(map(int, refs[order[0]])))))
+            message_to_encoded(img.kind, img.decode(payloads.get(_ref(refs[order[0]]))))
         except ValueError as exc:
             raise RecordingError(f"{img.topic}: {exc}", source) from exc
     if img.kind in COMPRESSED_TYPES:
         keep = []
         bad: list[int] = []
         for rank, i in enumerate(order):
-            msg = img.decode(payloads.get(tuple(map(int, refs[i]))))
+            msg = img.decode(payloads.get(_ref(refs[i])))
             data = _bytes(msg.data)
             try:
                 kind = compressed_kind(str(_field(msg, "format", default="")), data)

@@ -44,7 +44,7 @@ def read_rosbag(path: Path, **topics: Any) -> Recording:
         for conn, t_ns, raw in reader.messages(connections=reader.connections):
             s = conns[conn.id]
             if conn in small:
-                s.add_small(t_ns, raw, reader.deserialize(raw, conn.msgtype))
+                s.add_small(t_ns, raw)  # decoded with the scan's deserialiser, as needed
             else:
                 s.add_ref(t_ns, spill.add(bytes(raw)))
         fmt = "rosbag1" if path.suffix == ".bag" else "rosbag2"

@@ -51,6 +51,7 @@ class PathPlanPipeline:
         self.resolution = tuple(int(v) for v in resolution)
         self.preset, self.threshold = preset, threshold
         self.device = device
+        self._ddim_cache: dict = {}  # num_steps -> DDIM sampler with its timesteps set
         self.vae.requires_grad_(False).eval()
         self.unet.eval()
 
@@ -145,12 +146,11 @@ class PathPlanPipeline:
         step of the tiny model would allow); stepping it changes no state, so runs share it."""
         from diffusers import DDIMScheduler
 
-        cache = self.__dict__.setdefault("_ddim_cache", {})
-        if num_steps not in cache:
+        if num_steps not in self._ddim_cache:
             ddim = DDIMScheduler.from_config(self.scheduler.config)
             ddim.set_timesteps(num_steps, device=self.device)
-            cache[num_steps] = ddim
-        return cache[num_steps]
+            self._ddim_cache[num_steps] = ddim
+        return self._ddim_cache[num_steps]
 
     @torch.no_grad()
     def __call__(self, image: np.ndarray, instruction: str, *, num_steps: int = 4,
