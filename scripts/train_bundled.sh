@@ -2,31 +2,36 @@
 # Reproduce the bundled tiny planner and grounding policy (ventura_viz/models/) from scratch:
 # sample-world data (contrastive object-goal scenes + every other task), ground-truth masks,
 # a `ventura` export, the two training runs, and half-precision packing. Run from the repository
-# root after `make setup`. About 1.5 hours on 2 CPU cores; DATA defaults to ./train_data.
+# root after `make setup`. About 1.2 hours on 2 CPU cores; DATA defaults to ./train_data.
 set -euo pipefail
 V=.venv/bin/ventura-viz
 DATA=${DATA:-train_data}
-STEPS=${STEPS:-4000}
+STEPS=${STEPS:-8000}
 mkdir -p "$DATA"
-# 1. Episodes. Each object-goal "choice" scene has 3 goal objects of different kinds and is
-#    rendered 3 times, naming each in turn (first 3 s only): the same images with different
+# 1. Episodes. Each object-goal "choice" scene has 2 or 3 goal objects of different kinds, 4-8 m
+#    ahead, and is rendered once per object, naming each in turn. Only the first 1.4 s are
+#    recorded, while the robot still stands at the start: the same images with different
 #    instructions and paths, which is what teaches the planner to read the instruction.
-[ -f "$DATA/choice_eps/episodes.json" ] || $V sample --out "$DATA/choice_eps" --episodes 300 \
-    --seed 21 --width 160 --height 120 --jobs 2 --tasks object_goal --goal-choices 3 \
-    --max-duration 3
+[ -f "$DATA/choice2/episodes.json" ] || $V sample --out "$DATA/choice2" --episodes 500 \
+    --seed 41 --width 160 --height 120 --jobs 2 --tasks object_goal --goal-choices 2 \
+    --max-duration 1.4
+[ -f "$DATA/choice3/episodes.json" ] || $V sample --out "$DATA/choice3" --episodes 150 \
+    --seed 43 --width 160 --height 120 --jobs 2 --tasks object_goal --goal-choices 3 \
+    --max-duration 1.4
 [ -f "$DATA/mixed_eps/episodes.json" ] || $V sample --out "$DATA/mixed_eps" --episodes 70 \
     --seed 23 --width 160 --height 120 --jobs 2 --tasks task_agnostic object_goal \
     obstacle_avoidance terrain_preference spatial terrain_preference spatial
 # 2. Labels: the ground-truth masks, seed captions and paraphrases are what training uses; the
 #    geometric tracker is the fastest way through the auto-labeller.
-$V autolabel "$DATA/choice_eps" "$DATA/mixed_eps" --workspace "$DATA/ws" --tracker geometric \
-    --jobs 2
+$V autolabel "$DATA/choice2" "$DATA/choice3" "$DATA/mixed_eps" --workspace "$DATA/ws" \
+    --tracker geometric --jobs 2
 # 3. Export (ground-truth masks, every 3rd frame, split by recording).
 [ -d "$DATA/export" ] || $V export --workspace "$DATA/ws" --out "$DATA/export" \
     --mask-source ground_truth --status unreviewed accepted --stride 3 --split 0.9 0.1 0
 # 4. Planner (VAE stage, then the UNet) and grounding on the planner's predictions.
-$V train planner --data "$DATA/export" --out "$DATA/planner" --steps "$STEPS" --vae-steps 1200 \
-    --batch-size 8 --val-every 1000
+$V train planner --data "$DATA/export" --out "$DATA/planner" --steps "$STEPS" --vae-steps 6000 \
+    --vae-crop 48 64 --batch-size 8 --lr 1e-3 --contrast-weight 5 --contrast-fraction 0.5 \
+    --val-every 2000
 $V train grounding --data "$DATA/export" --out "$DATA/grounding" --planner "$DATA/planner" \
     --steps 1500 --max-samples 600
 # 5. Half precision into ventura_viz/models/.

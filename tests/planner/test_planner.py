@@ -153,10 +153,14 @@ def test_pooled_instruction_reaches_the_unet():
 
 
 def test_save_load_round_trip(pipe, image, tmp_path):
+    # the tiny preset scales the pooled embedding to entries of about unit size, and a saved
+    # planner keeps the scale it was trained with
+    assert pipe.text_encoder.pooled(["go to the cone"]).norm() == pytest.approx(384 ** 0.5)
     pipe.save_pretrained(tmp_path / "p")
     assert (tmp_path / "p" / "unet" / "config.json").exists()
     assert "ventura-viz planner" in (tmp_path / "p" / "README.md").read_text()
     loaded = PathPlanPipeline.from_pretrained(tmp_path / "p")
+    assert loaded.text_encoder.pooled_scale == pytest.approx(384 ** 0.5)
     np.testing.assert_allclose(run(loaded, image).likelihood, run(pipe, image).likelihood,
                                atol=1e-5)
     with pytest.raises(VenturaError, match="not a ventura-viz planner"):

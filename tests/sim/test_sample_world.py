@@ -169,6 +169,20 @@ def test_choice_scene_same_view_different_goal(tmp_path):
     assert max(ious) < 0.9, ious
 
 
+def test_choice_objects_are_near_enough_to_tell_apart():
+    """Choice-scene goal objects stand 4-8 m ahead, at least 2.2 m apart sideways (farther
+    ones are a pixel or two at the planner's resolution)."""
+    from ventura_viz.sim.tasks import _choice_objects
+
+    for seed in range(40):
+        for n in (2, 3):
+            objs = _choice_objects(np.random.default_rng(seed), n)
+            assert len({o.kind for o in objs}) == n
+            assert all(4.0 <= o.x <= 8.0 for o in objs)
+            ys = np.sort([o.y for o in objs])
+            assert np.diff(ys).min() >= 2.2 - 1e-9 and np.abs(ys).max() <= 3.3
+
+
 def test_sample_cli_goal_choices(tmp_path):
     run_cli("sample", "--out", tmp_path / "eps", "--episodes", "1", "--tasks", "object_goal",
             "--goal-choices", "2", "--max-duration", "0.2", "--width", "64", "--height", "48",

@@ -39,10 +39,17 @@ def widen_conv_in(unet, in_channels: int = 8):
     return unet
 
 
-def tiny_unet(cross_attention_dim: int = 384, sample_size=(24, 32), pooled_dim: int | None = 384):
+def tiny_unet(cross_attention_dim: int = 384, sample_size=(24, 32), pooled_dim: int | None = 384,
+              time_scale_shift: str = "scale_shift"):
     """Cross-attention on the instruction's tokens at the two coarse levels and, with
     `pooled_dim`, the pooled sentence embedding projected and added to the timestep embedding
-    (diffusers' `class_embed_type="projection"`)."""
+    (diffusers' `class_embed_type="projection"`).
+
+    `time_scale_shift="scale_shift"`: that embedding scales *and* shifts every ResNet block's
+    normalised features (FiLM) instead of only adding a bias ("default"). A text-dependent
+    scale per channel followed by the next convolution's channel mix is a dot product between
+    each pixel's features and a vector chosen by the instruction - the "where is the named
+    object" map - in one layer; with a bias alone it has to come from higher-order terms."""
     from diffusers import UNet2DConditionModel
 
     extra = {}
@@ -55,7 +62,7 @@ def tiny_unet(cross_attention_dim: int = 384, sample_size=(24, 32), pooled_dim: 
         down_block_types=("DownBlock2D", "CrossAttnDownBlock2D", "CrossAttnDownBlock2D"),
         up_block_types=("CrossAttnUpBlock2D", "CrossAttnUpBlock2D", "UpBlock2D"),
         cross_attention_dim=cross_attention_dim, attention_head_dim=8, norm_num_groups=16,
-        **extra)
+        resnet_time_scale_shift=time_scale_shift, **extra)
 
 
 def tiny_vae():

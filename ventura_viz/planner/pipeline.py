@@ -60,7 +60,8 @@ class PathPlanPipeline:
     def tiny(cls, resolution=(96, 128), device: str = "cpu") -> "PathPlanPipeline":
         from ventura_viz.planner.model import make_scheduler, tiny_unet, tiny_vae
 
-        text = InstructionEncoder({"type": "minilm", "max_length": 16}, device=device)
+        text = InstructionEncoder({"type": "minilm", "max_length": 16,
+                                   "pooled_scale": 384 ** 0.5}, device=device)
         lat = (resolution[0] // 4, resolution[1] // 4)
         return cls(tiny_unet(text.dim, lat).to(device), tiny_vae().to(device), text,
                    make_scheduler("v_prediction"), resolution=resolution, preset="tiny",

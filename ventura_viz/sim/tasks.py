@@ -92,12 +92,15 @@ def _terrain_extra(scene: Scene, predicate, weight: float, margin_m: float = 0.0
 
 
 def _choice_objects(rng: np.random.Generator, n: int) -> list[SceneObject]:
-    """`n` goal objects of different kinds spread across the view 4.5-11 m ahead, at least
-    1.8 m apart sideways, so naming one of them decides where the route goes."""
+    """`n` goal objects of different kinds spread across the view 4-8 m ahead, at least
+    2.2 m apart sideways, so naming one of them decides where the route goes. Not farther:
+    beyond ~8 m a ball or a cone is a pixel or two at the planner's 96 x 128, and the paths
+    to two objects differ only in a thin band at the horizon (measured on 11 m scenes: no
+    planner we could train on 2 CPU cores learnt to tell them apart)."""
     kinds = [str(k) for k in rng.choice(GOAL_KINDS, size=n, replace=False)]
     for _ in range(100):
-        ys = np.sort(rng.uniform(-3.5, 3.5, n))
-        if n < 2 or np.diff(ys).min() >= 1.8:
+        ys = np.sort(rng.uniform(-3.3, 3.3, n))
+        if n < 2 or np.diff(ys).min() >= 2.2:
             break
     else:
         ys = np.linspace(-2.7, 2.7, n)
@@ -105,7 +108,7 @@ def _choice_objects(rng: np.random.Generator, n: int) -> list[SceneObject]:
     objs = []
     for kind, y in zip(kinds, ys):
         colour = str(rng.choice(KINDS[kind]["colours"]))
-        x = float(rng.uniform(4.5, 11))
+        x = float(rng.uniform(4.0, 8.0))
         objs.append(SceneObject(kind, colour, x, float(y), float(rng.uniform(0, 6.28))))
     return objs
 
