@@ -1,7 +1,10 @@
 """Copy trained planner and grounding folders into ventura_viz/models/ in half precision (the
 bundled models `make demo` and `ventura-viz eval` use by default).
 
-    python apps/pack_models.py PLANNER_DIR GROUNDING_DIR
+    python apps/pack_models.py PLANNER_DIR GROUNDING_DIR [--guidance G]
+
+`--guidance` records the classifier-free guidance the planner was validated with (the app's
+initial value and what `benchmarks/instruction_following.py` uses).
 """
 
 from __future__ import annotations
@@ -20,12 +23,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("planner", type=Path)
     ap.add_argument("grounding", type=Path)
+    ap.add_argument("--guidance", type=float, help="recommended guidance (default: keep)")
     ap.add_argument("--dest", type=Path, default=ROOT / "ventura_viz" / "models")
     args = ap.parse_args()
     from ventura_viz.grounding import GroundingPolicy
     from ventura_viz.planner import PathPlanPipeline
 
     pipe = PathPlanPipeline.from_pretrained(args.planner)
+    if args.guidance is not None:
+        pipe.default_guidance = args.guidance
     pipe.unet.to(torch.float16)
     pipe.vae.to(torch.float16)
     with tempfile.TemporaryDirectory(dir=args.dest.parent) as tmp:

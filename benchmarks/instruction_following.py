@@ -1,6 +1,7 @@
 """Instruction following of the planner on held-out sample-world scenes (see
 ventura_viz.planner.probe): for scenes with two objects of different kinds, the plan for
-"go to the X" should head for X. Keys: success_rate, scenes_with_different_plans. The baseline
+"go to the X" should head for X. Keys: success_rate, scenes_with_different_plans (at the
+planner's recommended guidance, `--guidance` to override) and the same at guidance 1. The baseline
 in the same run is chance (0.5) and the same planner with the instruction swapped for the empty
 prompt (`empty_prompt_success_rate`, which cannot depend on the named object)."""
 
@@ -19,6 +20,8 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--scenes", type=int, default=16)
     ap.add_argument("--planner", type=Path)
+    ap.add_argument("--guidance", type=float,
+                    help="classifier-free guidance (default: the planner's default_guidance)")
     args = ap.parse_args()
     import numpy as np
     import torch
@@ -27,7 +30,9 @@ def main() -> None:
     from ventura_viz.planner.probe import heading_x, make_scene, probe
 
     system = load_bundled(args.planner)
-    res = probe(system, args.scenes)
+    guidance = args.guidance if args.guidance is not None else system.planner.default_guidance
+    res = probe(system, args.scenes, guidance=guidance)
+    res1 = probe(system, args.scenes, guidance=1.0) if guidance != 1.0 else res
     hits = total = 0
     for s in range(args.scenes):
         sc = make_scene(s)
@@ -36,9 +41,11 @@ def main() -> None:
         for k in range(2):
             total += 1
             hits += int(hx is not None and abs(hx - sc.pixel_x[k]) < abs(hx - sc.pixel_x[1 - k]))
-    emit({"scenes": args.scenes, "instructions": res["instructions"],
+    emit({"scenes": args.scenes, "instructions": res["instructions"], "guidance": guidance,
           "success_rate": round(res["success_rate"], 3),
           "scenes_with_different_plans": res["scenes_with_different_plans"],
+          "success_rate_guidance_1": round(res1["success_rate"], 3),
+          "scenes_with_different_plans_guidance_1": res1["scenes_with_different_plans"],
           "empty_prompt_success_rate": round(hits / max(total, 1), 3), "chance": 0.5}, args.json)
 
 

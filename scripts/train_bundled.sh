@@ -35,4 +35,4 @@ $V train planner --data "$DATA/export" --out "$DATA/planner" --steps "$STEPS" --
 $V train grounding --data "$DATA/export" --out "$DATA/grounding" --planner "$DATA/planner" \
     --steps 1500 --max-samples 600
 # 5. Half precision into ventura_viz/models/.
-.venv/bin/python apps/pack_models.py "$DATA/planner" "$DATA/grounding"
+.venv/bin/python apps/pack_models.py "$DATA/planner" "$DATA/grounding" --guidance 5

@@ -113,6 +113,19 @@ class LabelApp:
                 self._planner = load_bundled(self.planner_dir, self.grounding_dir)
             return self._planner
 
+    def planner_default_guidance(self) -> float:
+        """The guidance the planner was validated with, read from its config without loading
+        it (the Plan panel's initial value); 1.0 when unknown."""
+        import json
+
+        from ventura_viz.planner.bundled import BUNDLED_PLANNER
+
+        cfg = (self.planner_dir or BUNDLED_PLANNER) / "planner_config.json"
+        try:
+            return float(json.loads(cfg.read_text()).get("default_guidance", 1.0))
+        except (OSError, ValueError, TypeError):
+            return 1.0
+
     def log_plan_run(self, row, rec, frame: int, run: dict, mount) -> None:
         """Append a planner run to the workspace's Rerun recording of planner runs
         (`rerun/planner_runs.rrd`: frame, instruction, likelihood, mask, waypoints)."""

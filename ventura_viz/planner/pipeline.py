@@ -45,11 +45,14 @@ def image_to_tensor(image: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
 class PathPlanPipeline:
     def __init__(self, unet, vae, text_encoder: InstructionEncoder, scheduler, *,
                  resolution: tuple[int, int] = (96, 128), preset: str = "tiny",
-                 threshold: float = 0.5, device: str = "cpu"):
+                 threshold: float = 0.5, default_guidance: float = 1.0, device: str = "cpu"):
         self.unet, self.vae, self.text_encoder = unet, vae, text_encoder
         self.scheduler = scheduler
         self.resolution = tuple(int(v) for v in resolution)
         self.preset, self.threshold = preset, threshold
+        # the guidance this model was validated with (the app's initial value; `__call__`
+        # keeps 1.0 as its default, like the reference)
+        self.default_guidance = float(default_guidance)
         self.device = device
         self._ddim_cache: dict = {}  # num_steps -> DDIM sampler with its timesteps set
         self.vae.requires_grad_(False).eval()
@@ -86,7 +89,8 @@ class PathPlanPipeline:
         self.vae.save_pretrained(folder / "vae")
         self.scheduler.save_pretrained(folder / "scheduler")
         cfg = {"preset": self.preset, "resolution": list(self.resolution),
-               "threshold": self.threshold, "text_encoder": self.text_encoder.spec,
+               "threshold": self.threshold, "default_guidance": self.default_guidance,
+               "text_encoder": self.text_encoder.spec,
                "format": "ventura-viz planner v1"}
         (folder / CONFIG_NAME).write_text(json.dumps(cfg, indent=1))
         (folder / "README.md").write_text(model_card(cfg, self))
@@ -115,7 +119,8 @@ class PathPlanPipeline:
             vae.to(memory_format=torch.channels_last)
         return cls(unet, vae, text, scheduler,
                    resolution=tuple(cfg["resolution"]), preset=cfg["preset"],
-                   threshold=cfg.get("threshold", 0.5), device=device)
+                   threshold=cfg.get("threshold", 0.5),
+                   default_guidance=cfg.get("default_guidance", 1.0), device=device)
 
     # -- codecs --------------------------------------------------------------------------------
     @property
@@ -222,6 +227,7 @@ embeddings of the instruction ({cfg['text_encoder'].get('type')}).
 - scheduler: DDPM 1000 steps, trailing spacing, zero terminal SNR,
   prediction type {pipe.scheduler.config.prediction_type}; DDIM at inference
 - output: likelihood map in [0, 1] and a binary plan (threshold {cfg['threshold']})
+- recommended classifier-free guidance: {cfg['default_guidance']}
 
 Load with `ventura_viz.planner.PathPlanPipeline.from_pretrained(folder)`.
 """

@@ -69,7 +69,8 @@ def heading_x(likelihood: np.ndarray, far_fraction: float = 0.5) -> float | None
     return float((w.sum(axis=0) * np.arange(likelihood.shape[1])).sum() / w.sum())
 
 
-def probe(system, scenes: int = 8, *, num_steps: int = 4, seed: int = 0) -> dict:
+def probe(system, scenes: int = 8, *, num_steps: int = 4, guidance: float = 1.0,
+          seed: int = 0) -> dict:
     """Per named object: did the plan head for it? Returns counts and the per-scene detail."""
     hits, differs, detail = 0, 0, []
     total = 0
@@ -78,7 +79,7 @@ def probe(system, scenes: int = 8, *, num_steps: int = 4, seed: int = 0) -> dict
         plans = []
         for o in sc.objects:
             out = system.planner(sc.image, f"go to the {o.name}", num_steps=num_steps,
-                                 generator=torch.Generator().manual_seed(s))
+                                 guidance=guidance, generator=torch.Generator().manual_seed(s))
             plans.append(out.likelihood)
         for k, (o, like) in enumerate(zip(sc.objects, plans)):
             hx = heading_x(like)
@@ -93,4 +94,4 @@ def probe(system, scenes: int = 8, *, num_steps: int = 4, seed: int = 0) -> dict
         differs += int(iou < 0.9)
     return {"instructions": total, "heads_for_named_object": hits,
             "success_rate": hits / max(total, 1), "scenes_with_different_plans": differs,
-            "scenes": scenes, "detail": detail}
+            "scenes": scenes, "guidance": guidance, "detail": detail}

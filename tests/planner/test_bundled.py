@@ -1,0 +1,32 @@
+"""The bundled planner follows the instruction on held-out sample-world scenes: two objects of
+different kinds, one left and one right of the way ahead, each named in turn (scenes from seeds
+far from every training seed; see ventura_viz.planner.probe). A planner that ignores the
+instruction heads for the named object half of the time and draws the same plan for both."""
+
+from __future__ import annotations
+
+import pytest
+
+from ventura_viz.planner.bundled import BUNDLED_PLANNER, load_bundled
+from ventura_viz.planner.probe import probe
+
+SCENES = 16
+
+pytestmark = pytest.mark.skipif(not (BUNDLED_PLANNER / "planner_config.json").exists(),
+                                reason="no bundled planner")
+
+
+@pytest.fixture(scope="module")
+def system():
+    return load_bundled()
+
+
+def test_bundled_plans_head_for_the_named_object(system):
+    guidance = system.planner.default_guidance
+    assert guidance > 1.0  # recorded when the model was packed
+    res = probe(system, scenes=SCENES, guidance=guidance)
+    misses = [d for d in res["detail"] if not d["ok"]]
+    # measured at packing: 0.75 and 13 of 16 (0.79 on the next 24 scenes)
+    assert res["success_rate"] >= 0.65, misses
+    assert res["scenes_with_different_plans"] >= 10, res["scenes_with_different_plans"]
+
