@@ -17,8 +17,9 @@ class PlannerPanel(Panel):
             self.prompt = gui.add_text("Instruction", "go to the orange traffic cone",
                                        hint="empty = task-agnostic")
             self.steps = gui.add_slider("Steps", 1, 20, 1, 4)
-            self.guidance = gui.add_slider("Guidance", 0.0, 8.0, 0.5,
-                                           session.app.planner_default_guidance())
+            self.guidance = gui.add_slider(
+                "Guidance", 0.0, 8.0, 0.5,
+                min(max(session.app.planner_default_guidance(), 0.0), 8.0))
             self.ensemble = gui.add_slider("Ensemble", 1, 8, 1, 1)
             self.seed = gui.add_number("Seed", 0, step=1)
             self.run = gui.add_button("Plan", icon="route", color="blue")
