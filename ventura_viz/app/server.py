@@ -116,14 +116,14 @@ class LabelApp:
     def planner_default_guidance(self) -> float:
         """The guidance the planner was validated with, read from its config without loading
         it (the Plan panel's initial value); 1.0 when unknown."""
-        import json
-
+        from ventura_viz.errors import VenturaError
         from ventura_viz.planner.bundled import BUNDLED_PLANNER
+        from ventura_viz.planner.pipeline import read_planner_config
 
-        cfg = (self.planner_dir or BUNDLED_PLANNER) / "planner_config.json"
         try:
-            return float(json.loads(cfg.read_text()).get("default_guidance", 1.0))
-        except (OSError, ValueError, TypeError):
+            cfg = read_planner_config(self.planner_dir or BUNDLED_PLANNER)
+            return float(cfg.get("default_guidance", 1.0))
+        except (VenturaError, OSError, TypeError, ValueError):
             return 1.0
 
     def log_plan_run(self, row, rec, frame: int, run: dict, mount) -> None:

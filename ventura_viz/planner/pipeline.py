@@ -42,6 +42,19 @@ def image_to_tensor(image: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
     return t[None]
 
 
+def read_planner_config(folder: str | Path) -> dict:
+    """A planner folder's `planner_config.json` (cheap: no weights are loaded)."""
+    folder = Path(folder)
+    cfg_path = folder / CONFIG_NAME
+    if not cfg_path.exists():
+        raise VenturaError("not a ventura-viz planner folder (no planner_config.json); "
+                           "train one with `ventura-viz train planner`", folder)
+    try:
+        return json.loads(cfg_path.read_text())
+    except ValueError as exc:
+        raise VenturaError(f"planner_config.json is not valid JSON ({exc})", cfg_path) from exc
+
+
 class PathPlanPipeline:
     def __init__(self, unet, vae, text_encoder: InstructionEncoder, scheduler, *,
                  resolution: tuple[int, int] = (96, 128), preset: str = "tiny",
@@ -102,11 +115,7 @@ class PathPlanPipeline:
         from diffusers import AutoencoderKL, DDPMScheduler, UNet2DConditionModel
 
         folder = Path(folder)
-        cfg_path = folder / CONFIG_NAME
-        if not cfg_path.exists():
-            raise VenturaError("not a ventura-viz planner folder (no planner_config.json); "
-                               "train one with `ventura-viz train planner`", folder)
-        cfg = json.loads(cfg_path.read_text())
+        cfg = read_planner_config(folder)
         unet = UNet2DConditionModel.from_pretrained(folder / "unet", torch_dtype=torch_dtype)
         vae = AutoencoderKL.from_pretrained(folder / "vae", torch_dtype=torch_dtype)
         scheduler = DDPMScheduler.from_pretrained(folder / "scheduler")
