@@ -1,5 +1,6 @@
-"""Make the README's pictures with the project's own code: the app in headless Chromium, and
-example masks (auto label vs ground truth, breadcrumbs coloured by drop time).
+"""Make the README's pictures with the project's own code: the app in headless Chromium,
+example masks (auto label vs ground truth, breadcrumbs coloured by drop time), and the bundled
+planner on held-out two-object scenes, each object named in turn.
 
     python apps/make_screenshots.py --out docs/images
 """
@@ -43,12 +44,47 @@ def example_masks(ws, out: Path) -> None:
     cv2.imwrite(str(out / "example_masks.png"), cv2.cvtColor(np.vstack(rows), cv2.COLOR_RGB2BGR))
 
 
+def instruction_following(out: Path, seeds=(0, 3, 7)) -> None:
+    """Rows of held-out probe scenes: the frame, then the plan for each object named in turn
+    (likelihood heat map, binary plan outlined, the named object ringed)."""
+    import torch
+
+    from ventura_viz.app.render import MASK_COLOURS, blend_heat
+    from ventura_viz.planner.bundled import load_bundled
+    from ventura_viz.planner.probe import make_scene
+
+    system = load_bundled()
+    g = system.planner.default_guidance
+    rows = []
+    for s in seeds:
+        sc = make_scene(s)
+        tiles = [sc.image.copy()]
+        for o, (u, v) in zip(sc.objects, sc.foot_px):
+            text = f"go to the {o.name}"
+            plan = system.planner(sc.image, text, guidance=g,
+                                  generator=torch.Generator().manual_seed(s))
+            img = sc.image.copy()
+            blend_heat(img, plan.likelihood, 0.6)
+            cnts, _ = cv2.findContours(plan.mask.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                       cv2.CHAIN_APPROX_SIMPLE)
+            cv2.drawContours(img, cnts, -1, MASK_COLOURS["predicted"], 2, cv2.LINE_AA)
+            cv2.circle(img, (round(u), round(v) - 12), 16, (255, 255, 255), 1, cv2.LINE_AA)
+            img[:26] = (img[:26] * 0.35).astype(np.uint8)  # a dark band under the caption
+            cv2.putText(img, f'"{text}"', (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                        (255, 255, 255), 1, cv2.LINE_AA)
+            tiles.append(img)
+        rows.append(np.hstack(tiles))
+    cv2.imwrite(str(out / "instruction_following.png"),
+                cv2.cvtColor(np.vstack(rows), cv2.COLOR_RGB2BGR))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "images")
     ap.add_argument("--data", type=Path, default=ROOT / "sample_data")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
+    instruction_following(args.out)
     from ventura_viz.labels.autolabel import AutolabelConfig, autolabel_recording
     from ventura_viz.store import Workspace
 

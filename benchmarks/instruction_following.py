@@ -1,7 +1,9 @@
 """Instruction following of the planner on held-out sample-world scenes (see
 ventura_viz.planner.probe): for scenes with two objects of different kinds, the plan for
-"go to the X" should head for X. Keys: success_rate, scenes_with_different_plans (at the
-planner's recommended guidance, `--guidance` to override) and the same at guidance 1. The baseline
+"go to the X" should head for X and reach it. Keys: success_rate (heads for the named object),
+reach_rate (comes within 5% of the image width of the point under it, not of the other),
+scenes_with_different_plans (at the planner's recommended guidance, `--guidance` to override)
+and the same at guidance 1. The baseline
 in the same run is chance (0.5) and the same planner with the instruction swapped for the empty
 prompt (`empty_prompt_success_rate`, which cannot depend on the named object)."""
 
@@ -23,30 +25,22 @@ def main() -> None:
     ap.add_argument("--guidance", type=float,
                     help="classifier-free guidance (default: the planner's default_guidance)")
     args = ap.parse_args()
-    import numpy as np
-    import torch
-
     from ventura_viz.planner.bundled import load_bundled
-    from ventura_viz.planner.probe import heading_x, make_scene, probe
+    from ventura_viz.planner.probe import probe
 
     system = load_bundled(args.planner)
     guidance = args.guidance if args.guidance is not None else system.planner.default_guidance
     res = probe(system, args.scenes, guidance=guidance)
     res1 = probe(system, args.scenes, guidance=1.0) if guidance != 1.0 else res
-    hits = total = 0
-    for s in range(args.scenes):
-        sc = make_scene(s)
-        like = system.planner(sc.image, "", generator=torch.Generator().manual_seed(s)).likelihood
-        hx = heading_x(like)
-        for k in range(2):
-            total += 1
-            hits += int(hx is not None and abs(hx - sc.pixel_x[k]) < abs(hx - sc.pixel_x[1 - k]))
+    res0 = probe(system, args.scenes, guidance=1.0, empty_prompt=True)
     emit({"scenes": args.scenes, "instructions": res["instructions"], "guidance": guidance,
-          "success_rate": round(res["success_rate"], 3),
+          "success_rate": round(res["success_rate"], 3), "reach_rate": round(res["reach_rate"], 3),
           "scenes_with_different_plans": res["scenes_with_different_plans"],
           "success_rate_guidance_1": round(res1["success_rate"], 3),
+          "reach_rate_guidance_1": round(res1["reach_rate"], 3),
           "scenes_with_different_plans_guidance_1": res1["scenes_with_different_plans"],
-          "empty_prompt_success_rate": round(hits / max(total, 1), 3), "chance": 0.5}, args.json)
+          "empty_prompt_success_rate": round(res0["success_rate"], 3),
+          "empty_prompt_reach_rate": round(res0["reach_rate"], 3), "chance": 0.5}, args.json)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
 """The bundled planner follows the instruction on held-out sample-world scenes: two objects of
 different kinds, one left and one right of the way ahead, each named in turn (scenes from seeds
 far from every training seed; see ventura_viz.planner.probe). A planner that ignores the
-instruction heads for the named object half of the time and draws the same plan for both."""
+instruction heads for the named object (and reaches it) about half of the time and draws the
+same plan for both."""
 
 from __future__ import annotations
 
@@ -26,7 +27,9 @@ def test_bundled_plans_head_for_the_named_object(system):
     assert guidance > 1.0  # recorded when the model was packed
     res = probe(system, scenes=SCENES, guidance=guidance)
     misses = [d for d in res["detail"] if not d["ok"]]
-    # measured at packing: 0.75 and 13 of 16 (0.79 on the next 24 scenes)
-    assert res["success_rate"] >= 0.65, misses
-    assert res["scenes_with_different_plans"] >= 10, res["scenes_with_different_plans"]
+    # measured at packing: heads for it 0.875, reaches it 0.875, 15 of 16 scenes differ
+    # (on 80 scenes: 0.93, 0.88, 74 of 80)
+    assert res["success_rate"] >= 0.8, misses
+    assert res["reach_rate"] >= 0.75, [d for d in res["detail"] if not d["reaches"]]
+    assert res["scenes_with_different_plans"] >= 13, res["scenes_with_different_plans"]
 
