@@ -47,6 +47,6 @@ for ROUND in $(seq 1 "$ROUNDS"); do
     PREV="$OUT"
 done
 $V train grounding --data "$DATA/export" --out "$DATA/grounding" --planner "$PREV" \
-    --steps 1500 --max-samples 600
+    --steps 4000 --max-samples 2700
 # 5. Half precision into ventura_viz/models/.
 .venv/bin/python apps/pack_models.py "$PREV" "$DATA/grounding" --guidance 5
