@@ -3,9 +3,9 @@ ventura_viz.planner.probe): for scenes with two objects of different kinds, the 
 "go to the X" should head for X and reach it. Keys: success_rate (heads for the named object),
 reach_rate (comes within 5% of the image width of the point under it, not of the other),
 scenes_with_different_plans (at the planner's recommended guidance, `--guidance` to override)
-and the same at guidance 1. The baseline
-in the same run is chance (0.5) and the same planner with the instruction swapped for the empty
-prompt (`empty_prompt_success_rate`, which cannot depend on the named object)."""
+and the same at guidance 1. The baselines in the same run are chance (0.5) and the same planner
+with the instruction swapped for the empty prompt (`empty_prompt_success_rate` and
+`empty_prompt_reach_rate`, which cannot depend on the named object)."""
 
 from __future__ import annotations
 
