@@ -50,6 +50,7 @@ def make_scene(seed: int, width: int = 320, height: int = 240) -> ProbeScene:
         rgb, _ = renderer.render(C, R_mj)
     finally:
         renderer.close()
+
     def project(p):
         pc = (np.asarray(p, float) - C) @ R_cv
         return float(intr.fx * pc[0] / pc[2] + intr.cx), float(intr.fy * pc[1] / pc[2] + intr.cy)
