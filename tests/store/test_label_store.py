@@ -59,11 +59,11 @@ def test_mask_edit_undo_redo_scoped_to_recording(ws, make_ros2_mcap):
     s.set_mask(other, 1, square())
     mask, prov, _ = s.get_mask(rid, 3)
     assert prov == "edited" and mask[15, 45]
-    assert s.undo(rid) == "edit mask"
+    assert s.undo(rid)["action"] == "edit mask"
     mask, prov, _ = s.get_mask(rid, 3)
     assert prov == "auto" and mask[15, 15] and not mask[15, 45]
     assert s.get_mask(other, 1)[1] == "edited"  # the other recording's edit is untouched
-    assert s.redo(rid) == "edit mask"
+    assert s.redo(rid)["action"] == "edit mask"
     assert s.get_mask(rid, 3)[1] == "edited"
     assert s.undo(rid) and s.undo(rid) is None  # auto labels are not user edits
     s.set_mask(rid, 4, square())
@@ -78,7 +78,7 @@ def test_captions_reviews_and_history(ws):
     assert cap.text == "drive to the orange cone" and cap.kind == "human"
     s.delete_caption(cid)
     assert s.captions(rid, 5) == []
-    assert s.undo(rid) == "delete caption" and s.captions(rid, 5)[0].text.startswith("drive")
+    assert s.undo(rid)["action"] == "delete caption" and s.captions(rid, 5)[0].text.startswith("drive")
     assert s.captions(rid, 20) == []
     s.set_review(rid, 0, 9, "accepted")
     s.set_review(rid, 5, 7, "rejected", note="tracks drift")
@@ -240,8 +240,10 @@ def test_schema_v1_database_is_migrated_and_keeps_its_track_set(tmp_path, make_r
     root = tmp_path / "ws"
     w = Workspace(root)
     rid = w.store.register_recording(make_ros2_mcap(n=12)).id
+    v1_columns = ("id, fingerprint, path, name, format, frames, duration_s, fps, width, height, "
+                  "has_poses, info_json, added_at")
     rows = [tuple(r) for r in sqlite3.connect(root / "labels.sqlite").execute(
-        "SELECT * FROM recordings")]
+        f"SELECT {v1_columns} FROM recordings")]
     w.store.close()
     for f in root.glob("labels.sqlite*"):
         f.unlink()
@@ -263,4 +265,4 @@ def test_schema_v1_database_is_migrated_and_keeps_its_track_set(tmp_path, make_r
     np.testing.assert_array_equal(got.crumbs.visibility, old.visibility)
     version = sqlite3.connect(root / "labels.sqlite").execute(
         "SELECT value FROM meta WHERE key = 'schema_version'").fetchone()[0]
-    assert int(version) == SCHEMA_VERSION == 2
+    assert int(version) == SCHEMA_VERSION == 3

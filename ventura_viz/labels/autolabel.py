@@ -1,14 +1,16 @@
 """The auto-labelling job: breadcrumbs -> path masks, odometry -> waypoints, seed caption ->
 variants, all written to the workspace store with provenance.
 
-Resumable and interrupt-safe: masks and crumbs are written window by window in transactions,
-and the track set is marked complete last; a recording counts as done only once it has a
-complete track set, so an interrupted run is simply redone (its partial auto masks and crumbs
-replaced). Memory holds one tracking window of frames and crumbs, whatever the length.
+Resumable and interrupt-safe: crumbs, masks and waypoints are written window by window in
+transactions, staged beside the current labels, and switched over in one transaction when the
+run finishes (`LabelStore.finish_track_set`). A recording counts as done only once it has a
+complete track set; an interrupted run, first or `--force`, leaves the labels as they were and
+is simply redone. Memory holds one tracking window of frames and crumbs, whatever the length.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -87,8 +89,12 @@ def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *
     rec = open_recording(path)
     row = store.register_recording(path, rec)
     result = AutolabelResult(recording=row.name, status="labelled", frames=len(rec))
+    interrupted = store.interrupted_runs(row.id)
     if not force and store.has_track_set(row.id):
         result.status = "skipped"
+        if interrupted:
+            result.warnings.append("an earlier relabel of this recording was interrupted; its "
+                                   "labels are as they were before it (relabel with --force)")
         table = store.mask_table(row.id)["auto"]
         result.labelled = sum(v["success"] for v in table.values())
         result.failed = len(table) - result.labelled
@@ -102,6 +108,9 @@ def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *
                                "to label (static recording)")
         _import_ground_truth(store, row.id, rec)
         return result
+    if interrupted:
+        result.warnings.append("an interrupted earlier run left partial labels, never shown; "
+                               "they were discarded and the recording labelled afresh")
 
     mount = CameraMount.for_recording(rec)
     region = cfg.region
@@ -116,7 +125,6 @@ def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *
     gt = rec.channels.get(GROUND_TRUTH_MASK_TOPIC)
     stats = {"inside": [], "iou": [], "ok": 0, "failed": 0}
     done = [0]
-    first_write = [True]
 
     def fit_window(a: int, b: int, crumbs) -> None:
         out = {}
@@ -132,8 +140,7 @@ def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *
                     g = gt.get(f)[:, :, 0] > 127
                     if g.mean() >= 0.01:
                         stats["iou"].append(mask_iou(mask, g))
-        store.put_masks(row.id, "auto", out, replace_all=first_write[0])
-        first_write[0] = False
+        store.put_masks(row.id, "auto", out, staged_for=track_set)
 
     def tick(n: int) -> None:
         done[0] += n
@@ -165,12 +172,15 @@ def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *
             store.put_waypoints(row.id, "odometry", {
                 f: waypoints_from_poses(poses, f, count=cfg.waypoint_count,
                                         spacing_m=cfg.waypoint_spacing_m)
-                for f in range(a, min(a + CHUNK_FRAMES, len(rec)))})
+                for f in range(a, min(a + CHUNK_FRAMES, len(rec)))}, staged_for=track_set)
         n_wps = len(rec)
-    _import_ground_truth(store, row.id, rec)
+    _import_ground_truth(store, row.id, rec, staged_for=track_set)
     result.warnings += _add_captions(store, row.id, rec, cfg, endpoint)
-    # Last: marks the recording as done.
-    store.finish_track_set(track_set)
+    # Last: the switch-over, which marks the recording as done.
+    switched = store.finish_track_set(track_set)
+    if switched["dropped_undo_entries"]:
+        result.warnings.append(f"relabelled: {switched['dropped_undo_entries']} undo step(s) "
+                               "that refer to the previous crumbs can no longer be undone")
     result.labelled, result.failed = stats["ok"], stats["failed"]
     result.mean_inside_fraction = float(np.mean(stats["inside"])) if stats["inside"] else 0.0
     result.median_iou_vs_ground_truth = (float(np.median(stats["iou"])) if stats["iou"]
@@ -193,15 +203,17 @@ def _crumb_motions(crumbs, samples: int = 8) -> list[float]:
     return moves
 
 
-def _import_ground_truth(store, recording_id: int, rec) -> None:
+def _import_ground_truth(store, recording_id: int, rec, staged_for: int | None = None) -> None:
+    """Ground-truth masks from the log: staged with a run, else replaced in one transaction."""
     gt = rec.channels.get(GROUND_TRUTH_MASK_TOPIC)
     if gt is None:
         return
-    for a in range(0, len(rec), CHUNK_FRAMES):
-        store.put_masks(recording_id, "ground_truth",
-                        {f: (gt.get(f)[:, :, 0] > 127, {}, True)
-                         for f in range(a, min(a + CHUNK_FRAMES, len(rec))) if gt.has(f)},
-                        replace_all=a == 0)
+    with store.transaction() if staged_for is None else contextlib.nullcontext():
+        for a in range(0, len(rec), CHUNK_FRAMES):
+            store.put_masks(recording_id, "ground_truth",
+                            {f: (gt.get(f)[:, :, 0] > 127, {}, True)
+                             for f in range(a, min(a + CHUNK_FRAMES, len(rec))) if gt.has(f)},
+                            replace_all=staged_for is None and a == 0, staged_for=staged_for)
 
 
 def _add_captions(store, recording_id: int, rec, cfg: AutolabelConfig,

@@ -1,18 +1,24 @@
 """The label store: one SQLite database per workspace, safe for threads and processes.
 
 Every user edit is one `BEGIN IMMEDIATE` transaction that also appends an undo entry (the rows
-it changed, before and after), so undo/redo are per recording and edits are durable when the
-call returns (WAL, synchronous=FULL). Bulk writes of the auto-labeller are transactions too,
-but not undo entries: they are not a person's edit.
+it changed, before and after, as JSON data), so undo/redo are per recording and edits are
+durable when the call returns (WAL, synchronous=FULL). Bulk writes of the auto-labeller are
+transactions too, but not undo entries: they are not a person's edit. A run of the labeller
+writes beside the labels it replaces (staged under its track set) and switches over in one
+transaction when it finishes, so an interrupted run, even a relabel, loses nothing.
+
+Damage is never written into: the database is checked when opened (`PRAGMA quick_check`), and
+a store that reports damage later refuses further writes. SQLite's own errors (disk full,
+damage, a read-only file) become one-line `StoreError`s that say what to do.
 """
 
 from __future__ import annotations
 
 import contextlib
 import hashlib
+import base64
 import io
 import json
-import pickle
 import sqlite3
 import threading
 import time
@@ -29,15 +35,21 @@ from ventura_viz.store.schema import MIGRATIONS, SCHEMA_VERSION
 if TYPE_CHECKING:
     from ventura_viz.labels.breadcrumbs import BandedTracks
 
-PROVENANCES = ("auto", "edited", "predicted", "ground_truth")
+PROVENANCES = ("auto", "edited", "propagated", "predicted", "ground_truth")
 CAPTION_KINDS = ("seed", "augmented", "human")
 REVIEW_STATUSES = ("unreviewed", "accepted", "rejected")
-# Which mask a frame's label is, when several exist: a person's edit beats the auto label.
-LABEL_PRIORITY = ("edited", "auto")
+# Which mask a frame's label is, when several exist: a person's edit beats a mask carried from
+# an edit, which beats the auto label.
+LABEL_PRIORITY = ("edited", "propagated", "auto")
+# What a run of the labeller replaces when it finishes (staged meanwhile).
+STAGED_PROVENANCES = ("auto", "ground_truth")
 
 # Primary keys of the tables that history entries touch.
 KEYS = {"masks": ("recording_id", "frame", "provenance"), "captions": ("id",),
         "reviews": ("id",), "track_sets": ("id",)}
+RECOVER_HINT = ("check it with `ventura-viz workspace check`, then `ventura-viz workspace "
+                "recover` (salvages every readable row into a new database, keeping the damaged "
+                "file beside it)")
 
 
 class StoreError(VenturaError):
@@ -122,25 +134,41 @@ def _npz(**arrays: np.ndarray) -> bytes:
 
 
 class LabelStore:
-    """Open (or create) the label database at `db_path`."""
+    """Open (or create) the label database at `db_path`.
 
-    def __init__(self, db_path: str | Path, *, create: bool = False, author: str = "user"):
+    Raises:
+        StoreError: the file is missing (and `create` is False), empty although its workspace
+            says it holds labels, not a database, damaged, or from a newer release.
+    """
+
+    def __init__(self, db_path: str | Path, *, create: bool = False, author: str = "user",
+                 expect_labels: bool = False):
         self.path = Path(db_path)
         self.author = author
+        self.damaged: str | None = None
         self._local = threading.local()
+        self._all_conns: list[sqlite3.Connection] = []
+        self._conns_lock = threading.Lock()
         # Never open() the database file ourselves: closing any descriptor of it drops this
-        # process's POSIX locks, which silently corrupts SQLite in other threads. SQLite itself
-        # reports a file that is not a database.
+        # process's POSIX locks, which silently corrupts SQLite in other threads. stat() is safe.
         if not self.path.exists() and not create:
             raise StoreError("label database is missing (expected labels.sqlite)", self.path)
+        if expect_labels and self.path.exists() and self.path.stat().st_size == 0:
+            raise StoreError("label database is empty (0 bytes) although the workspace has one: "
+                             "its labels were lost (a crash, a full disk or a copy cut short?). "
+                             "Nothing was written. Restore a backup with `ventura-viz workspace "
+                             "recover --from-backup`, or start afresh with `ventura-viz "
+                             "workspace recover --empty`", self.path)
         self._migrate()
+        self._quick_check()
 
     # -- connections ---------------------------------------------------------------------------
     def _conn(self) -> sqlite3.Connection:
         conn = getattr(self._local, "conn", None)
         if conn is None:
             try:
-                conn = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
+                conn = sqlite3.connect(self.path, timeout=30.0, isolation_level=None,
+                                       check_same_thread=False)
                 conn.row_factory = sqlite3.Row
                 conn.execute("PRAGMA foreign_keys = ON")
                 conn.execute("PRAGMA busy_timeout = 30000")
@@ -148,47 +176,123 @@ class LabelStore:
                     conn.execute("PRAGMA journal_mode = WAL")
                 conn.execute("PRAGMA synchronous = FULL")
             except sqlite3.DatabaseError as exc:
-                raise StoreError(f"cannot open label database ({exc})", self.path) from exc
+                raise self._error(exc, "cannot open label database") from exc
             self._local.conn = conn
+            with self._conns_lock:
+                self._all_conns.append(conn)
         return conn
+
+    def _error(self, exc: sqlite3.Error, doing: str = "label store") -> StoreError:
+        """SQLite's error as one line that says what happened and what to do."""
+        text = " ".join(str(exc).split())
+        low = text.lower()
+        if "full" in low:
+            return StoreError(f"{doing}: the disk is full; this change was not written and the "
+                              "labels are as they were (free space, then retry)", self.path)
+        if "not a database" in low:
+            self.damaged = text
+            return StoreError("not an SQLite database (corrupt label store?); it was left "
+                              f"untouched ({text}): {RECOVER_HINT}", self.path)
+        if "malformed" in low or "corrupt" in low:
+            self.damaged = text
+            return StoreError(f"{doing}: the label database is damaged ({text}); nothing more "
+                              f"will be written to it: {RECOVER_HINT}", self.path)
+        if "readonly" in low or "read-only" in low:
+            return StoreError(f"{doing}: the label database is read-only ({text})", self.path)
+        if "locked" in low or "busy" in low:
+            return StoreError(f"{doing}: the label database stayed locked by another program "
+                              f"for 30 s ({text}); retry when it is done", self.path)
+        if "disk i/o" in low:
+            return StoreError(f"{doing}: the disk reported an I/O error ({text}); this change "
+                              "was not written", self.path)
+        return StoreError(f"{doing}: {text}", self.path)
 
     @contextlib.contextmanager
     def transaction(self) -> Iterator[sqlite3.Connection]:
         """One atomic unit: BEGIN IMMEDIATE takes the write lock up front, so concurrent
-        read-modify-write edits serialise instead of overwriting each other."""
+        read-modify-write edits serialise instead of overwriting each other. SQLite's errors
+        leave as StoreError, after the rollback."""
+        if self.damaged:
+            raise StoreError(f"the label database is damaged ({self.damaged}); nothing more "
+                             f"will be written to it: {RECOVER_HINT}", self.path)
         conn = self._conn()
         if conn.in_transaction:  # nested use joins the outer transaction
             yield conn
             return
-        conn.execute("BEGIN IMMEDIATE")
+        try:
+            conn.execute("BEGIN IMMEDIATE")
+        except sqlite3.Error as exc:
+            raise self._error(exc) from exc
         try:
             yield conn
-        except BaseException:
-            conn.execute("ROLLBACK")
+        except BaseException as exc:
+            with contextlib.suppress(sqlite3.Error):
+                conn.execute("ROLLBACK")
+            if isinstance(exc, sqlite3.Error):
+                raise self._error(exc) from exc
             raise
         else:
-            conn.execute("COMMIT")
+            try:
+                conn.execute("COMMIT")
+            except sqlite3.Error as exc:
+                with contextlib.suppress(sqlite3.Error):
+                    conn.execute("ROLLBACK")
+                raise self._error(exc) from exc
+
+    def read(self, sql: str, args: Sequence = ()) -> list[sqlite3.Row]:
+        """A query outside a transaction, its errors as StoreError."""
+        try:
+            return self._conn().execute(sql, tuple(args)).fetchall()
+        except sqlite3.Error as exc:
+            raise self._error(exc) from exc
+
+    def data_version(self) -> int:
+        """Changes whenever another connection (thread or process) commits: tabs poll it to
+        stay in step with the store without decoding anything."""
+        try:
+            return int(self._conn().execute("PRAGMA data_version").fetchone()[0])
+        except sqlite3.Error as exc:
+            raise self._error(exc) from exc
 
     def close(self) -> None:
-        conn = getattr(self._local, "conn", None)
-        if conn is not None:
-            conn.close()
-            self._local.conn = None
+        """Close every connection this store opened, in any thread."""
+        with self._conns_lock:
+            conns, self._all_conns = self._all_conns, []
+        for conn in conns:
+            with contextlib.suppress(sqlite3.Error):
+                conn.close()
+        self._local = threading.local()
+
+    def _quick_check(self) -> None:
+        try:
+            rows = self._conn().execute("PRAGMA quick_check(5)").fetchall()
+        except sqlite3.DatabaseError as exc:
+            self.close()
+            raise self._error(exc, "label database check") from exc
+        problems = [" ".join(str(r[0]).split()) for r in rows if r[0] != "ok"]
+        if problems:
+            self.damaged = "; ".join(problems)[:300]
+            self.close()
+            raise StoreError(f"the label database is damaged (quick_check: {self.damaged}); "
+                             f"nothing was written to it: {RECOVER_HINT}", self.path)
 
     def _migrate(self) -> None:
         try:
             conn = self._conn()
             has_meta = conn.execute(
                 "SELECT name FROM sqlite_master WHERE type='table' AND name='meta'").fetchone()
-        except (sqlite3.DatabaseError, StoreError) as exc:
+            version = 0
+            if has_meta:
+                row = conn.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+                version = int(row[0]) if row else 0
+        except StoreError:
             self.close()
-            raise StoreError("not an SQLite database (corrupt label store?); it was left "
-                             f"untouched ({exc})", self.path) from exc
-        version = 0
-        if has_meta:
-            row = conn.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
-            version = int(row[0]) if row else 0
+            raise
+        except sqlite3.DatabaseError as exc:  # a full disk, damage, not a database at all
+            self.close()
+            raise self._error(exc, "cannot open label database") from exc
         if version > SCHEMA_VERSION:
+            self.close()
             raise StoreError(f"label database has schema version {version}, newer than this "
                              f"ventura-viz understands ({SCHEMA_VERSION}); upgrade ventura-viz",
                              self.path)
@@ -196,8 +300,10 @@ class LabelStore:
             with self.transaction() as c:
                 for statement in _statements(MIGRATIONS[v]):
                     c.execute(statement)
-                c.execute("INSERT OR REPLACE INTO meta(key, value) VALUES('schema_version', ?)",
-                          (str(v),))
+                if v in POST_MIGRATIONS:
+                    POST_MIGRATIONS[v](c)
+                c.execute("INSERT INTO meta(key, value) VALUES('schema_version', ?) "
+                          "ON CONFLICT(key) DO UPDATE SET value = excluded.value", (str(v),))
 
     # -- history machinery ---------------------------------------------------------------------
     def _row(self, conn, table: str, key: dict) -> dict | None:
@@ -206,14 +312,20 @@ class LabelStore:
         return dict(r) if r is not None else None
 
     def _put_row(self, conn, table: str, key: dict, row: dict | None) -> None:
+        """Make the row at `key` be `row` (None: absent). An existing row is updated in place,
+        never deleted and re-inserted: with foreign keys on, a delete would cascade to every
+        row that references it (a track set's crumb chunks)."""
         if row is None:
             where = " AND ".join(f"{k} = ?" for k in key)
             conn.execute(f"DELETE FROM {table} WHERE {where}", tuple(key.values()))
-        else:
-            cols = ", ".join(row)
-            marks = ", ".join("?" for _ in row)
-            conn.execute(f"INSERT OR REPLACE INTO {table} ({cols}) VALUES ({marks})",
-                         tuple(row.values()))
+            return
+        cols = ", ".join(row)
+        marks = ", ".join("?" for _ in row)
+        keys = KEYS[table]
+        updates = ", ".join(f"{c} = excluded.{c}" for c in row if c not in keys)
+        conflict = (f"DO UPDATE SET {updates}" if updates else "DO NOTHING")
+        conn.execute(f"INSERT INTO {table} ({cols}) VALUES ({marks}) "
+                     f"ON CONFLICT({', '.join(keys)}) {conflict}", tuple(row.values()))
 
     @contextlib.contextmanager
     def _edit(self, recording_id: int, action: str) -> Iterator["_EditRecorder"]:
@@ -226,38 +338,41 @@ class LabelStore:
                              (recording_id,))
                 conn.execute("INSERT INTO history(recording_id, action, changes, author, "
                              "created_at) VALUES (?, ?, ?, ?, ?)",
-                             (recording_id, action, pickle.dumps(rec.changes), self.author,
+                             (recording_id, action, encode_changes(rec.changes), self.author,
                               time.time()))
 
-    def undo(self, recording_id: int) -> str | None:
-        """Undo the latest edit of this recording; returns its action name, or None."""
+    def undo(self, recording_id: int) -> dict | None:
+        """Undo the latest edit of this recording. Returns {action, frames, tables} of what
+        was undone, or None when there is nothing to undo."""
         with self.transaction() as conn:
             row = conn.execute("SELECT id, action, changes FROM history WHERE recording_id = ? "
                                "AND undone = 0 ORDER BY id DESC LIMIT 1",
                                (recording_id,)).fetchone()
             if row is None:
                 return None
-            for table, key, before, _after in reversed(pickle.loads(row["changes"])):
+            changes = decode_changes(row["changes"])
+            for table, key, before, _after in reversed(changes):
                 self._put_row(conn, table, key, before)
             conn.execute("UPDATE history SET undone = 1 WHERE id = ?", (row["id"],))
-            return row["action"]
+            return _touched(row["action"], changes)
 
-    def redo(self, recording_id: int) -> str | None:
+    def redo(self, recording_id: int) -> dict | None:
+        """Redo the earliest undone edit; returns what it touched (see `undo`), or None."""
         with self.transaction() as conn:
             row = conn.execute("SELECT id, action, changes FROM history WHERE recording_id = ? "
                                "AND undone = 1 ORDER BY id ASC LIMIT 1",
                                (recording_id,)).fetchone()
             if row is None:
                 return None
-            for table, key, _before, after in pickle.loads(row["changes"]):
+            changes = decode_changes(row["changes"])
+            for table, key, _before, after in changes:
                 self._put_row(conn, table, key, after)
             conn.execute("UPDATE history SET undone = 0 WHERE id = ?", (row["id"],))
-            return row["action"]
+            return _touched(row["action"], changes)
 
     def history(self, recording_id: int, limit: int = 50) -> list[dict]:
-        rows = self._conn().execute(
-            "SELECT id, action, author, created_at, undone FROM history WHERE recording_id = ? "
-            "ORDER BY id DESC LIMIT ?", (recording_id, limit)).fetchall()
+        rows = self.read("SELECT id, action, author, created_at, undone FROM history WHERE "
+                         "recording_id = ? ORDER BY id DESC LIMIT ?", (recording_id, limit))
         return [dict(r) for r in rows]
 
     # -- recordings ----------------------------------------------------------------------------
@@ -267,6 +382,11 @@ class LabelStore:
         from ventura_viz.io.summary import summarise
 
         path = Path(path).resolve()
+        try:
+            str(path).encode("utf-8")
+        except UnicodeEncodeError:
+            raise StoreError("the file name is not valid UTF-8; rename it to add it to a "
+                             "workspace (names are stored as text)", path) from None
         fp = fingerprint_path(path)
         with self.transaction() as conn:
             row = conn.execute("SELECT * FROM recordings WHERE fingerprint = ?", (fp,)).fetchone()
@@ -348,8 +468,11 @@ class LabelStore:
         return ts
 
     def begin_track_set(self, recording_id: int, tracker: str, params: dict) -> int:
-        """Start a track set to be written chunk by chunk; it stays invisible (incomplete) until
-        `finish_track_set`. Incomplete sets left by an interrupted run are dropped here."""
+        """Start a run of the labeller: a track set written chunk by chunk, with its masks and
+        waypoints staged beside the current labels (`put_masks(..., staged_for=id)`). All of
+        it stays invisible until `finish_track_set` switches over. What an interrupted run left
+        (an incomplete set and its staged labels) is dropped here; `interrupted_runs` before
+        this call says whether there was any."""
         with self.transaction() as conn:
             conn.execute("DELETE FROM track_sets WHERE recording_id = ? AND complete = 0",
                          (recording_id,))
@@ -358,18 +481,69 @@ class LabelStore:
                                (recording_id, tracker, json.dumps(params), b"", time.time()))
             return int(cur.lastrowid)
 
+    def interrupted_runs(self, recording_id: int) -> int:
+        """Runs of the labeller on this recording that never finished (their output is
+        invisible and is dropped by the next run)."""
+        return int(self.read("SELECT COUNT(*) FROM track_sets WHERE recording_id = ? AND "
+                             "complete = 0", (recording_id,))[0][0])
+
     def append_track_chunk(self, track_set_id: int, first_crumb: int, crumbs) -> None:
         """Crumbs `first_crumb ...` of a set (a BandedTracks slice), in one transaction."""
         data = _npz(tracks=crumbs.tracks.astype(np.float32), visibility=crumbs.visibility,
                     seed_frame=crumbs.seed_frame.astype(np.int32),
                     side=crumbs.side.astype(np.int8), disabled=crumbs.disabled.astype(bool))
         with self.transaction() as conn:
-            conn.execute("INSERT OR REPLACE INTO track_chunks(track_set_id, first_crumb, data) "
-                         "VALUES (?, ?, ?)", (track_set_id, int(first_crumb), data))
+            conn.execute("INSERT INTO track_chunks(track_set_id, first_crumb, data) "
+                         "VALUES (?, ?, ?) ON CONFLICT(track_set_id, first_crumb) "
+                         "DO UPDATE SET data = excluded.data", (track_set_id, int(first_crumb),
+                                                                data))
 
-    def finish_track_set(self, track_set_id: int) -> None:
+    def finish_track_set(self, track_set_id: int) -> dict:
+        """Switch a run over, in one transaction: its staged masks and waypoints replace the
+        recording's, older track sets go, and undo entries that refer to them (crumb deletions
+        and their refits) are dropped, so undo can never write an old run's labels over the
+        new one. Returns {"replaced_runs", "dropped_undo_entries"}."""
         with self.transaction() as conn:
+            r = conn.execute("SELECT recording_id FROM track_sets WHERE id = ?",
+                             (track_set_id,)).fetchone()
+            if r is None:
+                raise StoreError(f"no track set {track_set_id} (dropped by a newer run?)",
+                                 self.path)
+            rid = int(r[0])
+            now = time.time()
+            for prov in [p[0] for p in conn.execute(
+                    "SELECT DISTINCT provenance FROM staged_masks WHERE track_set_id = ?",
+                    (track_set_id,))]:
+                conn.execute("DELETE FROM masks WHERE recording_id = ? AND provenance = ?",
+                             (rid, prov))
+                conn.execute("INSERT INTO masks(recording_id, frame, provenance, png, "
+                             "quality_json, success, keyframe, updated_at) SELECT ?, frame, "
+                             "provenance, png, quality_json, success, 0, ? FROM staged_masks "
+                             "WHERE track_set_id = ? AND provenance = ?",
+                             (rid, now, track_set_id, prov))
+            for src in [p[0] for p in conn.execute(
+                    "SELECT DISTINCT source FROM staged_waypoints WHERE track_set_id = ?",
+                    (track_set_id,))]:
+                conn.execute("DELETE FROM waypoints WHERE recording_id = ? AND source = ?",
+                             (rid, src))
+                conn.execute("INSERT INTO waypoints(recording_id, frame, source, data, complete) "
+                             "SELECT ?, frame, source, data, complete FROM staged_waypoints "
+                             "WHERE track_set_id = ? AND source = ?", (rid, track_set_id, src))
+            conn.execute("DELETE FROM staged_masks WHERE track_set_id = ?", (track_set_id,))
+            conn.execute("DELETE FROM staged_waypoints WHERE track_set_id = ?", (track_set_id,))
             conn.execute("UPDATE track_sets SET complete = 1 WHERE id = ?", (track_set_id,))
+            replaced = conn.execute("DELETE FROM track_sets WHERE recording_id = ? AND id != ?",
+                                    (rid, track_set_id)).rowcount
+            dropped = 0
+            if replaced:
+                for h in conn.execute("SELECT id, changes FROM history WHERE recording_id = ?",
+                                      (rid,)).fetchall():
+                    touched = decode_changes(h["changes"])
+                    if any(t == "track_sets" or (t == "masks" and k.get("provenance") in
+                                                 STAGED_PROVENANCES) for t, k, _, _ in touched):
+                        conn.execute("DELETE FROM history WHERE id = ?", (h["id"],))
+                        dropped += 1
+            return {"replaced_runs": int(replaced), "dropped_undo_entries": dropped}
 
     def has_track_set(self, recording_id: int) -> bool:
         """Is there a complete track set (the auto-labeller finished this recording)?"""
@@ -421,17 +595,33 @@ class LabelStore:
     # -- masks ---------------------------------------------------------------------------------
     def put_masks(self, recording_id: int, provenance: str,
                   masks: dict[int, tuple[np.ndarray, dict, bool]], *,
-                  replace_all: bool = False) -> None:
-        """Bulk write (auto-labeller, ground truth, predictions): {frame: (mask, quality, ok)}."""
+                  replace_all: bool = False, staged_for: int | None = None) -> None:
+        """Bulk write (auto-labeller, ground truth, predictions): {frame: (mask, quality, ok)}.
+
+        With `staged_for` (a track set begun with `begin_track_set`) the masks wait beside the
+        current ones until that run finishes; `replace_all` is then implied by the switch."""
         _check(provenance, PROVENANCES, "provenance")
         now = time.time()
         with self.transaction() as conn:
+            if staged_for is not None:
+                _check(provenance, STAGED_PROVENANCES, "staged provenance")
+                conn.executemany(
+                    "INSERT INTO staged_masks(track_set_id, frame, provenance, png, quality_json, "
+                    "success) VALUES (?, ?, ?, ?, ?, ?) ON CONFLICT(track_set_id, frame, "
+                    "provenance) DO UPDATE SET png = excluded.png, quality_json = "
+                    "excluded.quality_json, success = excluded.success",
+                    [(staged_for, int(f), provenance, encode_mask(m), json.dumps(q), int(ok))
+                     for f, (m, q, ok) in masks.items()])
+                return
             if replace_all:
                 conn.execute("DELETE FROM masks WHERE recording_id = ? AND provenance = ?",
                              (recording_id, provenance))
             conn.executemany(
-                "INSERT OR REPLACE INTO masks(recording_id, frame, provenance, png, quality_json, "
-                "success, keyframe, updated_at) VALUES (?, ?, ?, ?, ?, ?, 0, ?)",
+                "INSERT INTO masks(recording_id, frame, provenance, png, quality_json, "
+                "success, keyframe, updated_at) VALUES (?, ?, ?, ?, ?, ?, 0, ?) "
+                "ON CONFLICT(recording_id, frame, provenance) DO UPDATE SET png = excluded.png, "
+                "quality_json = excluded.quality_json, success = excluded.success, "
+                "keyframe = 0, updated_at = excluded.updated_at",
                 [(recording_id, int(f), provenance, encode_mask(m), json.dumps(q), int(ok), now)
                  for f, (m, q, ok) in masks.items()])
 
@@ -542,27 +732,82 @@ class LabelStore:
 
     # -- waypoints -----------------------------------------------------------------------------
     def put_waypoints(self, recording_id: int, source: str,
-                      waypoints: dict[int, tuple[np.ndarray, bool]]) -> None:
+                      waypoints: dict[int, tuple[np.ndarray, bool]], *,
+                      staged_for: int | None = None) -> None:
+        """{frame: (waypoints (count, 3) robot frame metres, complete)}; `staged_for` as in
+        `put_masks`."""
+        rows = [(int(f), source, np.asarray(w, np.float32).reshape(-1, 3).tobytes(), int(ok))
+                for f, (w, ok) in waypoints.items()]
         with self.transaction() as conn:
+            if staged_for is not None:
+                conn.executemany(
+                    "INSERT INTO staged_waypoints(track_set_id, frame, source, data, complete) "
+                    "VALUES (?, ?, ?, ?, ?) ON CONFLICT(track_set_id, frame, source) DO UPDATE "
+                    "SET data = excluded.data, complete = excluded.complete",
+                    [(staged_for, *r) for r in rows])
+                return
             conn.executemany(
-                "INSERT OR REPLACE INTO waypoints(recording_id, frame, source, data, complete) "
-                "VALUES (?, ?, ?, ?, ?)",
-                [(recording_id, int(f), source, np.asarray(w, np.float32).reshape(8, 3).tobytes(),
-                  int(ok)) for f, (w, ok) in waypoints.items()])
+                "INSERT INTO waypoints(recording_id, frame, source, data, complete) "
+                "VALUES (?, ?, ?, ?, ?) ON CONFLICT(recording_id, frame, source) DO UPDATE SET "
+                "data = excluded.data, complete = excluded.complete",
+                [(recording_id, *r) for r in rows])
 
     def get_waypoints(self, recording_id: int, frame: int, source: str = "odometry"
                       ) -> tuple[np.ndarray, bool] | None:
+        """(waypoints (count, 3) float32, complete) or None."""
         r = self._conn().execute("SELECT data, complete FROM waypoints WHERE recording_id = ? AND "
                                  "frame = ? AND source = ?",
                                  (recording_id, int(frame), source)).fetchone()
         if r is None:
             return None
-        return np.frombuffer(r["data"], np.float32).reshape(8, 3).copy(), bool(r["complete"])
+        return np.frombuffer(r["data"], np.float32).reshape(-1, 3).copy(), bool(r["complete"])
 
     def waypoint_frames(self, recording_id: int, source: str = "odometry") -> set[int]:
         return {r[0] for r in self._conn().execute(
             "SELECT frame FROM waypoints WHERE recording_id = ? AND source = ?",
             (recording_id, source))}
+
+    # -- planner runs --------------------------------------------------------------------------
+    def add_planner_run(self, recording_id: int, frame: int, *, instruction: str,
+                        settings: dict, mask: np.ndarray, likelihood: np.ndarray,
+                        waypoints: np.ndarray | None, ms: float) -> int:
+        """Keep one run of the planner on a frame (the app's Plan tab): what was asked, with
+        which settings, and what came out. Not an undoable edit: runs are a log."""
+        lik = np.clip(np.asarray(likelihood, np.float64), 0, 1)
+        ok, png16 = cv2.imencode(".png", np.round(lik * 65535).astype(np.uint16))
+        if not ok:
+            raise StoreError("likelihood PNG encoding failed")
+        wp = None if waypoints is None else np.asarray(waypoints, np.float32).reshape(-1, 3)
+        with self.transaction() as conn:
+            cur = conn.execute(
+                "INSERT INTO planner_runs(recording_id, frame, instruction, settings_json, mask, "
+                "likelihood, waypoints, ms, author, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, "
+                "?, ?)", (recording_id, int(frame), str(instruction), json.dumps(settings),
+                          encode_mask(mask), png16.tobytes(),
+                          None if wp is None else wp.tobytes(), float(ms), self.author,
+                          time.time()))
+            return int(cur.lastrowid)
+
+    def planner_runs(self, recording_id: int, frame: int | None = None) -> list[dict]:
+        """Runs oldest first: {id, frame, instruction, settings, mask, likelihood, waypoints,
+        ms, author, created_at}, arrays decoded."""
+        q = "SELECT * FROM planner_runs WHERE recording_id = ?"
+        args: list[Any] = [recording_id]
+        if frame is not None:
+            q += " AND frame = ?"
+            args.append(int(frame))
+        out = []
+        for r in self.read(q + " ORDER BY id", args):
+            lik = cv2.imdecode(np.frombuffer(r["likelihood"], np.uint8), cv2.IMREAD_UNCHANGED)
+            out.append({"id": r["id"], "frame": r["frame"], "instruction": r["instruction"],
+                        "settings": json.loads(r["settings_json"]),
+                        "mask": decode_mask(r["mask"]),
+                        "likelihood": lik.astype(np.float32) / 65535.0,
+                        "waypoints": (None if r["waypoints"] is None else
+                                      np.frombuffer(r["waypoints"], np.float32).reshape(-1, 3)
+                                      .copy()),
+                        "ms": r["ms"], "author": r["author"], "created_at": r["created_at"]})
+        return out
 
     # -- review --------------------------------------------------------------------------------
     def set_review(self, recording_id: int, frame_start: int, frame_end: int, status: str, *,
@@ -572,7 +817,8 @@ class LabelStore:
         if frame_end < frame_start:
             raise StoreError(f"review frame range {frame_start}..{frame_end} is empty")
         row = {"recording_id": recording_id, "frame_start": int(frame_start),
-               "frame_end": int(frame_end), "status": status, "note": _clean_text(note, True),
+               "frame_end": int(frame_end), "status": status,
+               "note": _clean_text(note, True, "review note"),
                "author": self.author, "created_at": time.time()}
         with self._edit(recording_id, f"mark {status}") as e:
             cur = e.conn.execute(
@@ -637,13 +883,13 @@ def _check(value: str, allowed: Sequence[str], what: str) -> None:
         raise StoreError(f"{what} must be one of {', '.join(allowed)}, not {value!r}")
 
 
-def _clean_text(text: str, allow_empty: bool = False) -> str:
-    """Captions are plain text: strip control characters, cap the length."""
+def _clean_text(text: str, allow_empty: bool = False, what: str = "caption text") -> str:
+    """Captions and notes are plain text: strip control characters, cap the length."""
     t = "".join(ch for ch in str(text) if ch == "\n" or ch >= " ").strip()
     if not t and not allow_empty:
-        raise StoreError("caption text is empty")
+        raise StoreError(f"{what} is empty")
     if len(t) > 2000:
-        raise StoreError("caption text is longer than 2000 characters")
+        raise StoreError(f"{what} is longer than 2000 characters ({len(t)})")
     return t
 
 
@@ -651,3 +897,73 @@ def _statements(script: str) -> list[str]:
     """Split a migration script into statements (executescript would commit implicitly)."""
     lines = [ln.split("--")[0] for ln in script.splitlines()]
     return [s.strip() for s in "\n".join(lines).split(";") if s.strip()]
+
+
+# -- history as data -------------------------------------------------------------------------
+def _to_json(value: Any) -> Any:
+    if isinstance(value, (bytes, bytearray, memoryview)):
+        return {"$bytes": base64.b64encode(bytes(value)).decode("ascii")}
+    if isinstance(value, dict):
+        return {k: _to_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_to_json(v) for v in value]
+    return value
+
+
+def _from_json(value: Any) -> Any:
+    if isinstance(value, dict):
+        if set(value) == {"$bytes"}:
+            return base64.b64decode(value["$bytes"])
+        return {k: _from_json(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_from_json(v) for v in value]
+    return value
+
+
+def encode_changes(changes: list) -> bytes:
+    """History entry as JSON: [[table, key, before_row, after_row], ...], blobs in base64."""
+    return json.dumps(_to_json([list(c) for c in changes])).encode()
+
+
+def decode_changes(data: bytes) -> list[tuple[str, dict, dict | None, dict | None]]:
+    """The inverse of `encode_changes`, checked: only known tables and column names."""
+    try:
+        items = _from_json(json.loads(bytes(data).decode()))
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise StoreError(f"an undo entry is not valid JSON ({exc})") from exc
+    out = []
+    for table, key, before, after in items:
+        if table not in KEYS:
+            raise StoreError(f"an undo entry names an unknown table {table!r}")
+        for row in (key, before, after):
+            if row is not None and not all(str(c).isidentifier() for c in row):
+                raise StoreError("an undo entry has an invalid column name")
+        out.append((table, key, before, after))
+    return out
+
+
+def _touched(action: str, changes: list) -> dict:
+    frames = sorted({int(r["frame"]) for _, _, b, a in changes for r in (b, a)
+                     if r is not None and "frame" in r})
+    ranges = sorted({(int(r["frame_start"]), int(r["frame_end"])) for _, _, b, a in changes
+                     for r in (b, a) if r is not None and "frame_start" in r})
+    return {"action": action, "frames": frames, "ranges": [list(r) for r in ranges],
+            "tables": sorted({t for t, *_ in changes})}
+
+
+def _history_to_json(conn: sqlite3.Connection) -> None:
+    """Schema 3: pickled history entries become JSON. They are read with an unpickler that
+    builds plain data only; an entry asking for anything else is dropped, not run."""
+    from ventura_viz.io.safe_pickle import load_data_pickle
+
+    for row in conn.execute("SELECT id, changes FROM history").fetchall():
+        try:
+            changes = load_data_pickle(bytes(row[1]))
+            data = encode_changes(changes)
+        except Exception:  # unsafe or unreadable: the undo step is lost, nothing runs
+            conn.execute("DELETE FROM history WHERE id = ?", (row[0],))
+            continue
+        conn.execute("UPDATE history SET changes = ? WHERE id = ?", (data, row[0]))
+
+
+POST_MIGRATIONS = {3: _history_to_json}

@@ -38,7 +38,7 @@ class Workspace:
             raise StoreError("no workspace here", self.root)
         for sub in ("exports", "rerun", "models"):
             (self.root / sub).mkdir(parents=True, exist_ok=True)
-        self.store = LabelStore(db, create=True, author=author)
+        self.store = LabelStore(db, create=True, author=author, expect_labels=marker.exists())
         if not marker.exists():
             tmp = marker.with_suffix(".json.partial")
             tmp.write_text(json.dumps({"created_by": f"ventura-viz {__version__}",
@@ -56,6 +56,14 @@ class Workspace:
     @property
     def models_dir(self) -> Path:
         return self.root / "models"
+
+    @property
+    def backups_dir(self) -> Path:
+        return self.root / "backups"
+
+    @property
+    def db_path(self) -> Path:
+        return self.root / DB_NAME
 
     def inside(self, relative: str | Path, base: Path | None = None) -> Path:
         """Resolve a user-typed path, refusing anything that escapes the workspace."""
