@@ -8,8 +8,9 @@ PY=${PYTHON:-python3}
 VENV=.venv
 STAMP=$VENV/.ventura-setup
 
-# 1. System packages: Chromium for browser tests, Mesa EGL for MuJoCo's offscreen rendering.
-apt_packages=(chromium libegl1 libegl-mesa0 libgl1 libgles2 libopengl0)
+# 1. System packages: Chromium for browser tests, Mesa EGL for MuJoCo's offscreen rendering,
+#    the sqlite3 shell for `workspace recover` (SQLite's own .recover).
+apt_packages=(chromium libegl1 libegl-mesa0 libgl1 libgles2 libopengl0 sqlite3)
 missing=()
 for p in "${apt_packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "ok installed" || missing+=("$p")

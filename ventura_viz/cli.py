@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Callable
 
 from ventura_viz import __version__
-from ventura_viz.errors import VenturaError
+from ventura_viz.errors import VenturaError, describe_os_error
 
 DEFAULT_WORKSPACE = Path(os.environ.get("VENTURA_WORKSPACE", "ventura_workspace"))
 
@@ -123,6 +123,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import sqlite3
+
+    # File names need not be UTF-8: print them escaped rather than die on them.
+    for stream in (sys.stdout, sys.stderr):
+        if hasattr(stream, "reconfigure"):
+            stream.reconfigure(errors="backslashreplace")
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -135,6 +141,12 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 0
+    except OSError as exc:  # expected on a full disk, an unreadable file, a too-long name
+        print(f"ventura-viz: error: {describe_os_error(exc)}", file=sys.stderr)
+        return 2
+    except sqlite3.Error as exc:  # outside the store's own translation
+        print(f"ventura-viz: error: label database: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 
@@ -19,3 +20,20 @@ class RecordingError(VenturaError):
 
 class FrameDecodeError(RecordingError):
     """One frame's bytes could not be decoded into an image."""
+
+
+def os_error_reason(exc: OSError) -> str:
+    """What an OSError means, in words (disk full, permission, name too long, ...)."""
+    import errno
+
+    return {errno.ENOSPC: "no space left on the device", errno.EDQUOT: "disk quota exceeded",
+            errno.EACCES: "permission denied", errno.EPERM: "operation not permitted",
+            errno.ENAMETOOLONG: "file name too long",
+            errno.EROFS: "read-only file system"}.get(exc.errno, exc.strerror or str(exc))
+
+
+def describe_os_error(exc: OSError) -> str:
+    """An OSError as `FILE: what happened`."""
+    name = exc.filename
+    what = os_error_reason(exc)
+    return f"{os.fsdecode(name)}: {what}" if name is not None else what

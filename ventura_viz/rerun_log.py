@@ -13,6 +13,7 @@ Timelines: `frame` (sequence) and `log_time` (timestamp).
 
 from __future__ import annotations
 
+import hashlib
 import os
 from pathlib import Path
 from typing import Iterable
@@ -20,6 +21,7 @@ from typing import Iterable
 import numpy as np
 
 from ventura_viz.geometry import CameraMount, project_robot_points
+from ventura_viz.procs import pid_alive
 from ventura_viz.io.recording import Recording
 
 CAMERA = "world/robot/camera"
@@ -65,7 +67,10 @@ class RerunFile:
 
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.partial")
+        # A short temp name: a long recording name plus a suffix may pass the file system's
+        # 255-byte limit, where the final name does not.
+        tag = hashlib.sha1(self.path.name.encode("utf-8", "surrogateescape")).hexdigest()[:12]
+        self._tmp = self.path.with_name(f".rrd-{tag}.{os.getpid()}.partial")
         self.rr = rr
         self.stream = rr.RecordingStream(application_id, recording_id=recording_id)
         self.stream.save(self._tmp, default_blueprint=blueprint())
@@ -190,10 +195,12 @@ def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: 
     tracks = store.latest_track_set(recording_id) if store is not None else None
     table = store.mask_table(recording_id) if store is not None else {}
     gt = rec.channels.get(GROUND_TRUTH_MASK_TOPIC)
-    with RerunFile(out, recording_id=f"{rec.source.name}") as rf:
+    # Any file name, even one that is not UTF-8, as a valid recording id.
+    rid = os.fsencode(rec.source.name).decode("utf-8", "backslashreplace")
+    with RerunFile(out, recording_id=rid) as rf:
         rf.log_static_geometry(rec, mount)
         last_caption = None
-        for i in tqdm(frames, desc=f"rerun {rec.source.name}", unit="frame",
+        for i in tqdm(frames, desc=f"rerun {rid}", unit="frame",
                       disable=not progress):
             rf.set_frame(i, int(rec.timestamps_ns[i]))
             rf.log_frame(rec, i)
@@ -222,3 +229,30 @@ def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: 
                 rf.log_caption(caps)
                 last_caption = caps
     return Path(out)
+
+
+def append_planner_run(folder: str | Path, run: dict, *, index: int, title: str,
+                       rec: Recording | None = None, mount: CameraMount | None = None) -> Path:
+    """Add one planner run to the workspace's Rerun log of planner runs: the folder
+    `WS/rerun/planner_runs/`, one file per run (`run-000017.rrd`), all of one recording
+    (`planner_runs`), so `rerun WS/rerun/planner_runs/*.rrd` shows them together on the `run`
+    timeline. Earlier runs are never rewritten, and each file is published atomically (a run
+    killed half-way leaves no torn file; its temp file is removed by the next run)."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    for stale in folder.glob(".rrd-*.partial"):
+        pid = stale.name.split(".")[-2]
+        if pid.isdigit() and not pid_alive(int(pid)):
+            stale.unlink(missing_ok=True)
+    out = folder / f"run-{int(index):06d}.rrd"
+    with RerunFile(out, recording_id="planner_runs") as rf:
+        rf.stream.set_time("run", sequence=int(index))
+        rf.log_text(title)
+        rf.stream.log(f"{CAMERA}/image", rf.rr.Image(run["image"]).compress(jpeg_quality=85))
+        rf.log_mask("predicted", run["mask"])
+        rf.stream.log(f"{CAMERA}/likelihood",
+                      rf.rr.DepthImage(np.asarray(run["likelihood"], np.float32)))
+        if run.get("waypoints") is not None and rec is not None:
+            rf.log_waypoints(run["waypoints"], rec, mount or CameraMount.for_recording(rec),
+                             name="plan_waypoints", colour=(0, 200, 255))
+    return out

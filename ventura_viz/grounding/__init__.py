@@ -1,5 +1,14 @@
-"""Grounding policy `pi_gnd`: path mask + image -> 8 waypoints (paper III-B)."""
+"""Grounding policy `pi_gnd`: path mask + image -> 8 waypoints (paper III-B).
 
-from ventura_viz.grounding.model import GroundingConfig, GroundingPolicy
+Names are imported on first use, so importing a submodule does not load torch.
+"""
 
 __all__ = ["GroundingConfig", "GroundingPolicy"]
+
+
+def __getattr__(name: str):
+    if name in __all__:
+        from ventura_viz.grounding import model
+
+        return getattr(model, name)
+    raise AttributeError(name)

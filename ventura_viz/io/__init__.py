@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ventura_viz.errors import FrameDecodeError, RecordingError
+from ventura_viz.errors import FrameDecodeError, RecordingError, os_error_reason
 from ventura_viz.io.recording import (
     AlignedChannel,
     CameraIntrinsics,
@@ -62,11 +62,32 @@ def open_recording(path: str | Path, *, image_topic: str | None = None,
         RecordingError: the path is missing, not a recording, or has no usable frames.
     """
     path = Path(path)
-    if not path.exists():
-        raise RecordingError("no such file or folder", path)
+    check_readable(path)
+    try:
+        return _open(path, dict(image_topic=image_topic, pose_topic=pose_topic,
+                                camera_info_topic=camera_info_topic))
+    except OSError as exc:  # unreadable, vanished, too long a name: one line, with the file
+        raise RecordingError(f"cannot read it ({os_error_reason(exc)})",
+                             exc.filename or path) from exc
+
+
+def check_readable(path: Path) -> None:
+    """Raise RecordingError unless `path` is an existing regular file or folder (a FIFO or a
+    device would block or never end)."""
+    import stat
+
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        raise RecordingError("no such file or folder", path) from None
+    except OSError as exc:
+        raise RecordingError(f"cannot read it ({os_error_reason(exc)})", path) from exc
+    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+        raise RecordingError("not a regular file or folder (a pipe or device?)", path)
+
+
+def _open(path: Path, topics: dict) -> Recording:
     fmt = detect_format(path)
-    topics = dict(image_topic=image_topic, pose_topic=pose_topic,
-                  camera_info_topic=camera_info_topic)
     if fmt == "mcap":
         from ventura_viz.io.mcap_reader import read_mcap
 
@@ -88,13 +109,21 @@ def expand_paths(paths: list[str | Path]) -> list[Path]:
     """Recordings named by `paths`; a folder that is not itself a recording is searched."""
     out: list[Path] = []
     for p in map(Path, paths):
-        if not p.exists():
-            raise RecordingError("no such file or folder", p)
-        if p.is_dir() and detect_format(p) == "folder" and not any(
-                q.suffix.lower() in {".jpg", ".jpeg", ".png"} for q in p.iterdir()):
-            out.extend(sorted(q for q in p.iterdir()
-                              if q.suffix.lower() in RECORDING_SUFFIXES or
-                              (q.is_dir() and (q / "metadata.yaml").exists())))
-        else:
+        check_readable(p)
+        try:
+            searched = p.is_dir() and detect_format(p) == "folder" and not any(
+                q.suffix.lower() in {".jpg", ".jpeg", ".png"} for q in p.iterdir())
+            if searched:
+                found = sorted(q for q in p.iterdir()
+                               if q.suffix.lower() in RECORDING_SUFFIXES or
+                               (q.is_dir() and (q / "metadata.yaml").exists()))
+        except OSError as exc:
+            raise RecordingError(f"cannot list it ({os_error_reason(exc)})", p) from exc
+        if not searched:
             out.append(p)
+        elif not found:
+            raise RecordingError("folder holds no recordings (.mcap, .bag, .db3, video) and no "
+                                 "images", p)
+        else:
+            out.extend(found)
     return out

@@ -7,7 +7,6 @@ sampling rate) and 10 Hz otherwise.
 
 from __future__ import annotations
 
-import pickle
 import re
 from pathlib import Path
 from typing import Any
@@ -17,6 +16,7 @@ import numpy as np
 from ventura_viz.errors import RecordingError
 from ventura_viz.io.codecs import compressed_kind
 from ventura_viz.io.recording import EncodedImage, ImageSource, PoseTrack, Recording
+from ventura_viz.io.safe_pickle import load_data_pickle
 from ventura_viz.io.video_reader import load_sidecar, sidecar_geometry
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png"}
@@ -76,8 +76,8 @@ def read_folder(path: Path, **_: Any) -> Recording:
     intr, pose = sidecar_geometry(data, start, sidecar if sidecar.exists() else None)
     if gnm:
         try:
-            with open(path / "traj_data.pkl", "rb") as f:
-                traj = pickle.load(f)
+            # Plain data only: a pickle from someone else must not run code here.
+            traj = load_data_pickle((path / "traj_data.pkl").read_bytes())
             pos2 = np.asarray(traj["position"], np.float64).reshape(-1, 2)
             yaw = np.asarray(traj["yaw"], np.float64).reshape(-1)
         except Exception as exc:  # a pickle can fail in many ways; all mean "not GNM data"

@@ -80,7 +80,10 @@ class ChunkPayloads(PayloadAccess):
         return self._cache.get_or_make(offset, lambda: self._load(offset))[k]
 
 
-def _scan_indexed(path: Path, summary, f) -> tuple[dict[str, TopicScan], PayloadAccess, int]:
+def _scan_indexed(path: Path, summary, f
+                  ) -> tuple[dict[str, TopicScan], PayloadAccess, int, list[int]]:
+    """Scan every chunk the index names; a damaged chunk is skipped (its offset returned) and
+    the others are read."""
     decoders = _Decoders()
     scans: dict[str, TopicScan] = {}
     by_channel: dict[int, TopicScan | None] = {}
@@ -98,9 +101,14 @@ def _scan_indexed(path: Path, summary, f) -> tuple[dict[str, TopicScan], Payload
         return by_channel[channel_id]
 
     n = 0
+    damaged: list[int] = []
     for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-        chunk = read_chunk_at(f, ci.chunk_start_offset)
-        for k, rec in enumerate(breakup_chunk(chunk)):
+        try:
+            records = list(breakup_chunk(read_chunk_at(f, ci.chunk_start_offset)))
+        except Exception:  # bad length, bad compression, bad CRC: lose this chunk only
+            damaged.append(int(ci.chunk_start_offset))
+            continue
+        for k, rec in enumerate(records):
             if not isinstance(rec, Message):
                 continue
             s = scan_for(rec.channel_id)
@@ -111,7 +119,7 @@ def _scan_indexed(path: Path, summary, f) -> tuple[dict[str, TopicScan], Payload
                 s.add_small(rec.log_time, rec.data)
             else:
                 s.add_ref(rec.log_time, (ci.chunk_start_offset, k))
-    return scans, payloads, n
+    return scans, payloads, n, damaged
 
 
 def _scan_linear(path: Path) -> tuple[dict[str, TopicScan], PayloadAccess, int, bool, dict]:
@@ -175,7 +183,13 @@ def read_mcap(path: Path, **topics: Any) -> Recording:
             summary = None
         metadata: dict[str, Any] = {"warnings": []}
         if summary is not None and summary.chunk_indexes:
-            scans, payloads, n = _scan_indexed(path, summary, f)
+            scans, payloads, n, damaged = _scan_indexed(path, summary, f)
+            if damaged:
+                metadata["warnings"].append(
+                    f"{len(damaged)} damaged chunk(s) skipped (at byte offset "
+                    f"{', '.join(map(str, damaged[:5]))}{' ...' if len(damaged) > 5 else ''}); "
+                    f"recovered {n} message(s) from the others")
+                metadata["recovered_messages"] = n
             mcap_meta = {}
             try:
                 for m in reader.iter_metadata():

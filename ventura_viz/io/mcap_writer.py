@@ -6,6 +6,7 @@ write never leaves a half file under the real name.
 
 from __future__ import annotations
 
+import hashlib
 import os
 from pathlib import Path
 from typing import Any
@@ -13,6 +14,7 @@ from typing import Any
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from ventura_viz.errors import RecordingError
 from ventura_viz.io.codecs import encode_png
 from ventura_viz.io.recording import CameraIntrinsics, Recording
 
@@ -48,8 +50,12 @@ class Ros2McapWriter:
     def __init__(self, path: str | Path, *, chunk_size: int = 1 << 20,
                  compression: str = "zstd"):
         self.path = Path(path)
+        if self.path.is_dir():
+            raise RecordingError("is a folder; the output must be a file name", self.path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.partial")
+        # A short temp name: the final name may be near the file system's 255-byte limit.
+        tag = hashlib.sha1(os.fsencode(self.path.name)).hexdigest()[:12]
+        self._tmp = self.path.with_name(f".mcap-{tag}.{os.getpid()}.partial")
         self._file = open(self._tmp, "wb")
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}[compression]
@@ -152,17 +158,24 @@ class Ros2McapWriter:
     # -- lifecycle ----------------------------------------------------------------------------
     def close(self) -> Path:
         if not self._closed:
-            self._writer.finish()
-            self._file.close()
-            os.replace(self._tmp, self.path)
+            try:
+                self._writer.finish()
+                self._file.close()
+                os.replace(self._tmp, self.path)
+            except BaseException:
+                self.abort()
+                raise
             self._closed = True
         return self.path
 
     def abort(self) -> None:
         if not self._closed:
-            self._file.close()
-            self._tmp.unlink(missing_ok=True)
             self._closed = True
+            try:
+                self._file.close()
+            except OSError:  # a full disk fails the close too; the temp file goes anyway
+                pass
+            self._tmp.unlink(missing_ok=True)
 
     def __enter__(self) -> "Ros2McapWriter":
         return self

@@ -68,20 +68,28 @@ class CameraIntrinsics:
 
 @dataclass
 class PoseTrack:
-    """Timed robot poses: `times_ns` (M,), `positions` (M, 3) metres, `quaternions` (M, 4) xyzw."""
+    """Timed robot poses: `times_ns` (M,), `positions` (M, 3) metres, `quaternions` (M, 4) xyzw.
+
+    Samples with a non-finite value or a zero quaternion are dropped (counted in `dropped`):
+    a log's NaN must not turn into NaN waypoints downstream."""
 
     times_ns: np.ndarray
     positions: np.ndarray
     quaternions: np.ndarray
+    dropped: int = 0
 
     def __post_init__(self) -> None:
-        order = np.argsort(self.times_ns, kind="stable")
-        self.times_ns = np.asarray(self.times_ns, np.int64)[order]
-        self.positions = np.asarray(self.positions, np.float64)[order]
-        q = np.asarray(self.quaternions, np.float64)[order]
-        norms = np.linalg.norm(q, axis=1, keepdims=True)
-        norms[norms == 0] = 1.0
-        self.quaternions = q / norms
+        times = np.asarray(self.times_ns, np.int64).reshape(-1)
+        pos = np.asarray(self.positions, np.float64).reshape(-1, 3)
+        q = np.asarray(self.quaternions, np.float64).reshape(-1, 4)
+        norms = np.linalg.norm(q, axis=1)
+        ok = np.isfinite(pos).all(axis=1) & np.isfinite(q).all(axis=1) & (norms > 1e-9)
+        self.dropped = int((~ok).sum())
+        times, pos, q, norms = times[ok], pos[ok], q[ok], norms[ok]
+        order = np.argsort(times, kind="stable")
+        self.times_ns = times[order]
+        self.positions = pos[order]
+        self.quaternions = q[order] / norms[order, None]
 
     def __len__(self) -> int:
         return len(self.times_ns)
@@ -200,6 +208,18 @@ class Recording:
         self._cache = LRUCache(self.cache_size)
         self._poses: np.ndarray | None = None
         self.metadata.setdefault("warnings", [])
+        track = self.pose_track
+        if track is not None and track.dropped:
+            topic = self.metadata.get("pose_topic") or "the pose source"
+            self.metadata["warnings"].append(
+                f"{track.dropped} of {track.dropped + len(track)} pose samples on {topic} have "
+                "non-finite values or a zero quaternion and were ignored")
+        if track is not None and len(track) == 0:
+            if not track.dropped:
+                self.metadata["warnings"].append("the pose source has no samples")
+            self.metadata["warnings"].append("no usable pose: treated as a recording without "
+                                             "odometry")
+            self.pose_track = None
 
     # -- frames -------------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -213,8 +233,10 @@ class Recording:
     def _decode(self, index: int) -> np.ndarray:
         try:
             return self.images.decode(index)
-        except FrameDecodeError:
-            raise
+        except FrameDecodeError as exc:
+            if exc.path is not None:
+                raise
+            raise FrameDecodeError(f"frame {index}: {exc}", self.source) from exc
         except Exception as exc:  # a codec's own error: name the frame and file
             raise FrameDecodeError(f"frame {index} failed to decode ({exc})", self.source) from exc
 

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict
 from pathlib import Path
 
 from ventura_viz.cli import add_workspace_arg, command
 from ventura_viz.errors import VenturaError
+from ventura_viz.procs import die_with_parent
 
 
 def _config(args: argparse.Namespace):
@@ -54,7 +56,16 @@ def _label_one(job: tuple) -> dict:
         return asdict(autolabel_recording(ws, path, cfg, force=force, endpoint=endpoint,
                                           progress=progress))
     except VenturaError as exc:
-        return {"recording": Path(path).name, "status": "error", "warnings": [str(exc)]}
+        from ventura_viz.store.label_store import StoreError
+
+        # The store itself failing (full disk, damage) fails every recording alike: stop.
+        return {"recording": Path(path).name, "status": "error", "error": str(exc),
+                "fatal": isinstance(exc, StoreError), "warnings": []}
+    except OSError as exc:  # a full disk while writing, a file that vanished
+        from ventura_viz.errors import describe_os_error
+
+        return {"recording": Path(path).name, "status": "error",
+                "error": describe_os_error(exc), "fatal": True, "warnings": []}
     finally:
         bar.close()
 
@@ -106,15 +117,29 @@ def _autolabel_args(p: argparse.ArgumentParser):
                 for j in jobs:
                     results.append(_label_one(j))
                     overall.update(1)
+                    if results[-1].get("fatal"):
+                        break
             else:
-                with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-                    for fut in as_completed([pool.submit(_label_one, j) for j in jobs]):
+                with ProcessPoolExecutor(max_workers=args.jobs,
+                                         initializer=die_with_parent) as pool:
+                    futures = [pool.submit(_label_one, j) for j in jobs]
+                    for fut in as_completed(futures):
                         results.append(fut.result())
                         overall.update(1)
+                        if results[-1].get("fatal"):
+                            for other in futures:
+                                other.cancel()
+                            break
         finally:
             overall.close()
+        done = {r["recording"] for r in results}
+        results += [{"recording": Path(j[1]).name, "status": "not run", "warnings": []}
+                    for j in jobs if Path(j[1]).name not in done]
         print_summary(results)
-        return 2 if any(r["status"] == "error" for r in results) else 0
+        errors = list(dict.fromkeys(r["error"] for r in results if r["status"] == "error"))
+        for e in errors:
+            print(f"ventura-viz: error: {e}", file=sys.stderr)
+        return 2 if errors else 0
 
     return run
 
@@ -128,5 +153,7 @@ def print_summary(results: list[dict]) -> None:
               f"{r.get('labelled', 0):>5} {r.get('failed', 0):>6} "
               f"{r.get('mean_inside_fraction', 0):>6.2f} "
               f"{(f'{iou:.2f}' if iou is not None else '-'):>6}")
+        if r.get("error"):
+            print(f"    error: {r['error']}")
         for w in r.get("warnings", []):
             print(f"    note: {w}")

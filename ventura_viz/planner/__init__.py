@@ -1,5 +1,15 @@
-"""Planner `pi_plan`: image diffusion that draws a path mask for an instruction (paper III-A)."""
+"""Planner `pi_plan`: image diffusion that draws a path mask for an instruction (paper III-A).
 
-from ventura_viz.planner.pipeline import PathPlanPipeline, PlanOutput
+Names are imported on first use, so importing a submodule (or the command line) does not load
+torch.
+"""
 
 __all__ = ["PathPlanPipeline", "PlanOutput"]
+
+
+def __getattr__(name: str):
+    if name in __all__:
+        from ventura_viz.planner import pipeline
+
+        return getattr(pipeline, name)
+    raise AttributeError(name)

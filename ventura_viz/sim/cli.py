@@ -11,6 +11,7 @@ from pathlib import Path
 
 from ventura_viz.cli import command
 from ventura_viz.errors import VenturaError
+from ventura_viz.procs import die_with_parent
 from ventura_viz.sim.world import TASK_TYPES
 
 
@@ -75,7 +76,8 @@ def _sample_args(p: argparse.ArgumentParser):
                 for s, t, name, k in episode_plan(args.episodes, args.seed, args.tasks,
                                                   args.goal_choices)]
         results, failed = [], []
-        with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        with ProcessPoolExecutor(max_workers=max(1, args.jobs),
+                                 initializer=die_with_parent) as pool:
             futures = {pool.submit(_render, j): j for j in jobs}
             for fut in tqdm(as_completed(futures), total=len(futures), desc="episodes",
                             unit="ep"):

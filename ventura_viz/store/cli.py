@@ -11,7 +11,8 @@ from ventura_viz.errors import VenturaError
 from ventura_viz.store.label_store import PROVENANCES, REVIEW_STATUSES
 
 
-@command("workspace", "register recordings in a workspace, list them, or mark review status")
+@command("workspace", "manage a workspace: register, list, review, crumbs, undo/redo, "
+                     "check, back up, recover")
 def _workspace_args(p: argparse.ArgumentParser):
     sub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
     add = sub.add_parser("add", help="register recordings (folders are searched)")
@@ -25,14 +26,46 @@ def _workspace_args(p: argparse.ArgumentParser):
                     help="status to set (default accepted)")
     rv.add_argument("--frames", default="all", help="START:END inclusive, or 'all'")
     rv.add_argument("--note", default="", help="optional note")
-    for q in (add, ls, rv):
+    cr = sub.add_parser("crumbs", help="count a recording's breadcrumbs")
+    cr.add_argument("recording", metavar="RECORDING", help="name, path or id")
+    cr.add_argument("--frame", type=int, help="also count the crumbs this frame sees")
+    dc = sub.add_parser("delete-crumbs", help="delete the crumbs a frame sees inside a "
+                                              "rectangle and refit the frames they touched "
+                                              "(one undoable action)")
+    dc.add_argument("recording", metavar="RECORDING", help="name, path or id")
+    dc.add_argument("--frame", type=int, required=True, help="the frame the rectangle is on")
+    dc.add_argument("--rect", type=float, nargs=4, required=True,
+                    metavar=("X0", "Y0", "X1", "Y1"), help="pixel rectangle")
+    history = {}
+    for verb, text in (("undo", "undo the latest edit of a recording"),
+                       ("redo", "redo the edit undone last")):
+        history[verb] = h = sub.add_parser(verb, help=text)
+        h.add_argument("recording", metavar="RECORDING", help="name, path or id")
+    ck = sub.add_parser("check", help="check the label database for damage (writes nothing)")
+    bk = sub.add_parser("backup", help="copy the label database to WS/backups/ (safe while "
+                                       "the app runs)")
+    rc = sub.add_parser("recover", help="replace a damaged label database by a recovered one "
+                                        "(the damaged file is kept beside it); stop the app "
+                                        "and running jobs first")
+    rc.add_argument("--from-backup", nargs="?", const="latest", metavar="FILE",
+                    help="restore a backup (default: the newest in WS/backups/)")
+    rc.add_argument("--empty", action="store_true",
+                    help="start with an empty database (when nothing can be recovered)")
+    rc.add_argument("--method", choices=("auto", "sqlite", "salvage"), default="auto",
+                    help="auto: SQLite's .recover when the sqlite3 program is installed, else "
+                         "salvage the readable rows")
+    for q in (cr, dc, history["undo"], history["redo"], ck, bk, rc):
+        q.add_argument("--json", action="store_true", help="JSON output")
+    for q in (add, ls, rv, cr, dc, history["undo"], history["redo"], ck, bk, rc):
         add_workspace_arg(q)
 
     def run(args: argparse.Namespace) -> int:
+        if args.action in ("check", "recover"):
+            return _repair(args)
         from ventura_viz.io import expand_paths
         from ventura_viz.store.workspace import Workspace
 
-        ws = Workspace(args.workspace)
+        ws = Workspace(args.workspace, create=args.action == "add")
         if args.action == "add":
             for path in expand_paths(args.paths):
                 row = ws.store.register_recording(path)
@@ -45,6 +78,45 @@ def _workspace_args(p: argparse.ArgumentParser):
                     ws.store.set_review(row.id, start, end, args.status, note=args.note)
             for row, (start, end) in zip(rows, ranges):
                 print(f"{row.name}: frames {start}..{end} marked {args.status}")
+        elif args.action == "crumbs":
+            from ventura_viz.labels.refit import crumb_counts
+
+            row = ws.store.find_recording(args.recording)
+            if args.frame is not None:
+                parse_range(f"{args.frame}:{args.frame}", row.frames)
+            out = crumb_counts(ws.store, row.id, args.frame)
+            _emit(args, out, f"{row.name}: {out['crumbs']} crumbs, {out['enabled']} enabled, "
+                             f"{out['frames_with_crumbs']} frames see crumbs"
+                  + (f", {out['visible_at_frame']} at frame {args.frame}"
+                     if args.frame is not None else ""))
+        elif args.action == "delete-crumbs":
+            from ventura_viz.labels.refit import delete_crumbs
+
+            row = ws.store.find_recording(args.recording)
+            out = delete_crumbs(ws.store, row.id, args.frame, tuple(args.rect))
+            frames = out.pop("frames")
+            _emit(args, out, f"{row.name}: deleted {out['deleted']} crumbs, refit "
+                             f"{out['refit_frames']} frames"
+                  + (f" ({frames[0]}..{frames[-1]})" if frames else ""))
+        elif args.action in ("undo", "redo"):
+            row = ws.store.find_recording(args.recording)
+            got = (ws.store.undo if args.action == "undo" else ws.store.redo)(row.id)
+            past = "undid" if args.action == "undo" else "redid"
+            if got is None:
+                _emit(args, {"action": None, "frames": [], "ranges": [], "tables": []},
+                      f"{row.name}: nothing to {args.action}")
+            else:
+                where = (f" on frames {_frames_text(got['frames'])}" if got["frames"] else "")
+                where += "".join(f" on frames {a}..{b}" for a, b in got["ranges"])
+                _emit(args, got, f"{row.name}: {past} {got['action']!r}{where}")
+        elif args.action == "backup":
+            import time
+
+            from ventura_viz.store.repair import backup_store
+
+            dest = backup_store(ws.db_path, ws.backups_dir /
+                                f"labels-{time.strftime('%Y%m%d-%H%M%S')}.sqlite")
+            _emit(args, {"backup": str(dest)}, f"backed up the label database to {dest}")
         else:
             rows = []
             for r in ws.store.recordings():
@@ -67,6 +139,53 @@ def _workspace_args(p: argparse.ArgumentParser):
         return 0
 
     return run
+
+
+def _emit(args: argparse.Namespace, data: dict, text: str) -> None:
+    print(json.dumps(data) if getattr(args, "json", False) else text)
+
+
+def _frames_text(frames: list[int]) -> str:
+    if len(frames) <= 6:
+        return ", ".join(map(str, frames))
+    return f"{frames[0]}..{frames[-1]} ({len(frames)} frames)"
+
+
+def _repair(args: argparse.Namespace) -> int:
+    """`workspace check` / `recover`: they must work on a database the store refuses to open."""
+    from ventura_viz.store.repair import check_store, recover_store
+
+    root = Path(args.workspace)
+    if not (root / "workspace.json").exists() and not (root / "labels.sqlite").exists():
+        raise VenturaError("not a ventura-viz workspace (no workspace.json)", root)
+    if args.action == "check":
+        out = check_store(root / "labels.sqlite")
+        if args.json:
+            print(json.dumps(out))
+        else:
+            print(f"{out['path']}: {'ok' if out['ok'] else 'DAMAGED'} "
+                  f"({out['size_bytes']} bytes, schema {out['schema_version']})")
+            for problem in out["problems"][:20]:
+                print(f"  problem: {problem}")
+            for table, n in out["rows"].items():
+                print(f"  {table:<18} {n}")
+            if not out["ok"]:
+                print("  recover with: ventura-viz workspace recover -w "
+                      f"{root} (the damaged file is kept)")
+        return 0 if out["ok"] else 1
+    out = recover_store(root, from_backup=args.from_backup, empty=args.empty,
+                        method=args.method)
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"recovered the label database ({out['method']})"
+              + (f"; the damaged file is kept as {out['kept_damaged_file']}"
+                 if out["kept_damaged_file"] else ""))
+        for table, t in out["tables"].items():
+            lost = t.get("unreadable_ranges")
+            print(f"  {table:<18} {t['rows']} rows" + (f", {lost} unreadable" if lost else ""))
+        print(f"  check: {'ok' if out['check']['ok'] else 'still damaged'}")
+    return 0 if out["check"]["ok"] else 1
 
 
 def parse_range(text: str, frames: int) -> tuple[int, int]:
@@ -113,7 +232,11 @@ def _export_args(p: argparse.ArgumentParser):
                              fractions=tuple(args.split), seed=args.seed,
                              mask_source=args.mask_source, stride=args.stride)
         res = export_dataset(ws, args.out, opts, overwrite=args.overwrite, progress=True)
+        for note in res.notes:
+            print(f"note: {note}")
         print(f"exported {res.samples} samples ({res.format}) to {res.path}")
+        for why, n in sorted(res.left_out.items()):
+            print(f"  left out {n} frame(s) {why}")
         for split, n in sorted(res.counts["split"].items()):
             print(f"  {split:<6} {n}")
         for task, n in sorted(res.counts["task_type"].items()):

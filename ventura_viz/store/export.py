@@ -2,6 +2,10 @@
 
 Exports are built in a temp folder beside the target, read back and validated, then renamed into
 place: a failed or interrupted export never leaves a half-written dataset under the real name.
+An export only ever replaces a previous export (a folder with its `dataset.json`), never a
+folder that holds the workspace, other exports or anything else. What an interrupted export
+left (an unfinished build, or an overwrite stopped between its two renames) is recovered or
+cleaned up by the next export to the same place, and reported.
 """
 
 from __future__ import annotations
@@ -19,8 +23,10 @@ from typing import Callable
 import numpy as np
 
 from ventura_viz import __version__
-from ventura_viz.errors import VenturaError
+from ventura_viz.errors import VenturaError, os_error_reason
 from ventura_viz.io.codecs import encode_jpeg
+from ventura_viz.io.safe_pickle import load_data_pickle
+from ventura_viz.procs import pid_alive
 from ventura_viz.io.summary import GROUND_TRUTH_TASK_TOPIC
 from ventura_viz.store.label_store import REVIEW_STATUSES, encode_mask
 from ventura_viz.store.workspace import Workspace
@@ -97,6 +103,96 @@ class ExportResult:
     format: str
     samples: int
     counts: dict = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+    left_out: dict = field(default_factory=dict)
+
+
+VALIDATED_MARK = ".validated"  # inside a build folder: read back and checked, ready to publish
+
+
+def is_export(folder: Path) -> bool:
+    """Is `folder` an export made by ventura-viz (its dataset.json says so)?"""
+    try:
+        meta = json.loads((folder / "dataset.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(meta, dict) and str(meta.get("tool_version", "")).startswith("ventura-viz")
+
+
+def check_export_target(ws: Workspace, out: Path, overwrite: bool) -> None:
+    """Refuse any target an export must not replace (see the module docstring)."""
+    name = str(out)
+    if "\0" in name:
+        raise VenturaError("export name contains a NUL character")
+    for part in out.parts:
+        if len(os.fsencode(part)) > 200:
+            raise VenturaError(f"export name is too long ({len(os.fsencode(part))} bytes in one "
+                               "folder name; at most 200)")
+    target, root = out.resolve(), ws.root.resolve()
+    if target == root or target in root.parents:
+        raise VenturaError("the export folder would contain the workspace; choose a folder "
+                           "outside it or under its exports/", out)
+    if target == ws.exports_dir.resolve():
+        raise VenturaError("that is the workspace's exports folder itself; give the export a "
+                           "name inside it", out)
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise VenturaError("exists and is not a folder; choose another export name", out)
+    if not overwrite:
+        raise VenturaError("an export of that name already exists (choose another name, or "
+                           "overwrite it)", out)
+    if not is_export(out):
+        raise VenturaError("exists and is not a ventura-viz export (no dataset.json of ours); "
+                           "refusing to replace it", out)
+    if any(is_export(p) for p in out.iterdir() if p.is_dir()):
+        raise VenturaError("holds other exports; refusing to replace it", out)
+
+
+def recover_interrupted(out: Path) -> list[str]:
+    """Finish or undo what an interrupted export to `out` left beside it; say what was done.
+
+    Build folders are `.NAME.PID.*.partial`, an overwrite moves the old export to
+    `.NAME.old-PID` before publishing the new one. Leftovers of processes still running are
+    left alone."""
+    notes: list[str] = []
+    parent = out.parent
+    if not parent.is_dir():
+        return notes
+    prefix = f".{out.name}."
+    builds, olds = [], []
+    for p in parent.iterdir():
+        if not p.name.startswith(prefix) or not p.is_dir():
+            continue
+        rest = p.name[len(prefix):]
+        if rest.startswith("old-") and rest[4:].isdigit():
+            olds.append((int(rest[4:]), p))
+        elif p.name.endswith(".partial") and rest.split(".")[0].isdigit():
+            builds.append((int(rest.split(".")[0]), p))
+    builds = [(pid, p) for pid, p in builds if not pid_alive(pid) or pid == os.getpid()]
+    olds = [(pid, p) for pid, p in olds if not pid_alive(pid) or pid == os.getpid()]
+    if not out.exists():
+        ready = [p for _, p in builds if (p / VALIDATED_MARK).exists()]
+        if ready:  # stopped between the renames: the new export was complete and checked
+            newest = max(ready, key=lambda p: p.stat().st_mtime)
+            newest.rename(out)
+            (out / VALIDATED_MARK).unlink(missing_ok=True)
+            builds = [(pid, p) for pid, p in builds if p != newest]
+            notes.append(f"published {out.name}: an interrupted overwrite had finished and "
+                         "checked it")
+        elif olds:
+            newest = max((p for _, p in olds), key=lambda p: p.stat().st_mtime)
+            newest.rename(out)
+            olds = [(pid, p) for pid, p in olds if p != newest]
+            notes.append(f"restored the previous {out.name}: an interrupted overwrite had "
+                         "moved it aside")
+    for _, p in olds:
+        shutil.rmtree(p, ignore_errors=True)
+        notes.append(f"removed {p.name}, the old copy an interrupted overwrite left behind")
+    for _, p in builds:
+        shutil.rmtree(p, ignore_errors=True)
+        notes.append(f"removed {p.name}, an unfinished export of an interrupted run")
+    return notes
 
 
 def split_recordings(names: list[str], fractions, seed: int) -> dict[str, str]:
@@ -130,8 +226,15 @@ def _recording_task(rec) -> dict:
         return {}
 
 
-def collect_samples(ws: Workspace, opts: ExportOptions, progress: Callable | None = None):
-    """Yield (Sample, recording, mask) for every frame that passes the filters."""
+def collect_samples(ws: Workspace, opts: ExportOptions, progress: Callable | None = None,
+                    left_out: dict | None = None):
+    """Yield (Sample, recording, mask) for every frame that passes the filters. Frames of the
+    chosen review statuses that cannot be exported are counted in `left_out` by reason."""
+    left_out = {} if left_out is None else left_out
+
+    def leave(why: str) -> None:
+        left_out[why] = left_out.get(why, 0) + 1
+
     store = ws.store
     rows = store.recordings()
     if opts.recordings:
@@ -155,10 +258,12 @@ def collect_samples(ws: Workspace, opts: ExportOptions, progress: Callable | Non
             else:
                 got = store.get_mask(row.id, f, opts.mask_source)
             if got is None:
+                leave("without a mask")
                 continue
             mask, prov, quality = got
             if prov == "auto" and not table["auto"].get(f, {}).get("success", True):
-                continue  # the auto-labeller flagged this frame as failed
+                leave("with a failed auto label")  # fix it by hand to export it
+                continue
             caps = store.captions(row.id, f)
             task_type = next((c.task_type for c in caps if c.task_type),
                              task.get("task_type", "task_agnostic"))
@@ -187,15 +292,21 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
 
     opts.validate()
     out = Path(out)
-    if out.exists() and not overwrite:
-        raise VenturaError("export folder already exists (use --overwrite)", out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    check_export_target(ws, out, overwrite)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        notes = recover_interrupted(out)
+        check_export_target(ws, out, overwrite)  # a recovered export now stands there
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.{os.getpid()}.", suffix=".partial",
+                                    dir=out.parent))
+    except OSError as exc:
+        raise VenturaError(f"cannot create the export ({os_error_reason(exc)})", out) from exc
     total = sum(sum(1 for f in range(0, r.frames, opts.stride)
                     if ws.store.review_status(r.id, r.frames)[f] in opts.statuses)
                 for r in ws.store.recordings())
     bar = tqdm(total=total, desc="export", unit="frame", disable=not progress)
     done = [0]
+    left_out: dict[str, int] = {}
 
     def tick() -> None:
         bar.update(1)
@@ -204,21 +315,24 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
             on_progress(done[0], total)
 
     try:
-        samples = list(_write(ws, tmp, opts, tick))
+        samples = list(_write(ws, tmp, opts, tick, left_out))
         bar.close()
         if not samples:
             raise VenturaError(
                 f"nothing to export: no frame with review status {'/'.join(opts.statuses)}"
                 + (f" and task type {'/'.join(opts.task_types)}" if opts.task_types else "")
-                + " has a mask. Review frames in the app or pass --status.")
+                + " has a usable mask"
+                + (f" ({_left_out_text(left_out)})" if left_out else "")
+                + ". Review frames in the app or pass --status.")
         counts = _counts(samples)
         meta = {"format": opts.format, "format_version": FORMAT_VERSION,
                 "tool_version": f"ventura-viz {__version__}", "created_at": time.time(),
-                "samples": len(samples), "counts": counts, "filters": asdict(opts),
-                "sources": sorted({s.recording for s in samples}),
+                "samples": len(samples), "counts": counts, "left_out": left_out,
+                "filters": asdict(opts), "sources": sorted({s.recording for s in samples}),
                 "workspace": str(ws.root.resolve())}
         (tmp / "dataset.json").write_text(json.dumps(meta, indent=1))
         validate_export(tmp, opts.format, len(samples))
+        (tmp / VALIDATED_MARK).touch()
         if out.exists():
             trash = out.with_name(f".{out.name}.old-{os.getpid()}")
             out.rename(trash)
@@ -226,11 +340,21 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
             shutil.rmtree(trash, ignore_errors=True)
         else:
             tmp.rename(out)
-        return ExportResult(out, opts.format, len(samples), counts)
+        (out / VALIDATED_MARK).unlink(missing_ok=True)
+        return ExportResult(out, opts.format, len(samples), counts, notes, left_out)
+    except OSError as exc:
+        bar.close()
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise VenturaError(f"writing the export failed ({os_error_reason(exc)}); nothing was "
+                           "published", out) from exc
     except BaseException:
         bar.close()
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def _left_out_text(left_out: dict) -> str:
+    return ", ".join(f"{n} {why}" for why, n in sorted(left_out.items()))
 
 
 def _counts(samples: list[Sample]) -> dict:
@@ -248,23 +372,19 @@ def _image_bytes(rec, frame: int) -> bytes:
     return encode_jpeg(rec.frame(frame), 95)
 
 
-def _write(ws: Workspace, root: Path, opts: ExportOptions, tick):
-    if opts.format == "ventura":
-        yield from _write_ventura(ws, root, opts, tick)
-    elif opts.format == "gnm":
-        yield from _write_gnm(ws, root, opts, tick)
-    else:
-        yield from _write_mcap(ws, root, opts, tick)
+def _write(ws: Workspace, root: Path, opts: ExportOptions, tick, left_out: dict):
+    writer = {"ventura": _write_ventura, "gnm": _write_gnm, "mcap": _write_mcap}[opts.format]
+    yield from writer(ws, root, opts, tick, left_out)
 
 
-def _write_ventura(ws, root: Path, opts, tick):
+def _write_ventura(ws, root: Path, opts, tick, left_out):
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     (root / "images").mkdir()
     (root / "masks").mkdir()
     samples = []
-    for s, rec, mask in collect_samples(ws, opts, tick):
+    for s, rec, mask in collect_samples(ws, opts, tick, left_out):
         stem = f"{Path(s.recording).stem}_{s.frame:06d}"
         s.image_path = f"images/{stem}.jpg"
         s.mask_path = f"masks/{stem}.png"
@@ -277,12 +397,14 @@ def _write_ventura(ws, root: Path, opts, tick):
     yield from samples
 
 
-def _write_gnm(ws, root: Path, opts, tick):
+def _write_gnm(ws, root: Path, opts, tick, left_out):
     by_rec: dict[str, list] = {}
     dataset = ws.root.resolve().name or "ventura"
     samples = []
-    for s, rec, _mask in collect_samples(ws, opts, tick):
+    for s, rec, _mask in collect_samples(ws, opts, tick, left_out):
         if not rec.has_poses:
+            left_out["without odometry (GNM needs poses)"] = \
+                left_out.get("without odometry (GNM needs poses)", 0) + 1
             continue
         traj = root / Path(s.recording).stem
         items = by_rec.setdefault(s.recording, [])
@@ -308,12 +430,12 @@ def _write_gnm(ws, root: Path, opts, tick):
     yield from samples
 
 
-def _write_mcap(ws, root: Path, opts, tick):
+def _write_mcap(ws, root: Path, opts, tick, left_out):
     from ventura_viz.io.mcap_writer import Ros2McapWriter, copy_recording
 
     by_rec: dict[int, list] = {}
     recs = {}
-    for s, rec, mask in collect_samples(ws, opts, tick):
+    for s, rec, mask in collect_samples(ws, opts, tick, left_out):
         by_rec.setdefault(s.recording_id, []).append((s, mask))
         recs[s.recording_id] = rec
     samples = []
@@ -349,8 +471,7 @@ def validate_export(root: Path, fmt: str, expected: int) -> None:
     elif fmt == "gnm":
         n = 0
         for traj in (p for p in root.iterdir() if (p / "traj_data.pkl").exists()):
-            with open(traj / "traj_data.pkl", "rb") as f:
-                data = pickle.load(f)
+            data = load_data_pickle((traj / "traj_data.pkl").read_bytes())
             imgs = list(traj.glob("*.jpg"))
             if len(imgs) != len(data["position"]):
                 raise VenturaError(f"export check: {traj.name} has {len(imgs)} images for "

@@ -1,0 +1,32 @@
+"""Child processes that never outlive the program that started them."""
+
+from __future__ import annotations
+
+
+def die_with_parent() -> None:
+    """Run in a child process (as `preexec_fn` or a pool initializer): on Linux it receives
+    SIGTERM when its parent dies, even by kill -9, so no worker keeps writing to a workspace or
+    serving a port after the job was stopped. Elsewhere it does nothing."""
+    import ctypes
+    import signal
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def pid_alive(pid: int) -> bool:
+    """Is a process with this id running (leftovers of dead ones may be cleaned up)?"""
+    import os
+
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's: alive
+        return True
+    return True
