@@ -200,15 +200,27 @@ def test_plan_from_the_app(app, browser, labelled_workspace):
     box.fill("go to the blue trash can")
     box.press("Enter")
     page.get_by_role("button", name="Plan", exact=True).click()
+    box.fill("typed while it runs")  # the run keeps what it was started with
+    box.press("Enter")
     ui.wait_text_input("Status", "planned in", timeout=120)
+    assert "go to the blue trash can" in ui.value("Status")
     time.sleep(1.5)
     after = canvas()
     assert np.abs(after - before).mean() > 2.0, "the plan overlay should change the canvas"
     assert "go to the blue trash can" in ui.value("Runs on this frame")
-    rrd = labelled_workspace.rerun_dir / "planner_runs.rrd"
+    runs = labelled_workspace.store.planner_runs(labelled_workspace.store.recordings()[0].id, 15)
+    assert [r["instruction"] for r in runs] == ["go to the blue trash can"]
+    page.reload()  # runs are kept in the store: listed after a reload
+    ui.wait_text_input("Shown", "frame")
+    ui.set_number("Frame", 15)
+    ui.wait_text_input("Shown", "frame 15 /")
+    ui.tab("Plan")
+    ui.wait_text_input("Runs on this frame", "go to the blue trash can")
+    folder = labelled_workspace.rerun_dir / "planner_runs"
     deadline = time.time() + 20
-    while time.time() < deadline and not rrd.exists():
+    while time.time() < deadline and not list(folder.glob("run-*.rrd")):
         time.sleep(0.3)
+    rrd = sorted(folder.glob("run-*.rrd"))[0]
     from rerun.chunk import RrdReader
 
     df = RrdReader(rrd).stream().collect().reader(index="run", contents=["/**"]).to_pandas()

@@ -1,7 +1,9 @@
 """The labelling app: a viser server, one Session per browser tab, background jobs.
 
-Binds 127.0.0.1 unless told otherwise. Recordings named on the command line are registered and,
-if they have no labels yet, auto-labelled in the background with progress shown in every tab.
+Binds 127.0.0.1 unless told otherwise; on any other address an access token is required
+(`app.access`). Recordings named on the command line are registered and, if they have no
+labels yet, auto-labelled in the background with progress shown in every tab. Stopping it
+(Ctrl-C, SIGTERM, SIGHUP) ends its child processes too.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ventura_viz.procs import die_with_parent
 from ventura_viz.store.workspace import Workspace
 
 
@@ -36,9 +39,12 @@ class LabelApp:
     caption_endpoint: object = None
     planner_dir: Path | None = None
     grounding_dir: Path | None = None
+    token: str | None = None
 
     def __post_init__(self) -> None:
         import viser
+
+        from ventura_viz.app.access import AccessGate, is_loopback, new_token
 
         self.ws = Workspace(self.workspace)
         self.jobs: list[Job] = []
@@ -46,14 +52,20 @@ class LabelApp:
         self._viewer = None
         self._planner = None
         self._planner_lock = threading.Lock()
-        self._plan_log: list = []
         pending = []
         for path in self.recordings:
             row = self.ws.store.register_recording(path)
             if self.autolabel and not self.ws.store.has_track_set(row.id):
                 pending.append((path, row))
-        self.server = viser.ViserServer(host=self.host, port=self.port,
-                                        label="ventura-viz", verbose=False)
+        self.gate = None
+        if is_loopback(self.host):
+            self.server = viser.ViserServer(host=self.host, port=self.port,
+                                            label="ventura-viz", verbose=False)
+        else:  # reachable from the network: viser stays on loopback behind the token gate
+            self.token = self.token or new_token()
+            self.server = viser.ViserServer(host="127.0.0.1", port=free_port(),
+                                            label="ventura-viz", verbose=False)
+            self.gate = AccessGate(self.host, self.port, self.server.get_port(), self.token)
         self.server.gui.configure_theme(dark_mode=False, show_logo=False)
         self.server.on_client_connect(self._connect)
         self.server.on_client_disconnect(self._disconnect)
@@ -62,6 +74,9 @@ class LabelApp:
 
     @property
     def url(self) -> str:
+        """The address to open (with the access token when one is required)."""
+        if self.gate is not None:
+            return f"http://{self.host}:{self.gate.port}/?token={self.token}"
         return f"http://{self.host}:{self.server.get_port()}"
 
     def _connect(self, client) -> None:
@@ -126,27 +141,22 @@ class LabelApp:
         except (VenturaError, OSError, TypeError, ValueError):
             return 1.0
 
-    def log_plan_run(self, row, rec, frame: int, run: dict, mount) -> None:
-        """Append a planner run to the workspace's Rerun recording of planner runs
-        (`rerun/planner_runs.rrd`: frame, instruction, likelihood, mask, waypoints)."""
-        from ventura_viz.rerun_log import RerunFile
+    def log_plan_run(self, row, rec, frame: int, run: dict, mount) -> int:
+        """Keep a planner run: in the store (so every tab, and the app after a restart, lists
+        it) and added to the workspace's Rerun log of planner runs (`rerun/planner_runs/`, a
+        file per run). Returns the run's id."""
+        from ventura_viz.rerun_log import append_planner_run
 
+        settings = {k: run[k] for k in ("steps", "guidance", "ensemble", "seed") if k in run}
+        run_id = self.ws.store.add_planner_run(
+            row.id, frame, instruction=run["instruction"], settings=settings, mask=run["mask"],
+            likelihood=run["likelihood"], waypoints=run.get("waypoints"), ms=run["ms"])
         with self._planner_lock:
-            self._plan_log.append((row.name, frame, run))
-            path = self.ws.rerun_dir / "planner_runs.rrd"
-            with RerunFile(path, recording_id="planner_runs") as rf:
-                for k, (name, f, r) in enumerate(self._plan_log):
-                    rf.stream.set_time("run", sequence=k)
-                    rf.log_text(f"{name} frame {f}: \"{r['instruction']}\" "
-                                f"({r['steps']} steps, guidance {r['guidance']})")
-                    rf.stream.log("world/robot/camera/image",
-                                  rf.rr.Image(r["image"]).compress(jpeg_quality=85))
-                    rf.log_mask("predicted", r["mask"])
-                    rf.stream.log("world/robot/camera/likelihood",
-                                  rf.rr.DepthImage(r["likelihood"].astype("float32")))
-                    if r.get("waypoints") is not None:
-                        rf.log_waypoints(r["waypoints"], rec, mount, name="plan_waypoints",
-                                         colour=(0, 200, 255))
+            append_planner_run(self.ws.rerun_dir / "planner_runs", run, index=run_id,
+                               title=f"{row.name} frame {frame}: \"{run['instruction']}\" "
+                                     f"({run['steps']} steps, guidance {run['guidance']})",
+                               rec=rec, mount=mount)
+        return run_id
 
     # -- Rerun web viewer on loopback ------------------------------------------------------------
     def rerun_viewer(self) -> "RerunViewer":
@@ -155,13 +165,40 @@ class LabelApp:
         return self._viewer
 
     def serve_forever(self) -> None:
+        import signal
+
+        def stop(signum, _frame):
+            raise SystemExit(128 + signum)
+
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, stop)
         try:
             while True:
                 time.sleep(1.0)
         finally:
-            if self._viewer is not None:
-                self._viewer.stop()
-            self.server.stop()
+            self.stop()
+
+    def stop(self) -> None:
+        """Stop serving and end the child processes (the Rerun viewer)."""
+        if self._viewer is not None:
+            self._viewer.stop()
+        if self.gate is not None:
+            self.gate.stop()
+        self.server.stop()
+
+
+def rerun_binary() -> str:
+    """The rerun-sdk viewer binary itself: the `rerun` console script is a Python wrapper that
+    runs it as a grandchild, which signals to the wrapper would not reach."""
+    try:
+        import rerun_cli
+
+        exe = Path(rerun_cli.__file__).parent / "rerun"
+        if exe.exists():
+            return str(exe)
+    except ImportError:
+        pass
+    return str(Path(sys.executable).with_name("rerun"))
 
 
 def free_port() -> int:
@@ -183,11 +220,11 @@ class RerunViewer:
     def url_for(self, rrd: Path) -> str:
         if self.proc is None or self.proc.poll() is not None or self.file != rrd:
             self.stop()
-            exe = Path(sys.executable).with_name("rerun")
             self.proc = subprocess.Popen(
-                [str(exe), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
+                [rerun_binary(), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
                  str(self.web_port), "--port", str(self.grpc_port), str(rrd)],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                preexec_fn=die_with_parent)
             self.file = rrd
         return f"http://127.0.0.1:{self.web_port}"
 

@@ -50,10 +50,10 @@ class Session:
         self.frame = 0
         self.status = np.zeros(0, "<U10")
         self.mask_table: dict = {}
-        self._history_mark = None
         self._lock = threading.RLock()
         self.closed = False
-        self.plan_runs: dict[tuple[int, int], list] = {}
+        self.selected_run: dict[tuple[int, int], int] = {}   # (recording, frame) -> run id
+        self._runs_cache: tuple[tuple[int, int], list] | None = None
         self.shown_frame = -1
 
         gui = client.gui
@@ -144,8 +144,22 @@ class Session:
         self.crumbs = ts.crumbs if ts is not None else None
         self.mask_table = self.store.mask_table(self.row.id)
         self.status = self.store.review_status(self.row.id, self.row.frames)
-        hist = self.store.history(self.row.id, limit=1)
-        self._history_mark = (hist[0]["id"], hist[0]["undone"]) if hist else None
+        self._runs_cache = None
+
+    def runs_at(self, f: int) -> list[dict]:
+        """Planner runs kept in the store for frame `f` of this recording, oldest first."""
+        key = (self.row.id, int(f))
+        if self._runs_cache is None or self._runs_cache[0] != key:
+            self._runs_cache = (key, self.store.planner_runs(self.row.id, int(f)))
+        return self._runs_cache[1]
+
+    def shown_run(self, f: int) -> dict | None:
+        """The run drawn on frame `f`: the one picked in the Plan tab, else the newest."""
+        runs = self.runs_at(f)
+        if not runs:
+            return None
+        picked = self.selected_run.get((self.row.id, int(f)))
+        return next((r for r in runs if r["id"] == picked), runs[-1])
 
     def show_frame(self, index: int) -> None:
         if self.rec is None:
@@ -186,9 +200,8 @@ class Session:
             uv, ok = project_robot_points(pts, self.mount, self.rec.intrinsics)
             wps.append((uv[ok], (255, 80, 80)))
         heat = plan_mask = None
-        runs = self.plan_runs.get((self.row.id, f))
-        if runs:
-            latest = runs[-1]
+        latest = self.shown_run(f)
+        if latest is not None:
             heat, plan_mask = latest["likelihood"], latest["mask"]
             if latest.get("waypoints") is not None and self.rec.intrinsics is not None:
                 pts = np.vstack([[0, 0, 0], latest["waypoints"]])
@@ -205,7 +218,7 @@ class Session:
         with self.client.atomic():
             scene.add_image("/canvas", img, w, h, format="jpeg", jpeg_quality=88,
                             position=(0.0, 0.0, 0.0))
-            self._update_world(frame, wp[0] if wp is not None else None, runs)
+            self._update_world(frame, wp[0] if wp is not None else None, latest)
             self.frame_label.value = self.describe_frame()
         self.shown_frame = f
 
@@ -283,7 +296,7 @@ class Session:
         scene.add_line_segments("/world/trajectory", segs, (150, 150, 150), thickness=3,
                                 thickness_units="screen")
 
-    def _update_world(self, frame: np.ndarray, waypoints, runs) -> None:
+    def _update_world(self, frame: np.ndarray, waypoints, run) -> None:
         tf = self._world_transform()
         if tf is None:
             return
@@ -309,8 +322,8 @@ class Session:
             p = f(np.vstack([pose[:3, 3], wp_world[:, :3]]))
             scene.add_line_segments("/world/waypoints", np.stack([p[:-1], p[1:]], 1),
                                     (255, 80, 80), thickness=4, thickness_units="screen")
-        if runs and runs[-1].get("waypoints") is not None and self.layers.plan:
-            wpp = np.c_[runs[-1]["waypoints"], np.ones(8)] @ pose.T
+        if run is not None and run.get("waypoints") is not None and self.layers.plan:
+            wpp = np.c_[run["waypoints"], np.ones(len(run["waypoints"]))] @ pose.T
             p = f(np.vstack([pose[:3, 3], wpp[:, :3]]))
             scene.add_line_segments("/world/plan_waypoints", np.stack([p[:-1], p[1:]], 1),
                                     (0, 200, 255), thickness=4, thickness_units="screen")
@@ -344,20 +357,25 @@ class Session:
         self.jobs_bar.value = 100.0 * done / total
 
     def _watch_store(self) -> None:
+        """Redraw when anything else (another tab, a CLI job) committed to the store: SQLite's
+        data_version on this thread's own connection changes with every commit of another
+        connection, so nothing is decoded to find out."""
+        version = None
         while not self.closed:
             time.sleep(1.0)
             try:
                 self._show_jobs()
             except Exception:  # the tab is closing
                 pass
-            if self.row is None:
-                continue
             try:
-                hist = self.store.history(self.row.id, limit=1)
-                mark = (hist[0]["id"], hist[0]["undone"]) if hist else None
-                table_size = sum(len(v) for v in self.store.mask_table(self.row.id).values())
+                now = self.store.data_version()
             except Exception:  # the store is busy or closing; try again next tick
                 continue
-            known = sum(len(v) for v in self.mask_table.values())
-            if mark != self._history_mark or table_size != known:
-                self.store_changed()
+            if version is not None and now != version:
+                try:
+                    self.recordings.refresh()
+                    if self.row is not None:
+                        self.store_changed()
+                except Exception:  # a tab that closed meanwhile
+                    pass
+            version = now

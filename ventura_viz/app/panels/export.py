@@ -44,7 +44,10 @@ class ExportPanel(Panel):
 
         s = self.s
         try:
-            out = s.ws.inside(self.name.value.strip() or "export", s.ws.exports_dir)
+            name = self.name.value.strip() or "export"
+            if "\0" in name:
+                raise VenturaError("the export name contains a NUL character")
+            out = s.ws.inside(name, s.ws.exports_dir)
             statuses = tuple(st for st, box in (("accepted", self.accepted),
                                                 ("unreviewed", self.unreviewed)) if box.value)
             if not statuses:
@@ -60,11 +63,21 @@ class ExportPanel(Panel):
             res = export_dataset(s.ws, out, opts, overwrite=self.overwrite.value,
                                  on_progress=on_progress)
             splits = ", ".join(f"{k} {v}" for k, v in sorted(res.counts["split"].items()))
-            self.result.value = f"{res.samples} samples in {res.path}\n{splits}"
-            s.notify("Export finished", f"{res.samples} samples")
-        except VenturaError as exc:
-            self.result.value = f"failed: {exc}"
-            s.notify("Export failed", str(exc), error=True)
+            lines = [f"{res.samples} samples in {res.path}", splits]
+            lines += [f"left out {n} frame(s) {why}" for why, n in sorted(res.left_out.items())]
+            lines += res.notes
+            self.result.value = "\n".join(lines)
+            s.notify("Export finished", f"{res.samples} samples"
+                     + (f"; {sum(res.left_out.values())} frames left out"
+                        if res.left_out else ""))
+        except Exception as exc:  # every failure reaches the user, expected or not
+            from ventura_viz.errors import describe_os_error
+
+            text = describe_os_error(exc) if isinstance(exc, OSError) else str(exc)
+            self.result.value = f"failed: {text}"
+            s.notify("Export failed", text, error=True)
+            if not isinstance(exc, (VenturaError, OSError, ValueError)):
+                raise
         finally:
             self.progress.value = 100.0
             self.progress.visible = False

@@ -7,8 +7,6 @@ crumbs to delete and refit. Every action is one undo entry, scoped to this recor
 
 from __future__ import annotations
 
-import numpy as np
-
 from ventura_viz.app.panels import Panel, set_if_changed
 from ventura_viz.app.render import polygon_to_mask, rect_to_mask
 
@@ -115,42 +113,27 @@ class LabelsPanel(Panel):
             s.notify("Rectangle", "Drag the rectangle inside the image.")
             return
         w, h = s.size
-        rect = rect_to_mask(p0, p1, w, h)
         if s.edit.mode == "erase":
+            rect = rect_to_mask(p0, p1, w, h)
             s.store.set_mask(s.row.id, s.frame, s.label_mask(s.frame) & ~rect,
                              action="erase rectangle")
             self.last.value = f"erased a rectangle on frame {s.frame}"
         elif s.edit.mode == "delete_crumbs":
-            self.delete_crumbs(rect)
+            self.delete_crumbs((p0[0], p0[1], p1[0], p1[1]))
         s.store_changed()
 
-    def delete_crumbs(self, rect: np.ndarray) -> None:
-        from ventura_viz.labels.masks import fit_path_mask
+    def delete_crumbs(self, rect: tuple[float, float, float, float]) -> None:
+        from ventura_viz.labels.refit import delete_crumbs
 
         s = self.s
         if s.crumbs is None:
             s.notify("Crumbs", "This recording has no breadcrumb tracks.")
             return
-        idx, pos = s.crumbs.at_frame(s.frame)
-        h, w = rect.shape
-        xi = np.clip(pos[:, 0].astype(int), 0, w - 1)
-        yi = np.clip(pos[:, 1].astype(int), 0, h - 1)
-        hit = idx[rect[yi, xi]]
-        if not len(hit):
+        out = delete_crumbs(s.store, s.row.id, s.frame, rect)
+        if not out["deleted"]:
             s.notify("Crumbs", "No visible crumb inside the rectangle.")
             return
-        disabled = s.crumbs.disabled.copy()
-        disabled[hit] = True
-        s.crumbs.disabled = disabled
-        H = s.crumbs.horizon
-        frames = sorted({f for n in hit for f in range(max(0, int(s.crumbs.seed_frame[n]) - H + 1),
-                                                       int(s.crumbs.seed_frame[n]))})
-        masks = {}
-        for f in frames:
-            i, p = s.crumbs.at_frame(f)
-            masks[f] = fit_path_mask(p, s.crumbs.seed_frame[i], s.crumbs.side[i], s.size)
-        s.store.delete_crumbs_and_refit(s.row.id, s.track_set.id, disabled, masks)
-        self.last.value = f"deleted {len(hit)} crumbs, refit {len(frames)} frames"
+        self.last.value = f"deleted {out['deleted']} crumbs, refit {out['refit_frames']} frames"
 
     def reset_mask(self) -> None:
         s = self.s
@@ -162,8 +145,8 @@ class LabelsPanel(Panel):
 
     def undo_redo(self, undo: bool) -> None:
         s = self.s
-        action = s.store.undo(s.row.id) if undo else s.store.redo(s.row.id)
-        self.last.value = (f"{'undid' if undo else 'redid'}: {action}" if action
+        got = s.store.undo(s.row.id) if undo else s.store.redo(s.row.id)
+        self.last.value = (f"{'undid' if undo else 'redid'}: {got['action']}" if got
                            else f"nothing to {'undo' if undo else 'redo'}")
         s.store_changed()
 

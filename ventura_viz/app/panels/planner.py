@@ -32,44 +32,47 @@ class PlannerPanel(Panel):
         self._busy = False
 
     def start(self) -> None:
-        if self._busy or self.s.rec is None:
+        s = self.s
+        if self._busy or s.rec is None:
             return
+        # What the run is: fixed now, whatever is typed or moved while it runs.
+        request = {"instruction": str(self.prompt.value), "steps": int(self.steps.value),
+                   "guidance": float(self.guidance.value), "ensemble": int(self.ensemble.value),
+                   "seed": int(self.seed.value), "frame": s.frame, "row": s.row, "rec": s.rec,
+                   "mount": s.mount}
         self._busy = True
         self.run.disabled = True
         self.progress.visible = True
         self.progress.value = 0.0
         self.status.value = "loading planner..."
-        threading.Thread(target=self._plan, daemon=True).start()
+        threading.Thread(target=self._plan, args=(request,), daemon=True).start()
 
-    def _plan(self) -> None:
+    def _plan(self, request: dict) -> None:
         from ventura_viz.errors import VenturaError
 
         s = self.s
-        frame_index, row = s.frame, s.row
+        frame_index, row, rec = request["frame"], request["row"], request["rec"]
         try:
             pipe = s.app.planner()
-            steps = int(self.steps.value)
-            self.status.value = "planning..."
+            self.status.value = f"planning \"{request['instruction']}\"..."
 
             def callback(step: int, total: int) -> None:
                 self.progress.value = 100.0 * step / max(total, 1)
 
+            image = rec.frame(frame_index)
             t0 = time.perf_counter()
-            out = pipe.plan(s.rec.frame(frame_index), self.prompt.value, num_steps=steps,
-                            guidance=float(self.guidance.value),
-                            ensemble=int(self.ensemble.value), seed=int(self.seed.value),
-                            callback=callback)
+            out = pipe.plan(image, request["instruction"], num_steps=request["steps"],
+                            guidance=request["guidance"], ensemble=request["ensemble"],
+                            seed=request["seed"], callback=callback)
             ms = (time.perf_counter() - t0) * 1000
-            run = {"instruction": self.prompt.value, "image": s.rec.frame(frame_index),
-                   "likelihood": out.likelihood,
-                   "mask": out.mask, "waypoints": out.waypoints, "ms": ms,
-                   "steps": steps, "guidance": float(self.guidance.value)}
-            s.plan_runs.setdefault((row.id, frame_index), []).append(run)
-            s.app.log_plan_run(row, s.rec, frame_index, run, s.mount)
-            self.status.value = f"planned in {ms:.0f} ms: \"{self.prompt.value}\""
-            if s.frame == frame_index:
-                s.redraw()
-            self.on_frame()
+            run = {"instruction": request["instruction"], "image": image,
+                   "likelihood": out.likelihood, "mask": out.mask, "waypoints": out.waypoints,
+                   "ms": ms, "steps": request["steps"], "guidance": request["guidance"],
+                   "ensemble": request["ensemble"], "seed": request["seed"]}
+            s.app.log_plan_run(row, rec, frame_index, run, request["mount"])
+            s.selected_run.pop((row.id, frame_index), None)  # show the newest
+            self.status.value = f"planned in {ms:.0f} ms: \"{request['instruction']}\""
+            s.store_changed()
         except VenturaError as exc:
             self.status.value = f"failed: {exc}"
             s.notify("Planner", str(exc), error=True)
@@ -78,20 +81,24 @@ class PlannerPanel(Panel):
             self.run.disabled = False
             self._busy = False
 
+    def _label(self, run: dict) -> str:
+        return (f"#{run['id']}: {run['instruction'] or '(task-agnostic)'}"[:48]
+                + f" (g {run['settings'].get('guidance', '?')})")
+
     def on_frame(self) -> None:
         s = self.s
-        runs = s.plan_runs.get((s.row.id, s.frame), []) if s.row else []
-        options = [f"{i + 1}: {r['instruction'] or '(task-agnostic)'}"[:60]
-                   for i, r in enumerate(runs)] or ["(none)"]
+        runs = s.runs_at(s.frame) if s.row else []
+        options = [self._label(r) for r in runs] or ["(none)"]
+        shown = s.shown_run(s.frame)
         set_if_changed(self.history, tuple(options), "options")
-        set_if_changed(self.history, options[-1])
+        set_if_changed(self.history, self._label(shown) if shown else options[-1])
 
     def _pick(self) -> None:
         s = self.s
-        runs = s.plan_runs.get((s.row.id, s.frame), []) if s.row else []
-        if not runs or self.history.value == "(none)":
+        if s.row is None or self.history.value == "(none)":
             return
-        k = int(self.history.value.split(":")[0]) - 1
-        if 0 <= k < len(runs) - 1:
-            runs.append(runs.pop(k))  # the chosen run is drawn (last = shown)
+        run_id = int(self.history.value.split(":")[0].lstrip("#"))
+        shown = s.shown_run(s.frame)
+        if shown is None or shown["id"] != run_id:
+            s.selected_run[(s.row.id, s.frame)] = run_id
             s.redraw()

@@ -1,0 +1,110 @@
+"""The app's server: an access token off loopback, children ended with the app."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from browser_helpers import AppProcess, Page
+
+pytestmark = pytest.mark.browser
+
+VIEWPORT = {"width": 1400, "height": 850}
+
+
+def _status(url: str, cookie: str | None = None) -> int:
+    req = urllib.request.Request(url, headers={"Cookie": cookie} if cookie else {})
+    try:
+        with urllib.request.urlopen(req, timeout=10) as resp:
+            return resp.status
+    except urllib.error.HTTPError as exc:
+        return exc.code
+
+
+def test_off_loopback_the_app_needs_its_token(labelled_workspace, browser):
+    app = AppProcess(labelled_workspace.root, extra=["--host", "0.0.0.0", "--token",
+                                                     "s3cret-token"]).start()
+    try:
+        assert "?token=s3cret-token" in app.url
+        base = f"http://127.0.0.1:{app.port}/"
+        assert _status(base) == 403
+        assert _status(base + "?token=wrong") == 403
+        assert _status(base, cookie="ventura_token=wrong") == 403
+        assert _status(base, cookie="ventura_token=s3cret-token") == 200
+        page = browser.new_page(viewport=VIEWPORT)
+        page.goto(base)
+        assert "access token" in page.content()
+        ui = Page(page)
+        ui.goto(base + "?token=s3cret-token")  # the GUI comes up through the gate's websocket
+        assert "token" not in page.url  # the token moved into a cookie
+        ui.wait_text_input("Shown", "frame 0 /")
+        page.close()
+    finally:
+        app.stop()
+
+
+def _descendants(pid: int) -> list[int]:
+    """Every process below `pid` (children, grandchildren, ...)."""
+    parent = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            parent[int(d.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+    out, frontier = [], [pid]
+    while frontier:
+        p = frontier.pop()
+        kids = [k for k, v in parent.items() if v == p]
+        out += kids
+        frontier += kids
+    return out
+
+
+def _running(pid: int) -> bool:
+    try:
+        return "zombie" not in Path(f"/proc/{pid}/status").read_text().lower()
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_the_rerun_viewer_ends_with_the_app(labelled_workspace, browser, sig):
+    app = AppProcess(labelled_workspace.root).start()
+    try:
+        page = browser.new_page(viewport=VIEWPORT)
+        ui = Page(page)
+        ui.goto(app.url)
+        ui.tab("Export")
+        page.get_by_role("button", name="Write .rrd").click()
+        ui.wait_text_input("File", ".rrd", timeout=120)
+        deadline = time.time() + 20
+        button = page.get_by_role("button", name="Open in Rerun web viewer")
+        while time.time() < deadline and button.is_disabled():
+            time.sleep(0.2)
+        button.click()
+        ui.wait_text_input("Viewer URL", "http://127.0.0.1:", timeout=30)
+        deadline = time.time() + 20
+        while time.time() < deadline and not _descendants(app.proc.pid):
+            time.sleep(0.2)
+        time.sleep(1.0)
+        kids = _descendants(app.proc.pid)
+        assert kids, "the viewer should run below the app"
+        os.kill(app.proc.pid, sig)
+        app.proc.wait(timeout=30)
+        deadline = time.time() + 15
+        while time.time() < deadline and any(_running(k) for k in kids):
+            time.sleep(0.2)
+        alive = [k for k in kids if _running(k)]
+        for k in alive:  # do not leave them to slow down the rest of the suite
+            os.kill(k, signal.SIGKILL)
+        assert not alive, f"processes left running: {alive}"
+    finally:
+        app.stop()
