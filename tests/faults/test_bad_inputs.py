@@ -1,0 +1,157 @@
+"""Expected mistakes and damaged inputs: one line `ventura-viz: error: FILE: what`, exit 2, never a
+traceback; damage that can be read around is read around, with a warning."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+
+import numpy as np
+import pytest
+
+from fault_helpers import VENTURA, assert_one_error
+from helpers import DT_NS, H, K, W, pose_at, run_cli, synthetic_frame
+from ventura_viz.io.codecs import encode_jpeg
+from ventura_viz.io.mcap_writer import Ros2McapWriter
+from ventura_viz.io.recording import CameraIntrinsics
+
+
+def _mcap(path, n=20, pose=lambda i: pose_at(i), jpeg=lambda i: encode_jpeg(synthetic_frame(i))):
+    with Ros2McapWriter(path, chunk_size=8_192) as w:
+        for i in range(n):
+            t = i * DT_NS
+            w.compressed_image("/camera/image/compressed", t, jpeg(i))
+            w.camera_info("/camera/camera_info", t, CameraIntrinsics(K, W, H))
+            p, q = pose(i)
+            w.odometry("/odom", t, p, q)
+    return path
+
+
+def test_unreadable_file_as_another_user(make_ros2_mcap, tmp_path):
+    if os.geteuid() != 0:
+        pytest.skip("needs root to run the command as another user")
+    as_nobody = dict(preexec_fn=lambda: os.setuid(65534), env={**os.environ, "HOME": "/tmp"},
+                     capture_output=True, text=True)
+    try:
+        subprocess.run([str(VENTURA), "--version"], check=True, **as_nobody)
+    except (OSError, subprocess.CalledProcessError):
+        pytest.skip("the environment is not usable by another user (root-only install)")
+    rec = make_ros2_mcap(n=5)
+    os.chmod(rec, 0)
+    for d in [tmp_path, *tmp_path.parents]:
+        os.chmod(d, os.stat(d).st_mode | 0o005)  # the folders, not the file, may be read
+    proc = subprocess.run([str(VENTURA), "info", str(rec)], **as_nobody)
+    assert_one_error(proc, "rec.mcap", "permission denied")
+
+
+def test_names_fifos_folders_and_outputs(make_ros2_mcap, tmp_path):
+    long_name = tmp_path / ("n" * 300 + ".mcap")
+    assert_one_error(run_cli("info", long_name), "file name too long")
+    fifo = tmp_path / "pipe.mcap"
+    os.mkfifo(fifo)
+    assert_one_error(run_cli("info", fifo, timeout=60), "pipe.mcap", "not a regular file")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert_one_error(run_cli("info", empty), "empty", "holds no recordings")
+    assert_one_error(run_cli("autolabel", empty, "-w", tmp_path / "ws"), "holds no recordings")
+    fake = tmp_path / "x.mcap"
+    fake.mkdir()
+    assert_one_error(run_cli("info", fake), "x.mcap", "holds no recordings")
+    rec = make_ros2_mcap(n=5)
+    out_dir = tmp_path / "out.mcap"
+    out_dir.mkdir()
+    assert_one_error(run_cli("convert", rec, out_dir), "out.mcap", "is a folder")
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")]
+
+
+def test_long_and_non_utf8_names(make_ros2_mcap, tmp_path):
+    src = make_ros2_mcap(n=12)
+    long_rec = tmp_path / ("r" * 241 + ".mcap")  # 246 bytes: fine, but a temp name beside it
+    os.rename(src, long_rec)                       # with a suffix was not
+    out = run_cli("log", long_rec, "-w", tmp_path / "ws", check=True)
+    assert ".rrd" in out.stdout
+    assert not [p for p in (tmp_path / "ws" / "rerun").iterdir() if "partial" in p.name]
+    bad = os.fsdecode(b"rec_\xff\xfe.mcap")
+    os.rename(long_rec, tmp_path / bad)
+    info = run_cli("info", tmp_path / bad, check=True)  # reading works; the name is escaped
+    assert "rec_\\udcff\\udcfe.mcap" in info.stdout
+    for args in (("autolabel", tmp_path / bad, "-w", tmp_path / "ws2"),
+                 ("log", tmp_path / bad, "-w", tmp_path / "ws2"),
+                 ("app", tmp_path / bad, "-w", tmp_path / "ws2", "--port", "0")):
+        assert_one_error(run_cli(*args, timeout=120), "not valid UTF-8")
+    ok = run_cli("log", tmp_path / bad, "--no-labels", "-o", tmp_path / "plain.rrd", check=True)
+    assert (tmp_path / "plain.rrd").exists() and ok.returncode == 0
+
+
+def test_review_note_and_export_names(labelled_workspace, tmp_path):
+    ws = labelled_workspace
+    row = sorted(ws.store.recordings(), key=lambda r: r.name)[0]
+    ws.store.close()
+    assert_one_error(run_cli("workspace", "review", "-w", ws.root, row.name, "--note",
+                             "x" * 2500), "review note is longer than 2000")
+    run_cli("workspace", "review", "-w", ws.root, row.name, "--frames", "0:10", check=True)
+    assert_one_error(run_cli("export", "-w", ws.root, "--out", ws.exports_dir / ("e" * 240)),
+                     "too long")
+
+
+def test_nan_poses_are_dropped_with_a_warning(tmp_path):
+    all_nan = _mcap(tmp_path / "nan_all.mcap",
+                    pose=lambda i: ([float("nan")] * 3, [0.0, 0.0, 0.0, 0.0]))
+    info = json.loads(run_cli("info", all_nan, "--json", check=True).stdout)
+    assert not info["has_poses"]
+    assert any("no usable pose" in w for w in info["warnings"])
+    some = _mcap(tmp_path / "nan_some.mcap", n=40,
+                 pose=lambda i: ([float("nan"), 0, 0], [0, 0, 0, 1]) if i % 4 == 1 else pose_at(i))
+    info = json.loads(run_cli("info", some, "--json", check=True).stdout)
+    assert info["has_poses"] and any("10 of 40 pose samples" in w for w in info["warnings"])
+    ws = tmp_path / "ws"
+    run_cli("autolabel", all_nan, some, "-w", ws, check=True)
+    from ventura_viz.store import Workspace
+
+    store = Workspace(ws).store
+    rid = store.find_recording("nan_some.mcap").id
+    wps = [store.get_waypoints(rid, f) for f in range(40)]
+    assert all(w is not None and np.isfinite(w[0]).all() for w in wps)
+
+
+def test_damaged_chunk_of_an_indexed_mcap_loses_only_that_chunk(tmp_path):
+    from mcap.reader import make_reader
+
+    path = _mcap(tmp_path / "chunks.mcap", n=60)
+    with open(path, "rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes,
+                        key=lambda c: c.chunk_start_offset)
+    assert len(chunks) >= 4
+    victim = chunks[len(chunks) // 2]
+    data = bytearray(path.read_bytes())
+    # an absurd length of the compression name makes the chunk unreadable (it raised before)
+    at = victim.chunk_start_offset + 1 + 8 + 8 + 8 + 8 + 4
+    data[at: at + 4] = b"\xff" * 4
+    path.write_bytes(bytes(data))
+    info = json.loads(run_cli("info", path, "--json", check=True).stdout)
+    assert 30 < info["frames"] < 60
+    assert any("damaged chunk" in w for w in info["warnings"])
+
+
+def test_frame_decode_errors_name_the_file(tmp_path):
+    from ventura_viz.errors import FrameDecodeError
+    from ventura_viz.io import open_recording
+
+    good = encode_jpeg(synthetic_frame(0))
+    broken = good[:4] + b"\x00" * (len(good) - 4)  # JPEG magic, no image
+    path = _mcap(tmp_path / "broken.mcap", n=6, jpeg=lambda i: broken if i == 2 else good)
+    rec = open_recording(path)
+    with pytest.raises(FrameDecodeError) as exc:
+        rec.frame(2)
+    assert str(exc.value).startswith(f"{path}: frame 2")
+    info = json.loads(run_cli("info", path, "--json", "--verify", check=True).stdout)
+    assert info["decode_failures"] == 1 and info["failed_frames"] == [2]
+
+
+def test_python_api_raises_library_errors_for_os_failures(tmp_path):
+    from ventura_viz.errors import RecordingError
+    from ventura_viz.io import open_recording
+
+    with pytest.raises(RecordingError, match="too long"):
+        open_recording(tmp_path / ("z" * 400))
