@@ -14,6 +14,7 @@ demo: setup
 	$(VENV)/bin/ventura-viz app sample_data --workspace ventura_workspace
 
 test: setup
+	$(VENV)/bin/lint-imports --no-cache
 	$(PY) -m pytest -q
 
 test-slow: setup

@@ -50,10 +50,10 @@ def instruction_following(out: Path, seeds=(0, 3, 7)) -> None:
     import torch
 
     from ventura_viz.app.render import MASK_COLOURS, blend_heat
-    from ventura_viz.planner.bundled import load_bundled
-    from ventura_viz.planner.probe import make_scene
+    from ventura_viz.system import load_system
+    from ventura_viz.evaluation.probe import make_scene
 
-    system = load_bundled()
+    system = load_system()
     g = system.planner.default_guidance
     rows = []
     for s in seeds:
@@ -85,7 +85,7 @@ def main() -> None:
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     instruction_following(args.out)
-    from ventura_viz.labels.autolabel import AutolabelConfig, autolabel_recording
+    from ventura_viz.jobs.autolabel import AutolabelConfig, autolabel_recording
     from ventura_viz.store import Workspace
 
     with tempfile.TemporaryDirectory() as tmp:

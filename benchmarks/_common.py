@@ -11,7 +11,13 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def emit(result: dict, as_json: bool) -> None:
+def emit(result: dict, args, **settings) -> None:
+    """Print `result` (JSON with --json) with the settings it ran with: the script's arguments,
+    what it adds in `settings`, and any `settings` the result already has."""
+    as_json = bool(getattr(args, "json", False))
+    ran_with = {k: (str(v) if not isinstance(v, (int, float, str, bool, type(None), list))
+                    else v) for k, v in vars(args).items() if k != "json"}
+    result = {**result, "settings": {**ran_with, **settings, **result.get("settings", {})}}
     if as_json:
         print(json.dumps(result))
     else:

@@ -97,7 +97,7 @@ def main() -> None:
     args = ap.parse_args()
     from autolabel_speed import make_long
 
-    from ventura_viz.labels.autolabel import AutolabelConfig, autolabel_recording
+    from ventura_viz.jobs.autolabel import AutolabelConfig, autolabel_recording
     from ventura_viz.sim.episode import EpisodeConfig, generate_episode
     from ventura_viz.store import Workspace
 
@@ -140,7 +140,7 @@ def main() -> None:
             result["rss_mb_after_long_scrub"] = round(rss_mb(proc.pid), 1)
             result["long_frames"] = args.long_frames
     result.update(target_scrub_p50_ms_320=100, target_scrub_p50_ms_1280=200)
-    emit(result, args.json)
+    emit(result, args)
 
 
 if __name__ == "__main__":

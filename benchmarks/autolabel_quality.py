@@ -20,9 +20,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import emit  # noqa: E402
 
-from ventura_viz.labels.autolabel import AutolabelConfig, autolabel_recording, mask_iou  # noqa
+from ventura_viz.jobs.autolabel import AutolabelConfig, autolabel_recording  # noqa
+from ventura_viz.metrics import mask_iou  # noqa
 from ventura_viz.sim.episode import EpisodeConfig, generate_episode  # noqa: E402
-from ventura_viz.sim.world import TASK_TYPES  # noqa: E402
+from ventura_viz.vocab import TASK_TYPES  # noqa: E402
 from ventura_viz.store import Workspace  # noqa: E402
 
 
@@ -76,7 +77,11 @@ def main() -> None:
                 result["frames_scored"] = total
                 result["failed_fraction"] = result["failed_fraction_lk"]
     result["target_median_iou_lk"] = 0.8
-    emit(result, args.json)
+    from dataclasses import asdict
+
+    from ventura_viz.jobs.autolabel import AutolabelConfig
+
+    emit(result, args, autolabel_defaults=asdict(AutolabelConfig()))
 
 
 if __name__ == "__main__":

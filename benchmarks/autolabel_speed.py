@@ -51,7 +51,7 @@ def make_long(src: Path, out: Path, frames: int) -> None:
 
 def label_once(path: str) -> None:
     """Child process: label `path` and print fps and peak RSS (so each run is measured alone)."""
-    from ventura_viz.labels.autolabel import AutolabelConfig, autolabel_recording
+    from ventura_viz.jobs.autolabel import AutolabelConfig, autolabel_recording
     from ventura_viz.store import Workspace
 
     t0 = time.perf_counter()
@@ -100,7 +100,11 @@ def main() -> None:
                 result["fps_long"] = round(fps_long, 1)
                 result["peak_rss_mb_long"] = round(rss_long, 1)
     result["target_fps_320x240"] = 50
-    emit(result, args.json)
+    from dataclasses import asdict
+
+    from ventura_viz.jobs.autolabel import AutolabelConfig
+
+    emit(result, args, autolabel_defaults=asdict(AutolabelConfig()))
 
 
 if __name__ == "__main__":

@@ -74,7 +74,7 @@ def main() -> None:
               "ratio_sequential": round(rec_fps / raw_fps, 3),
               "random_access_p50_ms": round(float(np.median(lat)), 3),
               "random_access_p95_ms": round(float(np.percentile(lat, 95)), 3),
-              "peak_rss_mb": round(peak_rss_mb(), 1)}, args.json)
+              "peak_rss_mb": round(peak_rss_mb(), 1)}, args)
 
 
 if __name__ == "__main__":

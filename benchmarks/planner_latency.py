@@ -1,10 +1,10 @@
 """Planner latency on CPU.
 
-1. `tiny_p50_ms`: median image-to-waypoints latency of the tiny planner + grounding at
-   128 x 160 (H x W processing resolution) with 4 DDIM steps (target <= 150 ms on 2 cores), with
-   a breakdown: text, VAE encode, UNet steps, decode, grounding. Uses the bundled models when
-   present (else freshly initialised ones of the same architecture: latency does not depend on
-   the weights).
+1. `tiny_p50_ms`: median image-to-waypoints latency of the tiny planner + grounding as the app
+   runs it by default (the planner's own resolution and recorded guidance, 4 DDIM steps,
+   ensemble 1; target <= 150 ms on 2 cores), with a breakdown: text, VAE encode, UNet steps,
+   decode, grounding; `settings` says what that was. Uses the bundled models when present (else
+   freshly initialised ones of the same architecture: latency does not depend on the weights).
 2. `sd2_unet_step_ms`: one UNet step of a Stable-Diffusion-2-sized UNet (random weights, the
    SD2 config, conv_in widened to 8) at 180 px on the long edge, so users know what to expect.
 """
@@ -26,16 +26,14 @@ from _common import emit  # noqa: E402
 def tiny_latency(runs: int) -> dict:
     from ventura_viz.grounding import GroundingPolicy
     from ventura_viz.planner import PathPlanPipeline
-    from ventura_viz.planner.bundled import BUNDLED_GROUNDING, BUNDLED_PLANNER, PlanningSystem
+    from ventura_viz.system import BUNDLED_GROUNDING, BUNDLED_PLANNER, PlanningSystem
 
-    res = (128, 160)
     if (BUNDLED_PLANNER / "planner_config.json").exists():
         pipe = PathPlanPipeline.from_pretrained(BUNDLED_PLANNER)
         grounding = GroundingPolicy.from_pretrained(BUNDLED_GROUNDING)
-        pipe.resolution = res
         source = "bundled"
     else:
-        pipe, grounding, source = PathPlanPipeline.tiny(res), GroundingPolicy().eval(), "random"
+        pipe, grounding, source = PathPlanPipeline.tiny(), GroundingPolicy().eval(), "random"
     system = PlanningSystem(pipe, grounding)
     img = (np.random.default_rng(0).random((240, 320, 3)) * 255).astype(np.uint8)
     system.plan(img, "go to the orange traffic cone")  # warm-up
@@ -47,7 +45,9 @@ def tiny_latency(runs: int) -> dict:
         parts.append(out.timings_ms)
     breakdown = {key: round(float(np.median([p[key] for p in parts])), 2) for key in parts[0]}
     return {"tiny_p50_ms": round(float(np.median(totals)), 1), "tiny_breakdown_ms": breakdown,
-            "tiny_weights": source, "tiny_resolution": list(res)}
+            "tiny_weights": source,
+            "settings": {**out.settings, "runs": runs, "image": [240, 320],
+                         "what": "the app's defaults (Plan tab as it opens)"}}
 
 
 def sd2_unet_step() -> float:
@@ -85,7 +85,7 @@ def main() -> None:
     if not args.skip_sd2:
         result["sd2_unet_step_ms"] = round(sd2_unet_step(), 1)
     result["target_tiny_p50_ms"] = 150
-    emit(result, args.json)
+    emit(result, args)
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     from ventura_viz.io import open_recording
-    from ventura_viz.labels.autolabel import AutolabelConfig, autolabel_recording
+    from ventura_viz.jobs.autolabel import AutolabelConfig, autolabel_recording
     from ventura_viz.rerun_log import log_recording
     from ventura_viz.sim.episode import EpisodeConfig, generate_episode
     from ventura_viz.store import Workspace
@@ -48,7 +48,7 @@ def main() -> None:
               "rrd_bytes_per_frame": round(per_frame), "jpeg_bytes_per_frame": round(jpeg),
               "bytes_ratio": round(per_frame / jpeg, 3),
               "bytes_ratio_images_only": round(plain.stat().st_size / len(rec) / jpeg, 3),
-              "target_bytes_ratio": 1.2}, args.json)
+              "target_bytes_ratio": 1.2}, args)
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     emit({"fps_320x240": round(fps(320, 240), 1), "fps_640x480": round(fps(640, 480), 1),
-          "peak_rss_mb": round(peak_rss_mb(), 1)}, args.json)
+          "peak_rss_mb": round(peak_rss_mb(), 1)}, args)
 
 
 if __name__ == "__main__":

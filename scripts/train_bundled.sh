@@ -49,4 +49,4 @@ done
 $V train grounding --data "$DATA/export" --out "$DATA/grounding" --planner "$PREV" \
     --steps 4000 --max-samples 2700
 # 5. Half precision into ventura_viz/models/.
-.venv/bin/python apps/pack_models.py "$PREV" "$DATA/grounding" --guidance 5
+.venv/bin/ventura-viz pack-models "$PREV" "$DATA/grounding" --guidance 5

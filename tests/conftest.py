@@ -197,7 +197,7 @@ def episodes_dir(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def _labelled_template(tmp_path_factory, episodes_dir):
-    from ventura_viz.labels.autolabel import AutolabelConfig, autolabel_recording
+    from ventura_viz.jobs.autolabel import AutolabelConfig, autolabel_recording
     from ventura_viz.store import Workspace
 
     root = tmp_path_factory.mktemp("ws_template") / "ws"

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ventura_viz.io.recording import CameraIntrinsics, Recording
+from ventura_viz.vocab import SCENE_METADATA
 
 
 @dataclass(frozen=True)
@@ -38,7 +39,7 @@ class CameraMount:
     def for_recording(rec: Recording) -> "CameraMount":
         """The mount recorded in the log's metadata (sample-world episodes carry it), else the
         default of a typical small ground robot."""
-        robot = rec.metadata.get("mcap_metadata", {}).get("scene", {}).get("robot")
+        robot = rec.metadata.get("mcap_metadata", {}).get(SCENE_METADATA, {}).get("robot")
         if robot:
             r = json.loads(robot)
             return CameraMount(height_m=float(r.get("camera_height_m", 0.45)),

@@ -21,14 +21,11 @@ from typing import Iterable
 import numpy as np
 
 from ventura_viz.geometry import CameraMount, project_robot_points
-from ventura_viz.procs import pid_alive
 from ventura_viz.io.recording import Recording
+from ventura_viz.procs import pid_alive
+from ventura_viz.vocab import GROUND_TRUTH_MASK_TOPIC, MASK_CLASSES
 
 CAMERA = "world/robot/camera"
-MASK_CLASSES = {"auto": (1, "auto mask", (170, 60, 255)),
-                "edited": (2, "edited mask", (40, 220, 90)),
-                "ground_truth": (3, "ground-truth mask", (255, 200, 0)),
-                "predicted": (4, "planner mask", (0, 200, 255))}
 
 
 def drop_time_colours(seed_frames: np.ndarray, n_frames: int) -> np.ndarray:
@@ -77,7 +74,7 @@ class RerunFile:
         self.stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self.stream.log(CAMERA, rr.AnnotationContext(
             [(0, "background", (0, 0, 0, 0))] +
-            [(cid, label, colour) for cid, label, colour in MASK_CLASSES.values()]),
+            [(c.id, c.label, c.colour) for c in MASK_CLASSES.values()]),
             static=True)
 
     def close(self) -> Path:
@@ -131,7 +128,7 @@ class RerunFile:
             self.stream.log("world/robot", rr.Transform3D(translation=P[:3, 3], mat3x3=P[:3, :3]))
 
     def log_mask(self, kind: str, mask: np.ndarray | None, opacity: float = 0.45) -> None:
-        cid = MASK_CLASSES[kind][0]
+        cid = MASK_CLASSES[kind].id
         if mask is None:
             self.stream.log(f"{CAMERA}/mask_{kind}", self.rr.Clear(recursive=False))
             return
@@ -187,8 +184,6 @@ def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: 
                   progress: bool = False) -> Path:
     """Write `rec` and (with a store) all its labels to the .rrd file `out`."""
     from tqdm import tqdm
-
-    from ventura_viz.io.summary import GROUND_TRUTH_MASK_TOPIC
 
     mount = mount or CameraMount.for_recording(rec)
     frames = list(range(len(rec))) if frames is None else list(frames)

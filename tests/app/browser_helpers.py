@@ -14,8 +14,10 @@ from browser import CHROMIUM_ARGS, free_port  # noqa: E402,F401
 
 
 class AppProcess:
-    def __init__(self, workspace: Path, paths: list[Path] = (), extra: list[str] = ()):
+    def __init__(self, workspace: Path, paths: list[Path] = (), extra: list[str] = (),
+                 env: dict | None = None):
         self.workspace, self.paths, self.extra = workspace, list(paths), list(extra)
+        self.env = env
         self.port = free_port()
         self.proc = None
 
@@ -24,7 +26,7 @@ class AppProcess:
         self.proc = subprocess.Popen(
             [str(exe), "app", *map(str, self.paths), "-w", str(self.workspace), "--port",
              str(self.port), *self.extra], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            text=True)
+            text=True, env=self.env)
         deadline = time.time() + 120
         while time.time() < deadline:
             line = self.proc.stdout.readline()

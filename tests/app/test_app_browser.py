@@ -175,7 +175,7 @@ def test_caption_survives_app_restart_and_second_tab_sees_edits(labelled_workspa
 
 def test_plan_from_the_app(app, browser, labelled_workspace):
     """Type an instruction, plan with the bundled model, see the overlay; the run is logged."""
-    from ventura_viz.planner.bundled import BUNDLED_PLANNER
+    from ventura_viz.system import BUNDLED_PLANNER
 
     if not (BUNDLED_PLANNER / "planner_config.json").exists():
         pytest.fail("the bundled planner is missing from ventura_viz/models")

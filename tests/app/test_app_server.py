@@ -108,3 +108,44 @@ def test_the_rerun_viewer_ends_with_the_app(labelled_workspace, browser, sig):
         assert not alive, f"processes left running: {alive}"
     finally:
         app.stop()
+
+
+BLOCK_MODEL_EXTRA = """
+import sys
+
+
+class _NotInstalled:
+    \"\"\"As if the model extra were not installed: its packages cannot be found.\"\"\"
+
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("torch", "diffusers", "transformers", "accelerate"):
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+        return None
+
+
+sys.meta_path.insert(0, _NotInstalled())
+"""
+
+
+def test_the_app_works_without_the_model_extra(labelled_workspace, browser, tmp_path):
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(BLOCK_MODEL_EXTRA)
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    app = AppProcess(labelled_workspace.root, env=env).start()
+    try:
+        page = browser.new_page(viewport=VIEWPORT)
+        ui = Page(page)
+        ui.goto(app.url)
+        ui.set_number("Frame", 5)
+        ui.wait_text_input("Shown", "frame 5 /")   # browsing works
+        ui.tab("Plan")
+        deadline = time.time() + 15
+        while time.time() < deadline and page.get_by_text("needs the `model` extra").count() == 0 \
+                and page.get_by_text("needs the model extra").count() == 0:
+            time.sleep(0.3)
+        assert page.get_by_text("ventura-viz[model]", exact=False).count() >= 1
+        assert app.proc.poll() is None
+        page.close()
+    finally:
+        app.stop()

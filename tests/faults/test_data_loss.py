@@ -31,14 +31,12 @@ def _busy_frame(crumbs, frames):
 
 
 def test_deleting_crumbs_keeps_every_track_and_undo_restores_them(labelled_workspace):
-    from ventura_viz.labels.refit import delete_crumbs
-
     ws = labelled_workspace
     row = _first(ws)
     before = ws.store.latest_track_set(row.id)
     shape = before.crumbs.tracks.shape
     f, rect = _busy_frame(before.crumbs, row.frames)
-    out = delete_crumbs(ws.store, row.id, f, rect)
+    out = ws.store.delete_crumbs_in_rect(row.id, f, rect)
     assert out["deleted"] > 0 and out["refit_frames"] > 0
     after = ws.store.latest_track_set(row.id)
     assert after.id == before.id and after.crumbs.tracks.shape == shape  # not (0, 1, 2)
@@ -119,7 +117,7 @@ def test_export_never_replaces_what_is_not_an_export(labelled_workspace, tmp_pat
 
 def test_app_export_names_cannot_replace_the_exports_folder(labelled_workspace):
     from ventura_viz.errors import VenturaError
-    from ventura_viz.store.export import ExportOptions, export_dataset
+    from ventura_viz.datasets.export import ExportOptions, export_dataset
 
     ws = labelled_workspace
     ws.store.set_review(_first(ws).id, 0, 20, "accepted")
@@ -170,14 +168,12 @@ def test_interrupted_force_relabel_loses_nothing(labelled_workspace, episodes_di
 
 
 def test_relabel_drops_undo_entries_of_the_old_crumbs(labelled_workspace, episodes_dir):
-    from ventura_viz.labels.autolabel import AutolabelConfig, autolabel_recording
-    from ventura_viz.labels.refit import delete_crumbs
-
+    from ventura_viz.jobs.autolabel import AutolabelConfig, autolabel_recording
     ws = labelled_workspace
     row = _first(ws)
     crumbs = ws.store.latest_track_set(row.id).crumbs
     f, rect = _busy_frame(crumbs, row.frames)
-    assert delete_crumbs(ws.store, row.id, f, rect)["deleted"] > 0
+    assert ws.store.delete_crumbs_in_rect(row.id, f, rect)["deleted"] > 0
     ws.store.add_caption(row.id, "a caption a person wrote", 0, 5)
     ws.store.undo(row.id)  # the caption, so the redo stack holds it
     res = autolabel_recording(ws, row.path, AutolabelConfig(), force=True)
@@ -245,7 +241,7 @@ def test_planner_runs_are_kept_and_added_without_rewriting(labelled_workspace):
 
 
 def test_interrupted_overwrite_export_is_recovered(labelled_workspace):
-    from ventura_viz.store.export import VALIDATED_MARK, ExportOptions, export_dataset
+    from ventura_viz.datasets.export import VALIDATED_MARK, ExportOptions, export_dataset
 
     ws = labelled_workspace
     ws.store.set_review(_first(ws).id, 0, 30, "accepted")
@@ -257,7 +253,7 @@ def test_interrupted_overwrite_export_is_recovered(labelled_workspace):
     (out.parent / f".ds.{dead}.abc.partial").mkdir()
     res = export_dataset(ws, ws.exports_dir / "other", ExportOptions())
     assert res.notes == [] and not out.exists()  # leftovers of another name are not touched
-    from ventura_viz.store.export import recover_interrupted
+    from ventura_viz.datasets.export import recover_interrupted
 
     notes = recover_interrupted(out)
     assert out.exists() and (out / "dataset.json").exists()

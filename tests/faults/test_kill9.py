@@ -49,8 +49,6 @@ def test_autolabel_killed_at_random_points(episodes_dir, tmp_path, seed):
 
 
 def _edit_forever(root: str, seed: int) -> None:
-    from ventura_viz.labels.refit import delete_crumbs
-
     rng = np.random.default_rng(seed)
     ws = Workspace(root, author="editor")
     rows = ws.store.recordings()
@@ -64,7 +62,7 @@ def _edit_forever(root: str, seed: int) -> None:
             ws.store.set_mask(row.id, f, m)
         elif kind == 1:
             x, y = rng.uniform(0, row.width), rng.uniform(0, row.height)
-            delete_crumbs(ws.store, row.id, f, (x - 30, y - 30, x + 30, y + 30))
+            ws.store.delete_crumbs_in_rect(row.id, f, (x - 30, y - 30, x + 30, y + 30))
         elif kind == 2:
             ws.store.set_review(row.id, f, min(f + 5, row.frames - 1), "accepted")
         elif kind == 3:

@@ -176,7 +176,7 @@ def test_train_planner_and_grounding_end_to_end(labelled_workspace, tmp_path):
     """A real (tiny, few-step) run of `train planner`, `train grounding` and `eval` on an
     export made from auto-labelled sample episodes: the same code path as the bundled model."""
     from helpers import run_cli
-    from ventura_viz.store.export import ExportOptions, export_dataset
+    from ventura_viz.datasets.export import ExportOptions, export_dataset
 
     export_dataset(labelled_workspace, tmp_path / "ds",
                    ExportOptions(statuses=("unreviewed",), mask_source="ground_truth",
@@ -199,10 +199,24 @@ def test_train_planner_and_grounding_end_to_end(labelled_workspace, tmp_path):
                 "baseline_empty_prompt_mean_l2_m", "baseline_gt_mask_mean_l2_m"):
         assert key in res and res[key] is not None
     assert res["samples"] == 4 and "per_task" in res and "seen_unseen" in res
+    assert res["settings"]["guidance"] == 1.0  # a new planner's recorded default
+    assert res["settings"]["waypoints"] == {"count": 8, "spacing_m": 0.4}
     # resuming a finished run does no more steps but still writes the model
-    run_cli("train", "planner", "--data", tmp_path / "ds", "--out", tmp_path / "planner",
-            "--steps", "6", "--vae-steps", "4", "--batch-size", "2", "--resolution", "48", "64",
-            check=True)
+    before = (tmp_path / "planner" / "unet" / "diffusion_pytorch_model.safetensors").stat()
+    resumed = run_cli("train", "planner", "--data", tmp_path / "ds", "--out",
+                      tmp_path / "planner", "--steps", "6", "--vae-steps", "4", "--batch-size",
+                      "2", "--resolution", "48", "64", check=True)
+    summary = json.loads(resumed.stdout.strip().splitlines()[0])
+    assert summary["resumed_from_step"] == 6 and summary["steps_this_run"] == 0
+    after = (tmp_path / "planner" / "unet" / "diffusion_pytorch_model.safetensors").stat()
+    assert after.st_mtime_ns >= before.st_mtime_ns
+    # flags of the other model are refused, not silently ignored
+    wrong = run_cli("train", "grounding", "--data", tmp_path / "ds", "--out", tmp_path / "g2",
+                    "--resolution", "48", "64")
+    assert wrong.returncode == 2 and "--resolution" in wrong.stderr
+    wrong = run_cli("train", "planner", "--data", tmp_path / "ds", "--out", tmp_path / "p2",
+                    "--planner", tmp_path / "planner")
+    assert wrong.returncode == 2 and "--planner" in wrong.stderr
     # fine-tuning a trained planner: its VAE is kept (no VAE stage), the UNet starts from it
     run_cli("train", "planner", "--data", tmp_path / "ds", "--out", tmp_path / "ft",
             "--init-from", tmp_path / "planner", "--steps", "2", "--batch-size", "2",

@@ -9,11 +9,10 @@ import pytest
 
 from helpers import run_cli
 from ventura_viz.io import open_recording
-from ventura_viz.io.summary import GROUND_TRUTH_MASK_TOPIC, GROUND_TRUTH_TASK_TOPIC
 from ventura_viz.sim.episode import EpisodeConfig, footprint_mask, generate_episode, intrinsics_for
 from ventura_viz.sim.episode import camera_frames
 from ventura_viz.sim.tasks import build_task
-from ventura_viz.sim.world import TASK_TYPES
+from ventura_viz.vocab import GROUND_TRUTH_MASK_TOPIC, GROUND_TRUTH_TASK_TOPIC, TASK_TYPES
 
 SMALL = dict(width=96, height=72)
 

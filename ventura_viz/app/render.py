@@ -10,8 +10,9 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-MASK_COLOURS = {"auto": (170, 60, 255), "edited": (40, 220, 90), "ground_truth": (255, 200, 0),
-                "predicted": (0, 200, 255), "heat": (255, 60, 0)}
+from ventura_viz.vocab import MASK_CLASSES
+
+MASK_COLOURS = {kind: c.colour for kind, c in MASK_CLASSES.items()}
 
 
 @dataclass

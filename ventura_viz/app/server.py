@@ -35,6 +35,7 @@ class LabelApp:
     host: str = "127.0.0.1"
     port: int = 8080
     recordings: list[Path] = field(default_factory=list)
+    topics: dict = field(default_factory=dict)
     autolabel: bool = True
     caption_endpoint: object = None
     planner_dir: Path | None = None
@@ -54,7 +55,7 @@ class LabelApp:
         self._planner_lock = threading.Lock()
         pending = []
         for path in self.recordings:
-            row = self.ws.store.register_recording(path)
+            row = self.ws.store.register_recording(path, topics=self.topics)
             if self.autolabel and not self.ws.store.has_track_set(row.id):
                 pending.append((path, row))
         self.gate = None
@@ -92,7 +93,7 @@ class LabelApp:
     # -- background auto-labelling --------------------------------------------------------------
     def _autolabel_all(self, pending) -> None:
         from ventura_viz.errors import VenturaError
-        from ventura_viz.labels.autolabel import AutolabelConfig, autolabel_recording
+        from ventura_viz.jobs.autolabel import AutolabelConfig, autolabel_recording
 
         jobs = [Job(name=row.name, total=row.frames) for _, row in pending]
         self.jobs.extend(jobs)
@@ -104,7 +105,8 @@ class LabelApp:
                 job.done, job.total = done, total
 
             try:
-                res = autolabel_recording(ws, path, AutolabelConfig(), progress=progress)
+                res = autolabel_recording(ws, path, AutolabelConfig(), topics=self.topics,
+                                          progress=progress)
                 job.state = "done"
                 job.message = f"{res.labelled} frames labelled, {res.failed} flagged"
             except VenturaError as exc:
@@ -123,17 +125,17 @@ class LabelApp:
         """The planning pipeline (planner + grounding), loaded once on first use."""
         with self._planner_lock:
             if self._planner is None:
-                from ventura_viz.planner.bundled import load_bundled
+                from ventura_viz.system import load_system
 
-                self._planner = load_bundled(self.planner_dir, self.grounding_dir)
+                self._planner = load_system(self.planner_dir, self.grounding_dir)
             return self._planner
 
     def planner_default_guidance(self) -> float:
         """The guidance the planner was validated with, read from its config without loading
         it (the Plan panel's initial value); 1.0 when unknown."""
         from ventura_viz.errors import VenturaError
-        from ventura_viz.planner.bundled import BUNDLED_PLANNER
-        from ventura_viz.planner.pipeline import read_planner_config
+        from ventura_viz.system import BUNDLED_PLANNER
+        from ventura_viz.planner.config import read_planner_config
 
         try:
             cfg = read_planner_config(self.planner_dir or BUNDLED_PLANNER)

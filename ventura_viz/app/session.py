@@ -1,25 +1,31 @@
 """One browser tab: its own recording, frame and editing state; everything it edits goes to the
-shared store at once, and it redraws when another tab (or a CLI job) changes the store."""
+shared store at once, and it redraws when another tab (or a CLI job) changes the store.
+
+The session holds the state and wires the parts: the image canvas (`canvas`), the 3D map
+(`world_map`), the store watcher (`store_sync`) and the panels, which see it through the
+`SessionView` of `ventura_viz.app.panels`. `app` is the server's shared services (the store's
+workspace, jobs, the planner, the Rerun viewer): see `AppServices` there.
+"""
 
 from __future__ import annotations
 
 import threading
-import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ventura_viz.app.canvas import Canvas
 from ventura_viz.app.render import Layers, compose
+from ventura_viz.app.store_sync import StoreWatcher
+from ventura_viz.app.world_map import WorldMap
+from ventura_viz.errors import VenturaError
 from ventura_viz.geometry import CameraMount, project_robot_points
 from ventura_viz.rerun_log import crumbs_at
-from ventura_viz.store.label_store import StoreError
-
-if TYPE_CHECKING:
-    from ventura_viz.app.server import LabelApp
-
-CANVAS_HEIGHT = 3.0   # scene units the image canvas spans vertically
-WORLD_SIZE = 3.0      # scene units the 3D map spans
+from ventura_viz.vocab import (
+    GROUND_TRUTH_MASK_TOPIC,
+    GROUNDED_WAYPOINTS_COLOUR,
+    LABELLED_WAYPOINTS_COLOUR,
+)
 
 
 @dataclass
@@ -29,7 +35,7 @@ class EditState:
 
 
 class Session:
-    def __init__(self, app: "LabelApp", client):
+    def __init__(self, app, client):
         from ventura_viz.app.panels import (
             captions,
             export,
@@ -43,6 +49,8 @@ class Session:
 
         self.app, self.client = app, client
         self.ws, self.store = app.ws, app.ws.store
+        self.canvas = Canvas(client)
+        self.world = WorldMap(client)
         self.layers = Layers()
         self.edit = EditState()
         self.row = self.rec = self.crumbs = self.gt = None
@@ -84,8 +92,9 @@ class Session:
         rows = self.store.recordings()
         if rows:
             self.open_recording(rows[0].id)
-        threading.Thread(target=self._watch_store, daemon=True,
-                         name=f"watch-{client.client_id}").start()
+        StoreWatcher(self.store, on_change=self._store_changed_elsewhere,
+                     on_tick=self._show_jobs, is_closed=lambda: self.closed,
+                     name=f"watch-{client.client_id}")
 
     # -- helpers -----------------------------------------------------------------------------
     def notify(self, title: str, body: str, *, error: bool = False) -> None:
@@ -97,14 +106,11 @@ class Session:
         def run(*args, **kwargs):
             try:
                 return fn(*args, **kwargs)
-            except (StoreError, ValueError) as exc:
+            except (VenturaError, ValueError) as exc:
                 self.notify("Could not do that", str(exc), error=True)
             except Exception as exc:  # surface anything else to the user too
-                from ventura_viz.errors import VenturaError
-
                 self.notify("Error", str(exc), error=True)
-                if not isinstance(exc, VenturaError):
-                    raise
+                raise
         return run
 
     @property
@@ -112,18 +118,11 @@ class Session:
         return (self.row.width, self.row.height) if self.row else (320, 240)
 
     def reset_view(self) -> None:
-        """Look at the canvas like a camera: from -z along +z, image rows downwards (viser draws
-        images with rows along +y), the 3D map beside it."""
-        cam = self.client.camera
-        w = CANVAS_HEIGHT * self.size[0] / self.size[1]
-        cam.up_direction = (0.0, -1.0, 0.0)
-        cam.position = (w * 0.5, 0.0, -5.0)
-        cam.look_at = (w * 0.5, 0.0, 0.0)
+        self.canvas.size = self.size
+        self.canvas.reset_view()
 
     # -- recording / frame ---------------------------------------------------------------------
     def open_recording(self, recording_id: int) -> None:
-        from ventura_viz.io.summary import GROUND_TRUTH_MASK_TOPIC
-
         with self._lock:
             row = self.store.recording(recording_id)
             rec = self.ws.open_recording(recording_id)
@@ -133,7 +132,8 @@ class Session:
             self.frame = 0
             self.edit = EditState()
             self.reload_labels()
-            self.draw_world()
+            self.canvas.size = self.size
+            self.world.set_recording(rec, self.size)
             for p in self.panels:
                 p.on_recording()
             self.show_frame(0)
@@ -198,7 +198,7 @@ class Session:
         if wp is not None and self.rec.intrinsics is not None:
             pts = np.vstack([[0, 0, 0], wp[0]])
             uv, ok = project_robot_points(pts, self.mount, self.rec.intrinsics)
-            wps.append((uv[ok], (255, 80, 80)))
+            wps.append((uv[ok], LABELLED_WAYPOINTS_COLOUR))
         heat = plan_mask = None
         latest = self.shown_run(f)
         if latest is not None:
@@ -206,19 +206,19 @@ class Session:
             if latest.get("waypoints") is not None and self.rec.intrinsics is not None:
                 pts = np.vstack([[0, 0, 0], latest["waypoints"]])
                 uv, ok = project_robot_points(pts, self.mount, self.rec.intrinsics)
-                wps.append((uv[ok], (0, 220, 255)))
+                wps.append((uv[ok], GROUNDED_WAYPOINTS_COLOUR))
         scale = 1
         img = compose(frame, self.layers, masks=masks, crumbs=crumbs, trails=trails,
                       waypoints_px=wps, polygon=self.edit.polygon or None,
                       polygon_colour=(255, 255, 255) if self.edit.mode != "subtract"
                       else (255, 60, 60), plan_heat=heat, plan_mask=plan_mask, scale=scale)
-        h = CANVAS_HEIGHT
-        w = h * frame.shape[1] / frame.shape[0]
-        scene = self.client.scene
         with self.client.atomic():
-            scene.add_image("/canvas", img, w, h, format="jpeg", jpeg_quality=88,
-                            position=(0.0, 0.0, 0.0))
-            self._update_world(frame, wp[0] if wp is not None else None, latest)
+            self.canvas.draw(img)
+            self.world.update(
+                self.rec, self.mount, f, frame,
+                waypoints=wp[0] if wp is not None and self.layers.waypoints else None,
+                plan_waypoints=(latest["waypoints"] if latest is not None and self.layers.plan
+                                else None))
             self.frame_label.value = self.describe_frame()
         self.shown_frame = f
 
@@ -234,99 +234,10 @@ class Session:
 
     # -- pointer mapping -------------------------------------------------------------------------
     def pixel_from_ray(self, origin, direction) -> tuple[float, float] | None:
-        o, d = np.asarray(origin, float), np.asarray(direction, float)
-        if abs(d[2]) < 1e-9:
-            return None
-        t = -o[2] / d[2]
-        if t <= 0:
-            return None
-        p = o + t * d
-        w, h = self.size
-        cw = CANVAS_HEIGHT * w / h
-        u = (p[0] / cw + 0.5) * w
-        v = (p[1] / CANVAS_HEIGHT + 0.5) * h
-        if not (0 <= u <= w and 0 <= v <= h):
-            return None
-        return float(u), float(v)
+        return self.canvas.pixel_from_ray(origin, direction)
 
     def pixel_from_screen(self, sx: float, sy: float) -> tuple[float, float] | None:
-        """Screen position (0..1, 0..1 from top-left) through the client camera to a pixel."""
-        cam = self.client.camera
-        from scipy.spatial.transform import Rotation
-
-        wxyz = np.asarray(cam.wxyz, float)
-        R = Rotation.from_quat([wxyz[1], wxyz[2], wxyz[3], wxyz[0]]).as_matrix()
-        tan_y = np.tan(cam.fov / 2)
-        x = (2 * sx - 1) * tan_y * cam.aspect
-        y = (2 * sy - 1) * tan_y
-        d = R @ np.array([x, y, 1.0])  # viser cameras use the OpenCV convention
-        return self.pixel_from_ray(cam.position, d)
-
-    # -- 3D map ----------------------------------------------------------------------------------
-    def _world_transform(self):
-        poses = self.rec.poses
-        if poses is None:
-            return None
-        pts = poses[:, :3, 3]
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-        extent = max(float((hi - lo)[:2].max()), 1.0)
-        s = WORLD_SIZE / extent
-        w = CANVAS_HEIGHT * self.size[0] / self.size[1]
-        centre = (lo + hi) / 2
-        offset = np.array([w / 2 + 0.4 + WORLD_SIZE / 2, 0.0, 0.0])
-        # The map lies flat beside the canvas as seen from the view above: world forward (+x)
-        # up the screen (-y), world left (+y) to the left (-x), height towards the viewer (-z).
-        rot = np.array([[0, -1, 0], [-1, 0, 0], [0, 0, -1.0]])
-        return lambda p: offset + s * ((np.asarray(p) - centre) @ rot.T), s, rot
-
-    def draw_world(self) -> None:
-        scene = self.client.scene
-        tf = self._world_transform()
-        for name in ("/world/trajectory", "/world/frustum", "/world/waypoints",
-                     "/world/plan_waypoints", "/world/robot"):
-            try:
-                scene.remove_by_name(name)
-            except Exception:  # absent already
-                pass
-        if tf is None:
-            return
-        f, _, _ = tf
-        pts = f(self.rec.poses[:, :3, 3])
-        segs = np.stack([pts[:-1], pts[1:]], axis=1)
-        scene.add_line_segments("/world/trajectory", segs, (150, 150, 150), thickness=3,
-                                thickness_units="screen")
-
-    def _update_world(self, frame: np.ndarray, waypoints, run) -> None:
-        tf = self._world_transform()
-        if tf is None:
-            return
-        f, s, rot = tf
-        from scipy.spatial.transform import Rotation
-
-        scene = self.client.scene
-        pose = self.rec.poses[self.frame]
-        cam = pose @ self.mount.robot_from_camera()
-        R = rot @ cam[:3, :3]
-        q = Rotation.from_matrix(R).as_quat()
-        fov = (2 * np.arctan(self.size[1] / 2 / self.rec.intrinsics.fy)
-               if self.rec.intrinsics is not None else 1.0)
-        step = max(1, frame.shape[0] // 90)  # a small thumbnail: it is a second texture upload
-        thumb = np.ascontiguousarray(frame[::step, ::step])
-        scene.add_camera_frustum("/world/frustum", fov=float(fov),
-                                 aspect=self.size[0] / self.size[1], scale=0.25,
-                                 image=thumb, format="jpeg", jpeg_quality=70,
-                                 wxyz=(q[3], q[0], q[1], q[2]), position=f(cam[:3, 3]),
-                                 color=(40, 40, 200))
-        if waypoints is not None and self.layers.waypoints:
-            wp_world = np.c_[waypoints, np.ones(len(waypoints))] @ pose.T
-            p = f(np.vstack([pose[:3, 3], wp_world[:, :3]]))
-            scene.add_line_segments("/world/waypoints", np.stack([p[:-1], p[1:]], 1),
-                                    (255, 80, 80), thickness=4, thickness_units="screen")
-        if run is not None and run.get("waypoints") is not None and self.layers.plan:
-            wpp = np.c_[run["waypoints"], np.ones(len(run["waypoints"]))] @ pose.T
-            p = f(np.vstack([pose[:3, 3], wpp[:, :3]]))
-            scene.add_line_segments("/world/plan_waypoints", np.stack([p[:-1], p[1:]], 1),
-                                    (0, 200, 255), thickness=4, thickness_units="screen")
+        return self.canvas.pixel_from_screen(sx, sy)
 
     # -- keeping tabs in step --------------------------------------------------------------------
     def store_changed(self) -> None:
@@ -356,26 +267,7 @@ class Session:
                                 f"({len(jobs) - len(active) + 1}/{len(jobs)})")
         self.jobs_bar.value = 100.0 * done / total
 
-    def _watch_store(self) -> None:
-        """Redraw when anything else (another tab, a CLI job) committed to the store: SQLite's
-        data_version on this thread's own connection changes with every commit of another
-        connection, so nothing is decoded to find out."""
-        version = None
-        while not self.closed:
-            time.sleep(1.0)
-            try:
-                self._show_jobs()
-            except Exception:  # the tab is closing
-                pass
-            try:
-                now = self.store.data_version()
-            except Exception:  # the store is busy or closing; try again next tick
-                continue
-            if version is not None and now != version:
-                try:
-                    self.recordings.refresh()
-                    if self.row is not None:
-                        self.store_changed()
-                except Exception:  # a tab that closed meanwhile
-                    pass
-            version = now
+    def _store_changed_elsewhere(self) -> None:
+        self.recordings.refresh()
+        if self.row is not None:
+            self.store_changed()

@@ -1,6 +1,7 @@
 """`GroundingPolicy`: a ResNet (transformers, plain torch) encodes the image; its feature map is
 stacked with the resized plan; a spatial softmax turns that into keypoints; an MLP predicts
-8 x 3 waypoints in the robot frame, normalised by the waypoint spacing."""
+the waypoints (count x 3, the training export's spec; the paper's 8) in the robot frame,
+normalised by the waypoint spacing."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ventura_viz.errors import VenturaError
+from ventura_viz.vocab import WaypointSpec
 
 CONFIG_NAME = "grounding_config.json"
 WEIGHTS_NAME = "grounding.pt"
@@ -37,10 +39,16 @@ class GroundingConfig:
     feature_stage: int = 2          # hidden_states index: 2 = stride 8
     keypoints: int = 32
     mlp_hidden: int = 256
-    num_waypoints: int = 8
-    spacing_m: float = 0.4
+    num_waypoints: int = WaypointSpec().count     # set from the training export's spec
+    spacing_m: float = WaypointSpec().spacing_m
     resolution: tuple[int, int] = (96, 128)
     pretrained_resnet: str | None = None
+    trained_on_plans: dict = field(default_factory=dict)
+    """The plans it learnt from (planner, guidance, steps): it is served plans made the same way."""
+
+    @property
+    def waypoint_spec(self) -> WaypointSpec:
+        return WaypointSpec(self.num_waypoints, self.spacing_m)
 
 
 class SpatialSoftmax(nn.Module):
@@ -88,8 +96,8 @@ class GroundingPolicy(nn.Module):
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1))
 
     def forward(self, image: torch.Tensor, plan: torch.Tensor) -> torch.Tensor:
-        """image (B, 3, H, W) in [0, 1], plan (B, 1, H, W) in [0, 1] -> waypoints (B, 8, 3) in
-        units of the spacing (multiply by `spacing_m` for metres)."""
+        """image (B, 3, H, W) in [0, 1], plan (B, 1, H, W) in [0, 1] -> waypoints
+        (B, num_waypoints, 3) in units of the spacing (multiply by `spacing_m` for metres)."""
         x = (image - self.mean) / self.std
         hs = self.resnet(x, output_hidden_states=True).hidden_states[self.config.feature_stage]
         p = F.interpolate(plan, size=hs.shape[-2:], mode="area")
@@ -98,7 +106,8 @@ class GroundingPolicy(nn.Module):
 
     @torch.no_grad()
     def predict(self, image_rgb: np.ndarray, plan: np.ndarray) -> np.ndarray:
-        """Waypoints (8, 3) in metres for one RGB uint8 image and an (H, W) plan in [0, 1]."""
+        """Waypoints (num_waypoints, 3) in metres for one RGB uint8 image and an (H, W) plan in
+        [0, 1]."""
         import cv2
 
         h, w = self.config.resolution
@@ -132,7 +141,10 @@ class GroundingPolicy(nn.Module):
         if not (folder / CONFIG_NAME).exists():
             raise VenturaError("not a grounding policy folder (no grounding_config.json); "
                                "train one with `ventura-viz train grounding`", folder)
-        d = json.loads((folder / CONFIG_NAME).read_text())
+        try:
+            d = json.loads((folder / CONFIG_NAME).read_text())
+        except ValueError as exc:
+            raise VenturaError(f"{CONFIG_NAME} is not valid JSON ({exc})", folder) from exc
         d["resolution"] = tuple(d["resolution"])
         model = cls(GroundingConfig(**d))
         state = torch.load(folder / WEIGHTS_NAME, map_location="cpu")

@@ -1,11 +1,13 @@
 """Training the grounding policy with the planner frozen: inputs are the planner's predicted
-plans (so it learns to cope with the planner's errors), or the labels with `plans="labels"`;
-MSE on waypoints normalised by the spacing."""
+plans (so it learns to cope with the planner's errors), made with the settings the system
+serves (the planner's recorded default guidance, 4 steps) unless told otherwise, or the labels
+with `plans="labels"`; MSE on waypoints normalised by the spacing. The waypoint count and
+spacing are the export's."""
 
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -13,19 +15,7 @@ import torch
 import torch.nn.functional as F
 
 from ventura_viz.errors import VenturaError
-
-
-@dataclass
-class GroundingTrainConfig:
-    preset: str = "tiny"
-    pretrained_resnet: str | None = None
-    plans: str = "predicted"       # predicted | labels
-    planner_steps: int = 4
-    steps: int = 2000
-    batch_size: int = 32
-    lr: float = 1e-3
-    max_samples: int = 1500
-    seed: int = 0
+from ventura_viz.grounding.config import GroundingTrainConfig
 
 
 def collect(ds, pipe, cfg: GroundingTrainConfig, progress: bool = True):
@@ -47,6 +37,7 @@ def collect(ds, pipe, cfg: GroundingTrainConfig, progress: bool = True):
             plan = ds.load_mask(int(i))
         else:
             out = pipe(img, ds.rows[int(i)]["caption"], num_steps=cfg.planner_steps,
+                       guidance=cfg.planner_guidance,
                        generator=torch.Generator().manual_seed(int(i)))
             plan = out.likelihood
         import cv2
@@ -54,7 +45,7 @@ def collect(ds, pipe, cfg: GroundingTrainConfig, progress: bool = True):
         imgs.append(cv2.resize(img, (res[1], res[0]), interpolation=cv2.INTER_AREA))
         plans.append(cv2.resize(plan.astype(np.float32), (res[1], res[0]),
                                 interpolation=cv2.INTER_AREA))
-        wps.append(np.asarray(ds.rows[int(i)]["waypoints"], np.float32).reshape(8, 3))
+        wps.append(ds.waypoints(int(i)))
     imgs = torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2).float() / 255
     plans = torch.from_numpy(np.stack(plans))[:, None]
     return imgs, plans, torch.from_numpy(np.stack(wps))
@@ -64,7 +55,7 @@ def train_grounding(data: str | Path, planner_dir: str | Path | None, out: str |
                     cfg: GroundingTrainConfig, *, progress: bool = True) -> dict:
     from tqdm import tqdm
 
-    from ventura_viz.data import PathPlanDataset
+    from ventura_viz.datasets.reader import PathPlanDataset
     from ventura_viz.grounding.model import PRESETS, GroundingConfig, GroundingPolicy
     from ventura_viz.planner.pipeline import PathPlanPipeline
     from ventura_viz.rerun_log import RerunFile
@@ -79,8 +70,17 @@ def train_grounding(data: str | Path, planner_dir: str | Path | None, out: str |
         pipe = PathPlanPipeline.from_pretrained(planner_dir)
     train = PathPlanDataset(data, "train")
     val = PathPlanDataset(data, "val")
+    spec = train.waypoint_spec
+    if cfg.plans == "predicted":
+        plan_source = {"source": "predicted", "planner": str(planner_dir),
+                       "guidance": pipe.default_guidance if cfg.planner_guidance is None
+                       else cfg.planner_guidance, "num_steps": cfg.planner_steps}
+    else:
+        plan_source = {"source": "labels"}
     model = GroundingPolicy(GroundingConfig(preset=cfg.preset, resnet=dict(PRESETS[cfg.preset]),
-                                            pretrained_resnet=cfg.pretrained_resnet))
+                                            pretrained_resnet=cfg.pretrained_resnet,
+                                            num_waypoints=spec.count, spacing_m=spec.spacing_m,
+                                            trained_on_plans=plan_source))
     spacing = model.config.spacing_m
     imgs, plans, wps = collect(train, pipe, cfg, progress)
     target = wps / spacing
@@ -98,14 +98,15 @@ def train_grounding(data: str | Path, planner_dir: str | Path | None, out: str |
         loss.backward()
         opt.step()
         sched.step()
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
         if step % 10 == 0:
             rr.stream.set_time("step", sequence=step)
-            rr.log_scalar("train/grounding_loss", float(loss))
+            rr.log_scalar("train/grounding_loss", losses[-1])
     rr.close()
     model.eval()
     summary = {"steps": cfg.steps, "final_loss": float(np.mean(losses[-50:])),
-               "train_samples": len(imgs), "config": asdict(cfg)}
+               "train_samples": len(imgs), "waypoints": spec.to_dict(), "plans": plan_source,
+               "config": asdict(cfg)}
     if len(val):
         vcfg = GroundingTrainConfig(**{**asdict(cfg), "max_samples": 200})
         vi, vp, vw = collect(val, pipe, vcfg, progress=False)

@@ -5,10 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from ventura_viz.errors import FrameDecodeError, RecordingError, os_error_reason
+from ventura_viz.io.codecs import EncodedImage
 from ventura_viz.io.recording import (
     AlignedChannel,
     CameraIntrinsics,
-    EncodedImage,
     PoseTrack,
     Recording,
 )
@@ -96,6 +96,10 @@ def _open(path: Path, topics: dict) -> Recording:
         from ventura_viz.io.rosbag_reader import read_rosbag
 
         return read_rosbag(path, **topics)
+    if any(topics.values()):  # videos and image folders have one camera and no topics
+        chosen = ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in topics.items() if v)
+        raise RecordingError(f"a {fmt} has no topics to choose from ({chosen}); topics apply "
+                             "to MCAP files and ROS bags", path)
     if fmt == "video":
         from ventura_viz.io.video_reader import read_video
 

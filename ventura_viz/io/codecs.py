@@ -2,11 +2,20 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 
 from ventura_viz.errors import FrameDecodeError
-from ventura_viz.io.recording import EncodedImage
+
+
+@dataclass(frozen=True)
+class EncodedImage:
+    """Bytes of one image as stored in the log: `kind` is 'jpeg', 'png' or 'raw'."""
+
+    kind: str
+    data: bytes | np.ndarray
 
 RAW_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8", "mono8", "mono16", "8uc1", "8uc3", "16uc1")
 JPEG_MAGIC = b"\xff\xd8"

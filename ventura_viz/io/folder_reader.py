@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 
 from ventura_viz.errors import RecordingError
-from ventura_viz.io.codecs import compressed_kind
-from ventura_viz.io.recording import EncodedImage, ImageSource, PoseTrack, Recording
+from ventura_viz.io.codecs import EncodedImage, compressed_kind
+from ventura_viz.io.recording import ImageSource, PoseTrack, Recording
 from ventura_viz.io.safe_pickle import load_data_pickle
 from ventura_viz.io.video_reader import load_sidecar, sidecar_geometry
 

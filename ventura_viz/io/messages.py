@@ -20,11 +20,10 @@ from typing import Any, Callable
 import numpy as np
 
 from ventura_viz.errors import RecordingError
-from ventura_viz.io.codecs import compressed_kind, looks_valid, raw_to_rgb
+from ventura_viz.io.codecs import EncodedImage, compressed_kind, looks_valid, raw_to_rgb
 from ventura_viz.io.recording import (
     AlignedChannel,
     CameraIntrinsics,
-    EncodedImage,
     ImageSource,
     PoseTrack,
     Recording,

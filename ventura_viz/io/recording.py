@@ -16,6 +16,7 @@ from typing import Any, Callable, Iterator, Sequence
 import numpy as np
 
 from ventura_viz.errors import FrameDecodeError
+from ventura_viz.io.codecs import EncodedImage, decode_encoded
 
 
 @dataclass(frozen=True)
@@ -125,14 +126,6 @@ class PoseTrack:
         return out
 
 
-@dataclass(frozen=True)
-class EncodedImage:
-    """Bytes of one image as stored in the log: `kind` is 'jpeg', 'png' or 'raw'."""
-
-    kind: str
-    data: bytes | np.ndarray
-
-
 class ImageSource(abc.ABC):
     """Random access to the encoded images of one channel. Subclasses hold offsets, not pixels."""
 
@@ -143,8 +136,6 @@ class ImageSource(abc.ABC):
     def encoded(self, index: int) -> EncodedImage: ...
 
     def decode(self, index: int) -> np.ndarray:
-        from ventura_viz.io.codecs import decode_encoded
-
         return decode_encoded(self.encoded(index))
 
 

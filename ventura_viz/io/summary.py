@@ -5,9 +5,8 @@ from __future__ import annotations
 from typing import Any
 
 from ventura_viz.io.recording import Recording
+from ventura_viz.vocab import GROUND_TRUTH_TASK_TOPIC
 
-GROUND_TRUTH_MASK_TOPIC = "/ground_truth/path_mask"
-GROUND_TRUTH_TASK_TOPIC = "/ground_truth/task"
 
 
 def summarise(rec: Recording, *, verify: bool = False) -> dict[str, Any]:

@@ -18,13 +18,8 @@ from typing import Any
 import numpy as np
 
 from ventura_viz.errors import FrameDecodeError, RecordingError
-from ventura_viz.io.recording import (
-    CameraIntrinsics,
-    EncodedImage,
-    ImageSource,
-    PoseTrack,
-    Recording,
-)
+from ventura_viz.io.codecs import EncodedImage
+from ventura_viz.io.recording import CameraIntrinsics, ImageSource, PoseTrack, Recording
 
 VIDEO_SUFFIXES = {".mp4", ".mkv", ".webm", ".avi", ".mov"}
 

@@ -106,3 +106,21 @@ class ChatEndpoint:
         lines = [re.sub(r"^[\s\-\*\d\.\)]+", "", ln).strip().strip('"') for ln in
                  str(text).splitlines()]
         return [ln for ln in lines if ln and ln.lower() != caption.lower()][:n]
+
+
+def caption_variants(caption: str, count: int, *, seed: int = 0,
+                     endpoint: "ChatEndpoint | None" = None, image=None
+                     ) -> tuple[list[str], list[str]]:
+    """Variants of a caption: `count` offline paraphrases, plus what `endpoint` suggests for the
+    RGB `image` when one is configured. Returns (distinct variants, warnings); an endpoint that
+    fails is a warning, never an error. Used by the auto-labeller and the app alike."""
+    variants = paraphrase(caption, count, seed=seed)
+    warnings: list[str] = []
+    if endpoint is not None and image is not None:
+        from ventura_viz.io.codecs import encode_jpeg
+
+        try:
+            variants += endpoint.variants(encode_jpeg(image), caption)
+        except RuntimeError as exc:
+            warnings.append(f"caption endpoint failed, offline variants only: {exc}")
+    return [v for v in dict.fromkeys(variants) if v != caption], warnings

@@ -16,12 +16,6 @@ import numpy as np
 from ventura_viz.labels.breadcrumbs import LEFT, RIGHT
 
 
-def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
-    """Intersection over union of two boolean masks (1 when both are empty)."""
-    union = np.logical_or(a, b).sum()
-    return float(np.logical_and(a, b).sum() / union) if union else 1.0
-
-
 @dataclass(frozen=True)
 class MaskFitConfig:
     """Quality gate and cleaning. Defaults follow the reference pipeline (method notes)."""

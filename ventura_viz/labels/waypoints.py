@@ -6,12 +6,14 @@ from __future__ import annotations
 import numpy as np
 
 from ventura_viz.geometry import world_to_robot
+from ventura_viz.vocab import WaypointSpec
 
 
-def waypoints_from_poses(poses: np.ndarray, frame: int, *, count: int = 8,
-                         spacing_m: float = 0.4) -> tuple[np.ndarray, bool]:
-    """(count, 3) waypoints for `frame` and whether the remaining path was long enough (when not,
-    the last reachable point is repeated)."""
+def waypoints_from_poses(poses: np.ndarray, frame: int, spec: WaypointSpec = WaypointSpec()
+                         ) -> tuple[np.ndarray, bool]:
+    """(spec.count, 3) waypoints for `frame` and whether the remaining path was long enough
+    (when not, the last reachable point is repeated)."""
+    count, spacing_m = spec.count, spec.spacing_m
     pos = poses[frame:, :3, 3]
     if len(pos) < 2:
         return np.zeros((count, 3), np.float32), False

@@ -19,9 +19,9 @@ import torch
 import torch.nn.functional as F
 
 from ventura_viz.errors import VenturaError
+from ventura_viz.planner.config import CONFIG_NAME, read_planner_config
 from ventura_viz.planner.text import InstructionEncoder
 
-CONFIG_NAME = "planner_config.json"
 
 
 @dataclass
@@ -33,6 +33,8 @@ class PlanOutput:
     mask: np.ndarray
     timings_ms: dict = field(default_factory=dict)
     waypoints: np.ndarray | None = None
+    settings: dict = field(default_factory=dict)
+    """What this plan was made with: guidance, num_steps, ensemble, resolution."""
 
 
 def image_to_tensor(image: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
@@ -40,19 +42,6 @@ def image_to_tensor(image: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
     img = cv2.resize(image, (size[1], size[0]), interpolation=cv2.INTER_AREA)
     t = torch.from_numpy(img).permute(2, 0, 1).float() / 127.5 - 1.0
     return t[None]
-
-
-def read_planner_config(folder: str | Path) -> dict:
-    """A planner folder's `planner_config.json` (cheap: no weights are loaded)."""
-    folder = Path(folder)
-    cfg_path = folder / CONFIG_NAME
-    if not cfg_path.exists():
-        raise VenturaError("not a ventura-viz planner folder (no planner_config.json); "
-                           "train one with `ventura-viz train planner`", folder)
-    try:
-        return json.loads(cfg_path.read_text())
-    except ValueError as exc:
-        raise VenturaError(f"planner_config.json is not valid JSON ({exc})", cfg_path) from exc
 
 
 class PathPlanPipeline:
@@ -63,8 +52,8 @@ class PathPlanPipeline:
         self.scheduler = scheduler
         self.resolution = tuple(int(v) for v in resolution)
         self.preset, self.threshold = preset, threshold
-        # the guidance this model was validated with (the app's initial value; `__call__`
-        # keeps 1.0 as its default, like the reference)
+        # the guidance this model was validated with: what `guidance=None` means, wherever
+        # the planner is run (the app, eval, grounding training, benchmarks)
         self.default_guidance = float(default_guidance)
         self.device = device
         self._ddim_cache: dict = {}  # num_steps -> DDIM sampler with its timesteps set
@@ -169,9 +158,13 @@ class PathPlanPipeline:
 
     @torch.no_grad()
     def __call__(self, image: np.ndarray, instruction: str, *, num_steps: int = 4,
-                 guidance: float = 1.0, ensemble: int = 1,
+                 guidance: float | None = None, ensemble: int = 1,
                  generator: torch.Generator | None = None,
                  callback: Callable[[int, int], None] | None = None) -> PlanOutput:
+        """Plan for one RGB uint8 image. `guidance` None is the model's recorded
+        `default_guidance` (the Marigold pattern: the checkpoint knows its settings); 1.0 runs
+        without classifier-free guidance."""
+        guidance = self.default_guidance if guidance is None else float(guidance)
         if image.ndim != 3 or image.shape[2] != 3:
             raise VenturaError(f"image must be H x W x 3 RGB, got shape {image.shape}")
         if num_steps < 1 or ensemble < 1:
@@ -216,7 +209,10 @@ class PathPlanPipeline:
         like = cv2.resize(like, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_LINEAR)
         timings["decode"] = (time.perf_counter() - t0) * 1000
         like = np.clip(like, 0.0, 1.0).astype(np.float32)
-        return PlanOutput(likelihood=like, mask=like >= self.threshold, timings_ms=timings)
+        settings = {"guidance": guidance, "num_steps": int(num_steps), "ensemble": int(ensemble),
+                    "resolution": list(self.resolution)}
+        return PlanOutput(likelihood=like, mask=like >= self.threshold, timings_ms=timings,
+                          settings=settings)
 
 
 def model_card(cfg: dict, pipe: "PathPlanPipeline") -> str:

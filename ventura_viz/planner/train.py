@@ -9,7 +9,7 @@ loss curves and sample predictions in `OUT/training.rrd`. Runs under `accelerate
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -17,55 +17,9 @@ import torch
 import torch.nn.functional as F
 
 from ventura_viz.errors import VenturaError
-from ventura_viz.labels.masks import mask_iou
+from ventura_viz.metrics import mask_iou
+from ventura_viz.planner.config import PLANNER_PRESETS, PlannerTrainConfig  # noqa: F401
 from ventura_viz.planner.model import unet_forward
-
-
-@dataclass
-class PlannerTrainConfig:
-    """Planner training settings (paper values where it gives them: lr 3e-4, p_drop 0.05).
-
-    Attributes:
-        preset: `tiny` (trains its own VAE) or `sd2` (needs `pretrained`).
-        pretrained: SD2 folder or hub id for the sd2 preset.
-        resolution: (H, W) processing resolution.
-        steps: optimiser steps for the UNet; vae_steps: steps of the tiny VAE stage.
-        batch_size, grad_accum: per-step batch and accumulation.
-        lr, warmup, final_lr_frac: Adam schedule (warm-up, then exponential decay).
-        drop_prob: probability of training with the empty instruction (for guidance).
-        multires_noise: Marigold multi-resolution noise strength (0 disables), annealed in t.
-        mixed_precision: `auto`, `no`, `fp16`, `bf16`.
-        val_every, val_samples: validation cadence and size; checkpoint_every: resume points.
-        init_from: a trained planner folder to fine-tune (UNet and VAE taken from it; no VAE
-            stage), with a fresh optimiser and schedule.
-        vae_crop: (h, w) crops for the tiny VAE stage (None: whole frames).
-        contrast_weight: extra loss weight on the latent pixels where labels of the same image
-            disagree (several instructions for one frame): only the instruction can tell those
-            pixels apart, and without the weight they are a few percent of the loss. 0 disables.
-        contrast_fraction: share of each batch drawn from those samples (0: uniform sampling).
-    """
-
-    preset: str = "tiny"
-    pretrained: str | None = None
-    resolution: tuple[int, int] = (96, 128)
-    steps: int = 3000
-    vae_steps: int = 1500
-    batch_size: int = 8
-    grad_accum: int = 1
-    lr: float = 3e-4
-    warmup: int = 100
-    final_lr_frac: float = 0.1
-    drop_prob: float = 0.05
-    multires_noise: float = 0.9
-    mixed_precision: str = "auto"
-    val_every: int = 500
-    val_samples: int = 16
-    checkpoint_every: int = 500
-    seed: int = 0
-    init_from: str | None = None
-    vae_crop: tuple[int, int] | None = None
-    contrast_weight: float = 0.0
-    contrast_fraction: float = 0.0
 
 
 def lr_lambda(cfg: PlannerTrainConfig):
@@ -144,7 +98,7 @@ def contrast_weights(images: torch.Tensor, masks: torch.Tensor, latent_size: tup
 
 
 def _load_split(data: Path, split: str, resolution):
-    from ventura_viz.data import PathPlanDataset
+    from ventura_viz.datasets.reader import PathPlanDataset
 
     ds = PathPlanDataset(data, split, size=tuple(resolution), normalise="minus_one_one")
     return ds
@@ -403,7 +357,8 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
         rr.close()
     pipe.unet = acc.unwrap_model(unet).eval()
     pipe.save_pretrained(out)
-    summary = {"steps": step, "final_loss": float(np.mean(history["loss"][-50:]))
+    summary = {"steps": step, "steps_this_run": step - start, "resumed_from_step": start,
+               "final_loss": float(np.mean(history["loss"][-50:]))
                if history["loss"] else None, "val_iou": history["val_iou"],
                "config": asdict(cfg), "train_samples": len(train), "val_samples": len(val),
                "contrasted_samples": contrasted}

@@ -18,11 +18,11 @@ import numpy as np
 from ventura_viz.io.codecs import encode_jpeg, encode_png
 from ventura_viz.io.mcap_writer import CAMERA_INFO_TOPIC, IMAGE_TOPIC, ODOM_TOPIC, Ros2McapWriter
 from ventura_viz.io.recording import CameraIntrinsics
-from ventura_viz.io.summary import GROUND_TRUTH_MASK_TOPIC, GROUND_TRUTH_TASK_TOPIC
 from ventura_viz.sim.objects import cone_mesh_vertices, object_mjcf
 from ventura_viz.sim.tasks import build_task
 from ventura_viz.sim.textures import TERRAINS, terrain_texture
 from ventura_viz.sim.world import ROBOT_WIDTH, Scene
+from ventura_viz.vocab import GROUND_TRUTH_MASK_TOPIC, GROUND_TRUTH_TASK_TOPIC, SCENE_METADATA
 
 
 @dataclass(frozen=True)
@@ -256,7 +256,7 @@ def generate_episode(cfg: EpisodeConfig, out: str | Path) -> dict:
                            linear=(float(v_t[i]), 0.0, 0.0), angular=(0.0, 0.0, yaw_rate))
                 if i % int(max(cfg.rate_hz, 1)) == 0:
                     w.string(GROUND_TRUTH_TASK_TOPIC, t_ns, json.dumps(scene.task))
-            w.metadata("scene", {
+            w.metadata(SCENE_METADATA, {
                 "objects": json.dumps([o.to_dict() for o in scene.objects]),
                 "terrain": json.dumps({"base": scene.base_terrain,
                                        "patches": [p.to_dict() for p in scene.patches]}),

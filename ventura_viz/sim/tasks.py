@@ -13,13 +13,13 @@ from ventura_viz.sim.textures import TERRAINS
 from ventura_viz.sim.world import (
     FLAT_KINDS,
     RES,
-    TASK_TYPES,
     Patch,
     Scene,
     free_spot,
     plan_route,
     random_object,
 )
+from ventura_viz.vocab import TASK_TYPES
 
 CAPTIONS = {
     "task_agnostic": ["drive ahead and avoid obstacles", "go forward", "keep driving forward",
@@ -45,7 +45,7 @@ GOAL_KINDS = ["traffic cone", "trash can", "bench", "cardboard box", "ball", "po
 SPATIAL_KINDS = ["bench", "trash can", "pole", "chair", "cardboard box", "person"]
 
 
-def _base_scene(rng: np.random.Generator) -> Scene:
+def base_scene(rng: np.random.Generator) -> Scene:
     """Grass with a sidewalk, a dirt path and a gravel or mulch patch in random places."""
     side = rng.choice([-1, 1])
     walk_y = float(side * rng.uniform(2.0, 4.0))
@@ -153,7 +153,7 @@ def build_task(task_type: str, rng: np.random.Generator, goal_index: int | None 
 
 def _build_task_once(task_type: str, rng: np.random.Generator, goal_index: int | None,
                      goal_choices: int) -> tuple[Scene, np.ndarray]:
-    scene = _base_scene(rng)
+    scene = base_scene(rng)
     goal_y = float(rng.uniform(-1.5, 1.5))
     goal = (float(rng.uniform(13, 16)), goal_y)
     extra = None

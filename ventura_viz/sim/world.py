@@ -18,8 +18,6 @@ RES = 0.1
 X_RANGE = (-2.0, 20.0)
 Y_RANGE = (-8.0, 8.0)
 ROBOT_WIDTH = 0.5
-TASK_TYPES = ("task_agnostic", "object_goal", "obstacle_avoidance", "terrain_preference",
-              "spatial")
 FLAT_KINDS = {"safety vest", "garden hose"}  # a robot may drive over these unless told not to
 
 

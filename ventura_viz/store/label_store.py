@@ -19,10 +19,11 @@ import hashlib
 import base64
 import io
 import json
+import re
 import sqlite3
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Iterator, Sequence
 
@@ -31,18 +32,17 @@ import numpy as np
 
 from ventura_viz.errors import VenturaError
 from ventura_viz.store.schema import MIGRATIONS, SCHEMA_VERSION
+from ventura_viz.vocab import (
+    CAPTION_KINDS,
+    LABEL_PRIORITY,
+    PROVENANCES,
+    REVIEW_STATUSES,
+    STAGED_PROVENANCES,
+)
 
 if TYPE_CHECKING:
     from ventura_viz.labels.breadcrumbs import BandedTracks
 
-PROVENANCES = ("auto", "edited", "propagated", "predicted", "ground_truth")
-CAPTION_KINDS = ("seed", "augmented", "human")
-REVIEW_STATUSES = ("unreviewed", "accepted", "rejected")
-# Which mask a frame's label is, when several exist: a person's edit beats a mask carried from
-# an edit, which beats the auto label.
-LABEL_PRIORITY = ("edited", "propagated", "auto")
-# What a run of the labeller replaces when it finishes (staged meanwhile).
-STAGED_PROVENANCES = ("auto", "ground_truth")
 
 # Primary keys of the tables that history entries touch.
 KEYS = {"masks": ("recording_id", "frame", "provenance"), "captions": ("id",),
@@ -70,6 +70,21 @@ class RecordingRow:
     height: int
     has_poses: bool
     info: dict
+    camera: str = ""
+    topics: dict = field(default_factory=dict)
+    geometry: dict = field(default_factory=dict)
+
+    @property
+    def file_stem(self) -> str:
+        """A file-name-safe stem for what is written about this recording (exports, .rrd)."""
+        return file_stem(self.name)
+
+
+def file_stem(recording_name: str) -> str:
+    """`drive.mcap` -> `drive`; `drive.mcap [/rear/image]` -> `drive_rear_image`."""
+    base, _, camera = recording_name.partition(" [")
+    stem = Path(base).stem + ("_" + camera.rstrip("]").strip("/") if camera else "")
+    return re.sub(r"[^\w.-]+", "_", stem).strip("_") or "recording"
 
 
 @dataclass
@@ -296,14 +311,26 @@ class LabelStore:
             raise StoreError(f"label database has schema version {version}, newer than this "
                              f"ventura-viz understands ({SCHEMA_VERSION}); upgrade ventura-viz",
                              self.path)
-        for v in range(version + 1, SCHEMA_VERSION + 1):
-            with self.transaction() as c:
-                for statement in _statements(MIGRATIONS[v]):
-                    c.execute(statement)
-                if v in POST_MIGRATIONS:
-                    POST_MIGRATIONS[v](c)
-                c.execute("INSERT INTO meta(key, value) VALUES('schema_version', ?) "
-                          "ON CONFLICT(key) DO UPDATE SET value = excluded.value", (str(v),))
+        if version == SCHEMA_VERSION:
+            return
+        # Rebuilding a table others reference needs foreign keys off (a DROP would cascade);
+        # the pragma only takes effect outside a transaction.
+        conn.execute("PRAGMA foreign_keys = OFF")
+        try:
+            for v in range(version + 1, SCHEMA_VERSION + 1):
+                with self.transaction() as c:
+                    for statement in _statements(MIGRATIONS[v]):
+                        c.execute(statement)
+                    if v in POST_MIGRATIONS:
+                        POST_MIGRATIONS[v](c)
+                    broken = c.execute("PRAGMA foreign_key_check").fetchall()
+                    if broken:
+                        raise StoreError(f"migration to schema {v} left {len(broken)} dangling "
+                                         "references; nothing was changed", self.path)
+                    c.execute("INSERT INTO meta(key, value) VALUES('schema_version', ?) "
+                              "ON CONFLICT(key) DO UPDATE SET value = excluded.value", (str(v),))
+        finally:
+            conn.execute("PRAGMA foreign_keys = ON")
 
     # -- history machinery ---------------------------------------------------------------------
     def _row(self, conn, table: str, key: dict) -> dict | None:
@@ -376,8 +403,15 @@ class LabelStore:
         return [dict(r) for r in rows]
 
     # -- recordings ----------------------------------------------------------------------------
-    def register_recording(self, path: str | Path, recording=None) -> RecordingRow:
-        """Add a recording (or find it by content, relinking a moved file to `path`)."""
+    def register_recording(self, path: str | Path, recording=None, *,
+                           topics: dict | None = None) -> RecordingRow:
+        """Add a recording, or find it by content (relinking a moved file to `path`).
+
+        A recording is a file and the camera chosen in it. `topics` (`image_topic`,
+        `pose_topic`, `camera_info_topic`, as chosen on the command line) are stored with it and
+        used whenever the workspace opens it; another image topic of the same file is another
+        recording (the second camera of a two-camera log). `recording`, when given, must have
+        been opened with these topics."""
         from ventura_viz.io import open_recording
         from ventura_viz.io.summary import summarise
 
@@ -387,36 +421,48 @@ class LabelStore:
         except UnicodeEncodeError:
             raise StoreError("the file name is not valid UTF-8; rename it to add it to a "
                              "workspace (names are stored as text)", path) from None
+        topics = {k: v for k, v in (topics or {}).items() if v}
+        camera = topics.get("image_topic", "")
         fp = fingerprint_path(path)
         with self.transaction() as conn:
-            row = conn.execute("SELECT * FROM recordings WHERE fingerprint = ?", (fp,)).fetchone()
+            row = _same_recording(conn.execute("SELECT * FROM recordings WHERE fingerprint = ?",
+                                               (fp,)).fetchall(), camera)
             if row is not None:
-                if row["path"] != str(path):
-                    conn.execute("UPDATE recordings SET path = ? WHERE id = ?", (str(path),
-                                                                                 row["id"]))
+                stored = json.loads(row["topics_json"])
+                if row["path"] != str(path) or {**stored, **topics} != stored:
+                    conn.execute("UPDATE recordings SET path = ?, topics_json = ? WHERE id = ?",
+                                 (str(path), json.dumps({**stored, **topics}), row["id"]))
                 return self.recording(row["id"])
-        rec = recording if recording is not None else open_recording(path)
+        rec = recording if recording is not None else open_recording(path, **topics)
         info = summarise(rec)
         info.pop("topics", None)
+        name = path.name if not camera else f"{path.name} [{camera}]"
         with self.transaction() as conn:
-            row = conn.execute("SELECT id FROM recordings WHERE fingerprint = ?", (fp,)).fetchone()
+            row = _same_recording(conn.execute("SELECT * FROM recordings WHERE fingerprint = ?",
+                                               (fp,)).fetchall(), camera)
             if row is None:  # another process may have registered it meanwhile
-                conn.execute(
-                    "INSERT INTO recordings(fingerprint, path, name, format, frames, duration_s, "
-                    "fps, width, height, has_poses, info_json, added_at) "
-                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                    (fp, str(path), path.name, rec.format, len(rec), rec.duration_s, rec.fps,
+                cur = conn.execute(
+                    "INSERT INTO recordings(fingerprint, camera, path, name, format, frames, "
+                    "duration_s, fps, width, height, has_poses, info_json, topics_json, "
+                    "added_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    (fp, camera, str(path), name, rec.format, len(rec), rec.duration_s, rec.fps,
                      info["width"], info["height"], int(rec.has_poses), json.dumps(info),
-                     time.time()))
-            row = conn.execute("SELECT id FROM recordings WHERE fingerprint = ?", (fp,)).fetchone()
+                     json.dumps(topics), time.time()))
+                return self.recording(int(cur.lastrowid))
         return self.recording(row["id"])
+
+    def topics(self, recording_id: int) -> dict:
+        """The topics chosen for a recording (only those that were chosen)."""
+        return dict(self.recording(recording_id).topics)
 
     def _recording_row(self, r: sqlite3.Row) -> RecordingRow:
         return RecordingRow(id=r["id"], fingerprint=r["fingerprint"], path=r["path"],
                             name=r["name"], format=r["format"], frames=r["frames"],
                             duration_s=r["duration_s"], fps=r["fps"], width=r["width"],
                             height=r["height"], has_poses=bool(r["has_poses"]),
-                            info=json.loads(r["info_json"]))
+                            info=json.loads(r["info_json"]), camera=r["camera"],
+                            topics=json.loads(r["topics_json"]),
+                            geometry=json.loads(r["geometry_json"]))
 
     def recording(self, recording_id: int) -> RecordingRow:
         r = self._conn().execute("SELECT * FROM recordings WHERE id = ?",
@@ -443,8 +489,8 @@ class LabelStore:
                  or conn.execute("SELECT * FROM recordings WHERE fingerprint = ?",
                                  (fingerprint_path(p),)).fetchone())
         if r is None:
-            r = conn.execute("SELECT * FROM recordings WHERE name = ? ORDER BY id",
-                             (p.name,)).fetchone()
+            r = conn.execute("SELECT * FROM recordings WHERE name IN (?, ?) ORDER BY name = ? "
+                             "DESC, id", (s, p.name, s)).fetchone()
         if r is None:
             raise StoreError(f"recording {s!r} is not in the workspace", self.path)
         return self._recording_row(r)
@@ -591,6 +637,46 @@ class LabelStore:
                 key = {"recording_id": recording_id, "frame": int(f), "provenance": "auto"}
                 e.put("masks", key, {**key, "png": encode_mask(m), "quality_json": json.dumps(q),
                                      "success": int(ok), "keyframe": 0, "updated_at": now})
+
+    def delete_crumbs_in_rect(self, recording_id: int, frame: int,
+                              rect: tuple[float, float, float, float]) -> dict:
+        """Disable the crumbs `frame` sees inside the pixel rectangle (x0, y0, x1, y1) and
+        refit every frame they touched with the track set's recorded mask settings: one
+        undoable action. Returns {"deleted", "refit_frames", "frames"}."""
+        from ventura_viz.labels.refit import (
+            crumbs_in_rect,
+            frames_seeing,
+            mask_config_of,
+            refit_frames,
+        )
+
+        row = self.recording(recording_id)
+        if not 0 <= frame < row.frames:
+            raise StoreError(f"frame {frame} is outside 0..{row.frames - 1}")
+        ts = self.latest_track_set(recording_id)
+        if ts is None:
+            raise StoreError(f"{row.name} has no breadcrumb tracks (auto-label it first)")
+        crumbs = ts.crumbs
+        hit = crumbs_in_rect(crumbs, frame, rect)
+        if not len(hit):
+            return {"deleted": 0, "refit_frames": 0, "frames": []}
+        disabled = crumbs.disabled.copy()
+        disabled[hit] = True
+        crumbs.disabled = disabled
+        frames = frames_seeing(crumbs, hit, row.frames)
+        masks = refit_frames(crumbs, frames, (row.width, row.height), mask_config_of(ts.params))
+        self.delete_crumbs_and_refit(recording_id, ts.id, disabled, masks)
+        return {"deleted": int(len(hit)), "refit_frames": len(frames), "frames": frames}
+
+    def crumb_counts(self, recording_id: int, frame: int | None = None) -> dict:
+        """See `ventura_viz.labels.refit.crumb_counts`."""
+        from ventura_viz.labels.refit import crumb_counts
+
+        row = self.recording(recording_id)
+        if frame is not None and not 0 <= frame < row.frames:
+            raise StoreError(f"frame {frame} is outside 0..{row.frames - 1}")
+        ts = self.latest_track_set(recording_id)
+        return crumb_counts(ts.crumbs if ts else None, row.frames, frame)
 
     # -- masks ---------------------------------------------------------------------------------
     def put_masks(self, recording_id: int, provenance: str,
@@ -869,6 +955,16 @@ class _EditRecorder:
 def _plain(store: LabelStore):
     with store.transaction() as conn:
         yield _EditRecorder(store, conn)
+
+
+def _same_recording(rows: list, camera: str):
+    """Among the rows of one file, the one for `camera` (an image topic, '' = auto-detected):
+    the row chosen with that topic, or the auto-detected one when that resolved to it."""
+    exact = [r for r in rows if r["camera"] == camera]
+    if exact or not camera:
+        return exact[0] if exact else None
+    return next((r for r in rows if r["camera"] == "" and
+                 json.loads(r["info_json"]).get("image_topic") == camera), None)
 
 
 def _caption(r: sqlite3.Row) -> Caption:

@@ -6,7 +6,8 @@ a set complete once every chunk is in. Version 3 stages a run's masks and waypoi
 labels they replace (a relabel switches over in one transaction, so an interrupted one loses
 nothing) and stores undo history as JSON data instead of pickles (a shared workspace must not
 be able to run code); the conversion of old history is `POST_MIGRATIONS[3]` in the label
-store. A database from a newer release (higher version) is refused, never modified.
+store. Tables are rebuilt with foreign keys off (SQLite's documented procedure) and checked
+after. A database from a newer release (higher version) is refused, never modified.
 """
 
 from __future__ import annotations
@@ -116,8 +117,33 @@ CREATE TABLE track_chunks (
 );
 """,
     3: """
-ALTER TABLE recordings ADD COLUMN topics_json TEXT NOT NULL DEFAULT '{}';
-ALTER TABLE recordings ADD COLUMN geometry_json TEXT NOT NULL DEFAULT '{}';
+-- A recording is a file and the camera chosen in it (`camera`: the image topic asked for, ''
+-- for the auto-detected one), so both cameras of a two-camera log can be labelled. The topics
+-- chosen are kept (`topics_json`) and honoured whenever the workspace opens the file.
+CREATE TABLE recordings_v3 (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    fingerprint TEXT NOT NULL,
+    camera TEXT NOT NULL DEFAULT '',
+    path TEXT NOT NULL,
+    name TEXT NOT NULL,
+    format TEXT NOT NULL,
+    frames INTEGER NOT NULL,
+    duration_s REAL NOT NULL,
+    fps REAL NOT NULL,
+    width INTEGER NOT NULL,
+    height INTEGER NOT NULL,
+    has_poses INTEGER NOT NULL,
+    info_json TEXT NOT NULL,
+    topics_json TEXT NOT NULL DEFAULT '{}',
+    geometry_json TEXT NOT NULL DEFAULT '{}',
+    added_at REAL NOT NULL,
+    UNIQUE (fingerprint, camera)
+);
+INSERT INTO recordings_v3(id, fingerprint, path, name, format, frames, duration_s, fps, width,
+    height, has_poses, info_json, added_at) SELECT id, fingerprint, path, name, format, frames,
+    duration_s, fps, width, height, has_poses, info_json, added_at FROM recordings;
+DROP TABLE recordings;
+ALTER TABLE recordings_v3 RENAME TO recordings;
 
 CREATE TABLE masks_v3 (
     recording_id INTEGER NOT NULL REFERENCES recordings(id) ON DELETE CASCADE,

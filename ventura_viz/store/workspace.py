@@ -74,6 +74,8 @@ class Workspace:
         return target
 
     def open_recording(self, recording_id: int):
+        """The recording's file, opened with the topics chosen for it."""
         from ventura_viz.io import open_recording
 
-        return open_recording(self.store.resolve_path(recording_id))
+        path = self.store.resolve_path(recording_id)
+        return open_recording(path, **self.store.topics(recording_id))

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from ventura_viz.tracking.base import Tracker, TrackerError
 from ventura_viz.tracking.lk import LKTracker
+from ventura_viz.vocab import TRACKERS
 
-TRACKERS = ("lk", "cotracker3", "geometric")
 
 
 def make_tracker(name: str, **kwargs) -> Tracker:

@@ -6,7 +6,7 @@ Caption text is shown only in text fields, never as markdown or HTML.
 from __future__ import annotations
 
 from ventura_viz.app.panels import Panel, set_if_changed
-from ventura_viz.sim.world import TASK_TYPES
+from ventura_viz.vocab import TASK_TYPES
 
 NEW = "(new caption)"
 
@@ -109,24 +109,21 @@ class CaptionsPanel(Panel):
         self.s.store_changed()
 
     def generate(self) -> None:
-        from ventura_viz.labels.captions import paraphrase
+        from ventura_viz.labels.captions import caption_variants
 
         s = self.s
         text = self.text.value.strip()
         if not text:
             s.notify("Variants", "Select or type a caption first.")
             return
-        variants = paraphrase(text, 4, seed=s.frame)
         endpoint = s.app.caption_endpoint
-        if endpoint is not None:
-            from ventura_viz.io.codecs import encode_jpeg
-
-            try:
-                variants += endpoint.variants(encode_jpeg(s.rec.frame(s.frame)), text)
-            except RuntimeError as exc:
-                s.notify("Caption endpoint failed", str(exc), error=True)
+        variants, warnings = caption_variants(
+            text, 4, seed=s.frame, endpoint=endpoint,
+            image=s.rec.frame(s.frame) if endpoint is not None else None)
+        for w in warnings:
+            s.notify("Caption endpoint failed", w, error=True)
         existing = {c.text for c in s.store.captions(s.row.id, include_deleted=False)}
-        new = [v for v in dict.fromkeys(variants) if v not in existing]
+        new = [v for v in variants if v not in existing]
         for v in new:
             s.store.add_caption(s.row.id, v, int(self.start.value), int(self.end.value),
                                 kind="augmented", task_type=self._task())

@@ -7,6 +7,7 @@ import threading
 import time
 
 from ventura_viz.app.panels import Panel
+from ventura_viz.datasets.schema import FORMATS
 from ventura_viz.errors import VenturaError
 
 
@@ -16,7 +17,7 @@ class ExportPanel(Panel):
         with gui.add_folder("Export dataset"):
             self.name = gui.add_text("Name", time.strftime("export-%Y%m%d-%H%M%S"),
                                      hint="folder inside the workspace's exports/")
-            self.format = gui.add_dropdown("Format", ("ventura", "gnm", "mcap"),
+            self.format = gui.add_dropdown("Format", FORMATS,
                                            initial_value="ventura")
             self.accepted = gui.add_checkbox("Accepted frames", True)
             self.unreviewed = gui.add_checkbox("Unreviewed frames", False)
@@ -40,7 +41,7 @@ class ExportPanel(Panel):
         threading.Thread(target=self._export, daemon=True).start()
 
     def _export(self) -> None:
-        from ventura_viz.store.export import ExportOptions, export_dataset
+        from ventura_viz.datasets.export import ExportOptions, export_dataset
 
         s = self.s
         try:

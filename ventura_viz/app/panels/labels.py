@@ -123,13 +123,11 @@ class LabelsPanel(Panel):
         s.store_changed()
 
     def delete_crumbs(self, rect: tuple[float, float, float, float]) -> None:
-        from ventura_viz.labels.refit import delete_crumbs
-
         s = self.s
         if s.crumbs is None:
             s.notify("Crumbs", "This recording has no breadcrumb tracks.")
             return
-        out = delete_crumbs(s.store, s.row.id, s.frame, rect)
+        out = s.store.delete_crumbs_in_rect(s.row.id, s.frame, rect)
         if not out["deleted"]:
             s.notify("Crumbs", "No visible crumb inside the rectangle.")
             return

@@ -10,9 +10,29 @@ import time
 from ventura_viz.app.panels import Panel, set_if_changed
 
 
+def model_extra_missing() -> str | None:
+    """The first package of the `model` extra that is not installed, or None."""
+    import importlib.util
+
+    for name in ("torch", "diffusers", "transformers"):
+        try:
+            if importlib.util.find_spec(name) is None:
+                return name
+        except (ImportError, ValueError):
+            return name
+    return None
+
+
 class PlannerPanel(Panel):
     def __init__(self, session, gui):
         super().__init__(session, gui)
+        missing = model_extra_missing()
+        if missing is not None:  # the rest of the app works without the model extra
+            gui.add_markdown(f"The planner needs the `model` extra (`{missing}` is not "
+                             "installed): `pip install torch==2.13.0` then "
+                             "`pip install 'ventura-viz[model]'`, and restart the app.")
+            self._busy, self.history = True, None
+            return
         with gui.add_folder("Planner"):
             self.prompt = gui.add_text("Instruction", "go to the orange traffic cone",
                                        hint="empty = task-agnostic")
@@ -86,6 +106,8 @@ class PlannerPanel(Panel):
                 + f" (g {run['settings'].get('guidance', '?')})")
 
     def on_frame(self) -> None:
+        if self.history is None:
+            return
         s = self.s
         runs = s.runs_at(s.frame) if s.row else []
         options = [self._label(r) for r in runs] or ["(none)"]

@@ -34,7 +34,7 @@ class RerunPanel(Panel):
 
         s = self.s
         try:
-            out = s.ws.rerun_dir / f"{Path(s.row.name).stem}.rrd"
+            out = s.ws.rerun_dir / f"{s.row.file_stem}.rrd"
             self.progress.value = 10.0
             log_recording(s.rec, out, store=s.store, recording_id=s.row.id)
             self._last = out

@@ -16,7 +16,7 @@ import torch
 
 from ventura_viz.sim.episode import EpisodeConfig, SceneRenderer, camera_frames, intrinsics_for
 from ventura_viz.sim.objects import SceneObject
-from ventura_viz.sim.tasks import _base_scene
+from ventura_viz.sim.tasks import base_scene
 from ventura_viz.sim.world import random_object
 
 GOAL_KINDS = ["traffic cone", "trash can", "cardboard box", "ball", "pole", "person", "bench"]
@@ -33,7 +33,7 @@ class ProbeScene:
 def make_scene(seed: int, width: int = 320, height: int = 240) -> ProbeScene:
     """Two objects of different kinds, one left and one right of the way ahead, 5-8 m out."""
     rng = np.random.default_rng(10_000_000 + seed)  # far from every training seed
-    scene = _base_scene(rng)
+    scene = base_scene(rng)
     k1, c1 = random_object(rng, GOAL_KINDS)
     k2, c2 = random_object(rng, [k for k in GOAL_KINDS if k != k1])
     d1, d2 = rng.uniform(5, 8, 2)
@@ -84,11 +84,18 @@ def heading_x(likelihood: np.ndarray, far_fraction: float = 0.5) -> float | None
 
 REACH_FRACTION = 0.05  # of the image width: how close the plan must come to the object's foot
 
+# Scene seeds. The selection range was used to choose the bundled planner's guidance, its
+# training rounds and the test thresholds; figures are reported on the report range, which
+# nothing was chosen on.
+SELECTION_SEED = 0        # seeds 0-79
+REPORT_SEED = 10_000      # seeds 10000 and up
 
-def probe(system, scenes: int = 8, *, num_steps: int = 4, guidance: float = 1.0,
-          seed: int = 0, empty_prompt: bool = False) -> dict:
-    """Per named object: did the plan head for it, and does it reach it? Returns counts, rates
-    and the per-instruction detail.
+
+def probe(system, scenes: int = 8, *, num_steps: int = 4, guidance: float | None = None,
+          seed: int = SELECTION_SEED, empty_prompt: bool = False) -> dict:
+    """Per named object: did the plan head for it, and does it reach it? Returns counts, rates,
+    the settings it ran with and the per-instruction detail. `guidance` None is the planner's
+    recorded default (what the app runs).
 
     A plan *reaches* the named object when its binary mask comes within 5% of the image width
     (16 px at 320) of the point under the object's centre, and not that close to the other one.
@@ -98,6 +105,7 @@ def probe(system, scenes: int = 8, *, num_steps: int = 4, guidance: float = 1.0,
     `empty_prompt=True` is the baseline: one plan per scene with the empty instruction, scored
     against each object in turn (it cannot depend on the named object, so it sits at chance
     unless the scenes are biased)."""
+    guidance = system.planner.default_guidance if guidance is None else float(guidance)
     hits, reached, differs, detail = 0, 0, 0, []
     total = 0
     for s in range(seed, seed + scenes):
@@ -134,4 +142,8 @@ def probe(system, scenes: int = 8, *, num_steps: int = 4, guidance: float = 1.0,
     return {"instructions": total, "heads_for_named_object": hits,
             "success_rate": hits / max(total, 1), "reaches_named_object": reached,
             "reach_rate": reached / max(total, 1), "scenes_with_different_plans": differs,
-            "scenes": scenes, "guidance": guidance, "detail": detail}
+            "scenes": scenes, "guidance": guidance,
+            "settings": {"guidance": guidance, "num_steps": num_steps,
+                         "resolution": list(system.planner.resolution),
+                         "seeds": [seed, seed + scenes - 1], "empty_prompt": empty_prompt},
+            "detail": detail}

@@ -1,24 +1,25 @@
 """`PathPlanDataset`: a torch Dataset over a `ventura` export, for training the planner and the
-grounding policy."""
+grounding policy. The export's layout is `ventura_viz.datasets.schema`."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from ventura_viz.datasets.schema import SAMPLES_NAME, SPLITS, read_meta
 from ventura_viz.errors import VenturaError
+from ventura_viz.vocab import WaypointSpec
 
 
 class PathPlanDataset:
     """Samples of a `ventura` export.
 
     Each item is a dict: `image` float32 (3, H, W), `mask` float32 (1, H, W) in {0, 1},
-    `caption` str (a random variant when `caption_variants` is on), `waypoints` float32 (8, 3)
-    in metres (robot frame, x forward, y left), `waypoints_valid` bool, `task_type` str,
-    `unseen` bool, and `index`.
+    `caption` str (a random variant when `caption_variants` is on), `waypoints` float32
+    (count, 3) in metres (robot frame, x forward, y left; count and spacing are the export's
+    `waypoint_spec`), `waypoints_valid` bool, `task_type` str, `unseen` bool, and `index`.
 
     Args:
         root: export folder (with samples.parquet and dataset.json).
@@ -35,17 +36,13 @@ class PathPlanDataset:
         import pyarrow.parquet as pq
 
         self.root = Path(root)
-        meta_path = self.root / "dataset.json"
-        if not meta_path.exists() or not (self.root / "samples.parquet").exists():
-            raise VenturaError("not a ventura export (dataset.json / samples.parquet missing)",
-                               self.root)
-        self.meta = json.loads(meta_path.read_text())
-        if self.meta.get("format") != "ventura":
-            raise VenturaError(f"export format is {self.meta.get('format')!r}, need 'ventura'",
-                               self.root)
-        if split not in ("train", "val", "test", "all"):
-            raise VenturaError("split must be train, val, test or all")
-        rows = pq.read_table(self.root / "samples.parquet").to_pylist()
+        self.meta = read_meta(self.root, "ventura")
+        self.waypoint_spec: WaypointSpec = self.meta["waypoint_spec"]
+        if not (self.root / SAMPLES_NAME).exists():
+            raise VenturaError(f"not a ventura export ({SAMPLES_NAME} missing)", self.root)
+        if split not in SPLITS + ("all",):
+            raise VenturaError(f"split must be {', '.join(SPLITS)} or all")
+        rows = pq.read_table(self.root / SAMPLES_NAME).to_pylist()
         self.rows = [r for r in rows if split == "all" or r["split"] == split]
         self.split, self.size, self.normalise = split, size, normalise
         self.caption_variants = caption_variants
@@ -72,6 +69,11 @@ class PathPlanDataset:
             m = cv2.resize(m, (self.size[1], self.size[0]), interpolation=cv2.INTER_AREA)
         return (m > 127).astype(np.float32)
 
+    def waypoints(self, i: int) -> np.ndarray:
+        """Sample i's waypoints, float32 (count, 3) metres (NaN where it has none)."""
+        return np.asarray(self.rows[i]["waypoints"], np.float32).reshape(
+            self.waypoint_spec.count, 3)
+
     def __getitem__(self, i: int) -> dict:
         import torch
 
@@ -85,7 +87,7 @@ class PathPlanDataset:
         if self.caption_variants and r["caption_variants"]:
             options = [caption] + list(r["caption_variants"])
             caption = options[int(self._rng.integers(len(options)))]
-        wp = np.asarray(r["waypoints"], np.float32).reshape(8, 3)
+        wp = self.waypoints(i)
         valid = bool(r["waypoints_complete"]) and bool(np.isfinite(wp).all())
         return {"image": torch.from_numpy(img.transpose(2, 0, 1).astype(np.float32)),
                 "mask": torch.from_numpy(self.load_mask(i)[None]),

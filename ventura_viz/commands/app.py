@@ -7,14 +7,17 @@ import os
 import sys
 from pathlib import Path
 
-from ventura_viz.cli import add_workspace_arg, command
+from ventura_viz.commands._args import add_topic_args, add_workspace_arg, topic_kwargs
+
+NAME = "app"
+HELP = "the labelling web app: scrub, see tracks and masks, correct, caption, export, plan"
 
 
-@command("app", "the labelling web app: scrub, see tracks and masks, correct, caption, export, plan")
-def _app_args(p: argparse.ArgumentParser):
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("paths", nargs="*", type=Path, metavar="PATH",
                    help="recordings or folders to register (auto-labelled if unlabelled)")
     add_workspace_arg(p)
+    add_topic_args(p, stored=True)
     p.add_argument("--host", default="127.0.0.1",
                    help="address to bind (default 127.0.0.1; any other address is reachable "
                         "from the network and then needs an access token, printed at start)")
@@ -27,21 +30,20 @@ def _app_args(p: argparse.ArgumentParser):
     p.add_argument("--planner", type=Path, help="planner model folder (default: bundled)")
     p.add_argument("--grounding", type=Path, help="grounding model folder (default: bundled)")
 
-    def run(args: argparse.Namespace) -> int:
-        from ventura_viz.app.access import is_loopback
-        from ventura_viz.app.server import LabelApp
-        from ventura_viz.io import expand_paths
 
-        paths = expand_paths(args.paths) if args.paths else []
-        app = LabelApp(workspace=args.workspace, host=args.host, port=args.port,
-                       recordings=paths, autolabel=not args.no_autolabel,
-                       planner_dir=args.planner, grounding_dir=args.grounding, token=args.token)
-        if not is_loopback(args.host):
-            print(f"note: {args.host} is reachable from other machines; the app asks for its "
-                  "access token (in the URL below; keep it private)", file=sys.stderr)
-        print(f"ventura-viz app: {app.url}  (workspace {args.workspace}, Ctrl-C to stop)",
-              flush=True)
-        app.serve_forever()
-        return 0
+def run(args: argparse.Namespace) -> int:
+    from ventura_viz.app.access import is_loopback
+    from ventura_viz.app.server import LabelApp
+    from ventura_viz.io import expand_paths
 
-    return run
+    paths = expand_paths(args.paths) if args.paths else []
+    app = LabelApp(workspace=args.workspace, host=args.host, port=args.port, recordings=paths,
+                   topics=topic_kwargs(args), autolabel=not args.no_autolabel,
+                   planner_dir=args.planner, grounding_dir=args.grounding, token=args.token)
+    if not is_loopback(args.host):
+        print(f"note: {args.host} is reachable from other machines; the app asks for its "
+              "access token (in the URL below; keep it private)", file=sys.stderr)
+    print(f"ventura-viz app: {app.url}  (workspace {args.workspace}, Ctrl-C to stop)",
+          flush=True)
+    app.serve_forever()
+    return 0

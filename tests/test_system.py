@@ -1,6 +1,6 @@
 """The bundled planner follows the instruction on held-out sample-world scenes: two objects of
 different kinds, one left and one right of the way ahead, each named in turn (scenes from seeds
-far from every training seed; see ventura_viz.planner.probe). A planner that ignores the
+far from every training seed; see ventura_viz.evaluation.probe). A planner that ignores the
 instruction heads for the named object (and reaches it) about half of the time and draws the
 same plan for both."""
 
@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import pytest
 
-from ventura_viz.planner.bundled import BUNDLED_PLANNER, load_bundled
-from ventura_viz.planner.probe import probe
+from ventura_viz.evaluation.probe import SELECTION_SEED, probe
+from ventura_viz.system import BUNDLED_PLANNER, load_system
 
 SCENES = 16
 
@@ -19,13 +19,14 @@ pytestmark = pytest.mark.skipif(not (BUNDLED_PLANNER / "planner_config.json").ex
 
 @pytest.fixture(scope="module")
 def system():
-    return load_bundled()
+    return load_system()
 
 
 def test_bundled_plans_head_for_the_named_object(system):
     guidance = system.planner.default_guidance
     assert guidance > 1.0  # recorded when the model was packed
-    res = probe(system, scenes=SCENES, guidance=guidance)
+    res = probe(system, scenes=SCENES, seed=SELECTION_SEED)  # None: the recorded guidance
+    assert res["settings"]["guidance"] == guidance
     misses = [d for d in res["detail"] if not d["ok"]]
     # measured at packing: heads for it 0.875, reaches it 0.875, 15 of 16 scenes differ
     # (on 80 scenes: 0.93, 0.88, 74 of 80)

@@ -10,7 +10,7 @@ import pytest
 
 from helpers import run_cli
 from ventura_viz.errors import VenturaError
-from ventura_viz.store.export import ExportOptions, export_dataset, split_recordings
+from ventura_viz.datasets.export import ExportOptions, export_dataset, split_recordings
 
 
 def accept_all(ws):
@@ -64,7 +64,7 @@ def test_ventura_export_reads_back_with_datasets_and_loader(labelled_workspace, 
     assert all(len(s) == 1 for s in by_rec.values())
     assert {r["mask_provenance"] for r in ds} <= {"auto", "edited"}
 
-    from ventura_viz.data import PathPlanDataset
+    from ventura_viz.datasets.reader import PathPlanDataset
 
     train = PathPlanDataset(tmp_path / "ds", "all", size=(64, 80), caption_variants=True)
     item = train[0]

@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import cv2
 import numpy as np
 
-from ventura_viz.planner.probe import distance_to_plan, make_scene, probe
+from ventura_viz.evaluation.probe import distance_to_plan, make_scene, probe
 
 SCENES = 4
 
@@ -19,6 +19,9 @@ class DrawingPlanner:
     """Draws a robot-wide strip from the bottom centre to the foot of an object of the scene:
     the named one (`follow=True`) or always the first. Knows the scenes' geometry because it
     renders them itself, keyed by image content."""
+
+    default_guidance = 1.0       # what a planner records (the probe reports its settings)
+    resolution = (240, 320)
 
     def __init__(self, follow: bool, draw: bool = True):
         self.follow, self.draw, self.feet = follow, draw, {}

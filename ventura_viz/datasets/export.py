@@ -27,13 +27,18 @@ from ventura_viz.errors import VenturaError, os_error_reason
 from ventura_viz.io.codecs import encode_jpeg
 from ventura_viz.io.safe_pickle import load_data_pickle
 from ventura_viz.procs import pid_alive
-from ventura_viz.io.summary import GROUND_TRUTH_TASK_TOPIC
-from ventura_viz.store.label_store import REVIEW_STATUSES, encode_mask
+from ventura_viz.vocab import GROUND_TRUTH_TASK_TOPIC, REVIEW_STATUSES, WaypointSpec
+from ventura_viz.datasets.schema import (
+    FORMAT_VERSION,
+    FORMATS,
+    META_NAME,
+    SAMPLES_NAME,
+    SPLITS,
+    Sample,
+)
+from ventura_viz.store.label_store import encode_mask, file_stem
 from ventura_viz.store.workspace import Workspace
 
-FORMAT_VERSION = 1
-FORMATS = ("ventura", "gnm", "mcap")
-SPLITS = ("train", "val", "test")
 
 
 @dataclass
@@ -75,29 +80,6 @@ class ExportOptions:
 
 
 @dataclass
-class Sample:
-    recording: str
-    recording_id: int
-    frame: int
-    timestamp_ns: int
-    caption: str
-    caption_variants: list[str]
-    task_type: str
-    waypoints: list[float]
-    waypoints_complete: bool
-    intrinsics: list[float]
-    split: str
-    mask_provenance: str
-    review_status: str
-    target: str = ""
-    unseen: bool = False
-    image_path: str = ""
-    mask_path: str = ""
-    width: int = 0
-    height: int = 0
-
-
-@dataclass
 class ExportResult:
     path: Path
     format: str
@@ -113,7 +95,7 @@ VALIDATED_MARK = ".validated"  # inside a build folder: read back and checked, r
 def is_export(folder: Path) -> bool:
     """Is `folder` an export made by ventura-viz (its dataset.json says so)?"""
     try:
-        meta = json.loads((folder / "dataset.json").read_text())
+        meta = json.loads((folder / META_NAME).read_text())
     except (OSError, ValueError):
         return False
     return isinstance(meta, dict) and str(meta.get("tool_version", "")).startswith("ventura-viz")
@@ -226,8 +208,40 @@ def _recording_task(rec) -> dict:
         return {}
 
 
+def selected_recordings(ws: Workspace, opts: ExportOptions) -> list:
+    rows = ws.store.recordings()
+    if opts.recordings:
+        wanted = {ws.store.find_recording(r).id for r in opts.recordings}
+        rows = [r for r in rows if r.id in wanted]
+    return rows
+
+
+def export_waypoint_spec(ws: Workspace, rows) -> WaypointSpec:
+    """The waypoint spec the selected recordings were labelled with; they must agree."""
+    specs = {}
+    for row in rows:
+        ts = ws.store.latest_track_set(row.id)
+        if ts is not None:
+            specs.setdefault(waypoint_spec_of(ts.params), []).append(row.name)
+    if len(specs) > 1:
+        listing = "; ".join(f"{s.count} at {s.spacing_m} m: {', '.join(n[:3])}"
+                            for s, n in specs.items())
+        raise VenturaError("the recordings were labelled with different waypoint settings "
+                           f"({listing}); export them separately (--recordings)")
+    return next(iter(specs), WaypointSpec())
+
+
+def waypoint_spec_of(params: dict) -> WaypointSpec:
+    """The waypoint spec recorded in a track set's parameters (older sets: their own keys)."""
+    if "waypoints" in params:
+        return WaypointSpec.from_dict(params["waypoints"])
+    if "waypoint_count" in params:
+        return WaypointSpec(int(params["waypoint_count"]), float(params["waypoint_spacing_m"]))
+    return WaypointSpec()
+
+
 def collect_samples(ws: Workspace, opts: ExportOptions, progress: Callable | None = None,
-                    left_out: dict | None = None):
+                    left_out: dict | None = None, spec: WaypointSpec | None = None):
     """Yield (Sample, recording, mask) for every frame that passes the filters. Frames of the
     chosen review statuses that cannot be exported are counted in `left_out` by reason."""
     left_out = {} if left_out is None else left_out
@@ -236,10 +250,8 @@ def collect_samples(ws: Workspace, opts: ExportOptions, progress: Callable | Non
         left_out[why] = left_out.get(why, 0) + 1
 
     store = ws.store
-    rows = store.recordings()
-    if opts.recordings:
-        wanted = {store.find_recording(r).id for r in opts.recordings}
-        rows = [r for r in rows if r.id in wanted]
+    rows = selected_recordings(ws, opts)
+    spec = spec or export_waypoint_spec(ws, rows)
     splits = split_recordings([r.name for r in rows], opts.fractions, opts.seed)
     for row in rows:
         status = store.review_status(row.id, row.frames)
@@ -276,7 +288,8 @@ def collect_samples(ws: Workspace, opts: ExportOptions, progress: Callable | Non
                          timestamp_ns=int(rec.timestamps_ns[f]),
                          caption=main.text if main else task.get("caption", ""),
                          caption_variants=variants, task_type=task_type,
-                         waypoints=(wp[0].reshape(-1).tolist() if wp else [float("nan")] * 24),
+                         waypoints=(wp[0].reshape(-1).tolist() if wp else
+                                    [float("nan")] * spec.values),
                          waypoints_complete=bool(wp and wp[1]), intrinsics=intr,
                          split=splits[row.name], mask_provenance=prov,
                          review_status=str(status[f]), target=str(task.get("target") or ""),
@@ -293,6 +306,8 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
     opts.validate()
     out = Path(out)
     check_export_target(ws, out, overwrite)
+    rows = selected_recordings(ws, opts)
+    spec = export_waypoint_spec(ws, rows)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         notes = recover_interrupted(out)
@@ -303,7 +318,7 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
         raise VenturaError(f"cannot create the export ({os_error_reason(exc)})", out) from exc
     total = sum(sum(1 for f in range(0, r.frames, opts.stride)
                     if ws.store.review_status(r.id, r.frames)[f] in opts.statuses)
-                for r in ws.store.recordings())
+                for r in rows)
     bar = tqdm(total=total, desc="export", unit="frame", disable=not progress)
     done = [0]
     left_out: dict[str, int] = {}
@@ -315,7 +330,7 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
             on_progress(done[0], total)
 
     try:
-        samples = list(_write(ws, tmp, opts, tick, left_out))
+        samples = list(_write(ws, tmp, opts, tick, left_out, spec))
         bar.close()
         if not samples:
             raise VenturaError(
@@ -327,10 +342,11 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
         counts = _counts(samples)
         meta = {"format": opts.format, "format_version": FORMAT_VERSION,
                 "tool_version": f"ventura-viz {__version__}", "created_at": time.time(),
-                "samples": len(samples), "counts": counts, "left_out": left_out,
+                "samples": len(samples), "waypoints": spec.to_dict(), "counts": counts,
+                "left_out": left_out,
                 "filters": asdict(opts), "sources": sorted({s.recording for s in samples}),
                 "workspace": str(ws.root.resolve())}
-        (tmp / "dataset.json").write_text(json.dumps(meta, indent=1))
+        (tmp / META_NAME).write_text(json.dumps(meta, indent=1))
         validate_export(tmp, opts.format, len(samples))
         (tmp / VALIDATED_MARK).touch()
         if out.exists():
@@ -372,20 +388,21 @@ def _image_bytes(rec, frame: int) -> bytes:
     return encode_jpeg(rec.frame(frame), 95)
 
 
-def _write(ws: Workspace, root: Path, opts: ExportOptions, tick, left_out: dict):
+def _write(ws: Workspace, root: Path, opts: ExportOptions, tick, left_out: dict,
+           spec: WaypointSpec):
     writer = {"ventura": _write_ventura, "gnm": _write_gnm, "mcap": _write_mcap}[opts.format]
-    yield from writer(ws, root, opts, tick, left_out)
+    yield from writer(ws, root, opts, tick, left_out, spec)
 
 
-def _write_ventura(ws, root: Path, opts, tick, left_out):
+def _write_ventura(ws, root: Path, opts, tick, left_out, spec):
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     (root / "images").mkdir()
     (root / "masks").mkdir()
     samples = []
-    for s, rec, mask in collect_samples(ws, opts, tick, left_out):
-        stem = f"{Path(s.recording).stem}_{s.frame:06d}"
+    for s, rec, mask in collect_samples(ws, opts, tick, left_out, spec):
+        stem = f"{file_stem(s.recording)}_{s.frame:06d}"
         s.image_path = f"images/{stem}.jpg"
         s.mask_path = f"masks/{stem}.png"
         (root / s.image_path).write_bytes(_image_bytes(rec, s.frame))
@@ -393,20 +410,20 @@ def _write_ventura(ws, root: Path, opts, tick, left_out):
         samples.append(s)
     if samples:
         table = pa.Table.from_pylist([asdict(s) for s in samples])
-        pq.write_table(table, root / "samples.parquet")
+        pq.write_table(table, root / SAMPLES_NAME)
     yield from samples
 
 
-def _write_gnm(ws, root: Path, opts, tick, left_out):
+def _write_gnm(ws, root: Path, opts, tick, left_out, spec):
     by_rec: dict[str, list] = {}
     dataset = ws.root.resolve().name or "ventura"
     samples = []
-    for s, rec, _mask in collect_samples(ws, opts, tick, left_out):
+    for s, rec, _mask in collect_samples(ws, opts, tick, left_out, spec):
         if not rec.has_poses:
             left_out["without odometry (GNM needs poses)"] = \
                 left_out.get("without odometry (GNM needs poses)", 0) + 1
             continue
-        traj = root / Path(s.recording).stem
+        traj = root / file_stem(s.recording)
         items = by_rec.setdefault(s.recording, [])
         if not items:
             traj.mkdir()
@@ -416,31 +433,31 @@ def _write_gnm(ws, root: Path, opts, tick, left_out):
         items.append((pose[:2, 3].copy(), float(np.arctan2(pose[1, 0], pose[0, 0])), s))
         samples.append(s)
     for name, items in by_rec.items():
-        traj = root / Path(name).stem
+        traj = root / file_stem(name)
         with open(traj / "traj_data.pkl", "wb") as f:
             pickle.dump({"position": np.stack([p for p, _, _ in items]),
                          "yaw": np.array([y for _, y, _ in items])}, f)
     for split in ("train", "test"):
         d = root / "data_splits" / dataset / split
         d.mkdir(parents=True)
-        names = sorted({Path(s.recording).stem for _, _, s in
+        names = sorted({file_stem(s.recording) for _, _, s in
                         (it for items in by_rec.values() for it in items)
                         if (s.split == "train") == (split == "train")})
         (d / "traj_names.txt").write_text("".join(f"{n}\n" for n in names))
     yield from samples
 
 
-def _write_mcap(ws, root: Path, opts, tick, left_out):
+def _write_mcap(ws, root: Path, opts, tick, left_out, spec):
     from ventura_viz.io.mcap_writer import Ros2McapWriter, copy_recording
 
     by_rec: dict[int, list] = {}
     recs = {}
-    for s, rec, mask in collect_samples(ws, opts, tick, left_out):
+    for s, rec, mask in collect_samples(ws, opts, tick, left_out, spec):
         by_rec.setdefault(s.recording_id, []).append((s, mask))
         recs[s.recording_id] = rec
     samples = []
     for rid, items in by_rec.items():
-        out = root / f"{Path(items[0][0].recording).stem}.mcap"
+        out = root / f"{file_stem(items[0][0].recording)}.mcap"
         with Ros2McapWriter(out) as w:
             copy_recording(w, recs[rid])
             for s, mask in items:
@@ -449,7 +466,7 @@ def _write_mcap(ws, root: Path, opts, tick, left_out):
                 w.string("/ventura/caption", t, json.dumps(
                     {"caption": s.caption, "variants": s.caption_variants,
                      "task_type": s.task_type}))
-                w.float32_array("/ventura/waypoints", t, np.asarray(s.waypoints).reshape(8, 3))
+                w.float32_array("/ventura/waypoints", t, np.asarray(s.waypoints).reshape(-1, 3))
                 s.image_path = out.name
                 samples.append(s)
     yield from samples
@@ -462,7 +479,7 @@ def validate_export(root: Path, fmt: str, expected: int) -> None:
     if fmt == "ventura":
         import pyarrow.parquet as pq
 
-        table = pq.read_table(root / "samples.parquet")
+        table = pq.read_table(root / SAMPLES_NAME)
         if table.num_rows != expected:
             raise VenturaError(f"export check: {table.num_rows} rows, expected {expected}", root)
         for rel in table.column("image_path").to_pylist() + table.column("mask_path").to_pylist():

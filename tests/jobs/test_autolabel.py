@@ -11,7 +11,8 @@ import pytest
 
 from helpers import run_cli
 from ventura_viz.errors import VenturaError
-from ventura_viz.labels.autolabel import AutolabelConfig, autolabel_recording, mask_iou
+from ventura_viz.jobs.autolabel import AutolabelConfig, autolabel_recording
+from ventura_viz.metrics import mask_iou
 from ventura_viz.labels.captions import ChatEndpoint, paraphrase
 from ventura_viz.labels.masks import fit_path_mask
 from ventura_viz.labels.waypoints import waypoints_from_poses

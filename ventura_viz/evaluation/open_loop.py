@@ -10,51 +10,49 @@ from collections import defaultdict
 import numpy as np
 import torch
 
-
-def hausdorff(a: np.ndarray, b: np.ndarray) -> float:
-    d = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=-1)
-    return float(max(d.min(axis=1).max(), d.min(axis=0).max()))
+from ventura_viz.metrics import hausdorff, mask_iou, mean_l2, straight_ahead
 
 
-def mean_l2(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.linalg.norm(a - b, axis=-1).mean())
-
-
-def straight_ahead(count: int = 8, spacing: float = 0.4) -> np.ndarray:
-    return np.stack([spacing * np.arange(1, count + 1), np.zeros(count), np.zeros(count)], 1)
-
-
-def evaluate(data, system, *, split: str = "test", num_steps: int = 4, max_samples: int | None
-             = None, seed: int = 0, progress: bool = True) -> dict:
+def evaluate(data, system, *, split: str = "test", num_steps: int = 4,
+             guidance: float | None = None, max_samples: int | None = None, seed: int = 0,
+             progress: bool = True) -> dict:
+    """Evaluate `system` (a `ventura_viz.system.PlanningSystem`) on an export's `split`.
+    `guidance` None is the planner's recorded default (what the app runs). The result states
+    the settings it ran with (`settings`)."""
     from tqdm import tqdm
 
-    from ventura_viz.data import PathPlanDataset
+    from ventura_viz.datasets.reader import PathPlanDataset
     from ventura_viz.errors import VenturaError
-    from ventura_viz.labels.masks import mask_iou
 
     ds = PathPlanDataset(data, split)
     if len(ds) == 0:
         raise VenturaError(f"the export has no {split!r} samples", data)
+    spec = ds.waypoint_spec
+    grounding = system.grounding
+    if grounding is not None and grounding.config.waypoint_spec != spec:
+        g = grounding.config.waypoint_spec
+        raise VenturaError(f"the grounding policy predicts {g.count} waypoints at "
+                           f"{g.spacing_m} m, the export has {spec.count} at {spec.spacing_m} m")
+    guidance = system.planner.default_guidance if guidance is None else float(guidance)
     idx = np.arange(len(ds))
     if max_samples and len(idx) > max_samples:
         idx = np.random.default_rng(seed).choice(idx, max_samples, replace=False)
     rows: list[dict] = []
-    grounding = system.grounding
-    spacing = grounding.config.spacing_m if grounding is not None else 0.4
     for i in tqdm(idx, desc=f"eval {split}", disable=not progress):
         i = int(i)
         r = ds.rows[i]
         img = ds.load_image(i)
         label = ds.load_mask(i) > 0.5
         gen = lambda: torch.Generator().manual_seed(seed + i)  # noqa: E731
-        out = system.planner(img, r["caption"], num_steps=num_steps, generator=gen())
-        empty = system.planner(img, "", num_steps=num_steps, generator=gen())
+        out = system.planner(img, r["caption"], num_steps=num_steps, guidance=guidance,
+                             generator=gen())
+        empty = system.planner(img, "", num_steps=num_steps, guidance=guidance, generator=gen())
         rec = {"task_type": r["task_type"], "unseen": bool(r["unseen"]),
                "mask_iou": mask_iou(out.mask, label),
                "baseline_empty_prompt_mask_iou": mask_iou(empty.mask, label)}
-        wp = np.asarray(r["waypoints"], np.float64).reshape(8, 3)
+        wp = ds.waypoints(i).astype(np.float64)
         if r["waypoints_complete"] and np.isfinite(wp).all():
-            straight = straight_ahead(8, spacing)
+            straight = straight_ahead(spec)
             rec["baseline_straight_mean_l2_m"] = mean_l2(straight, wp)
             rec["baseline_straight_hausdorff_m"] = hausdorff(straight, wp)
             if grounding is not None:
@@ -83,5 +81,8 @@ def evaluate(data, system, *, split: str = "test", num_steps: int = 4, max_sampl
     result["per_task"] = {k: summarise(v) for k, v in sorted(by_task.items())}
     result["seen_unseen"] = {k: summarise(v) for k, v in sorted(by_seen.items())}
     result["split"] = split
-    result["num_steps"] = num_steps
+    result["settings"] = {"guidance": guidance, "num_steps": num_steps,
+                          "resolution": list(system.planner.resolution),
+                          "waypoints": spec.to_dict(), "max_samples": max_samples, "seed": seed,
+                          "split": split}
     return result

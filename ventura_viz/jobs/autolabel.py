@@ -20,15 +20,17 @@ import numpy as np
 
 from ventura_viz.errors import VenturaError
 from ventura_viz.geometry import CameraMount
-from ventura_viz.io.summary import GROUND_TRUTH_MASK_TOPIC, GROUND_TRUTH_TASK_TOPIC
+from ventura_viz.vocab import GROUND_TRUTH_MASK_TOPIC, GROUND_TRUTH_TASK_TOPIC
 from ventura_viz.labels.breadcrumbs import (
     FootprintRegion,
     region_from_geometry,
     track_breadcrumbs,
 )
-from ventura_viz.labels.captions import ChatEndpoint, paraphrase
-from ventura_viz.labels.masks import MaskFitConfig, fit_path_mask, mask_iou
+from ventura_viz.labels.captions import ChatEndpoint, caption_variants
+from ventura_viz.labels.masks import MaskFitConfig, fit_path_mask
 from ventura_viz.labels.waypoints import waypoints_from_poses
+from ventura_viz.metrics import mask_iou
+from ventura_viz.vocab import WaypointSpec
 from ventura_viz.store.workspace import Workspace
 from ventura_viz.tracking import make_tracker
 
@@ -44,7 +46,7 @@ class AutolabelConfig:
         window_s: seed window per tracking clip; memory holds window + horizon frames.
         region: seed box; None derives it from the robot width and camera geometry.
         robot_width_m: robot footprint width, used to size the seed box.
-        waypoint_count, waypoint_spacing_m: waypoint labels (paper: 8 at 0.4 m).
+        waypoints: how many waypoint labels per frame, how far apart (paper: 8 at 0.4 m).
         caption_variants: offline paraphrases per seed caption.
         min_frames: shorter recordings are refused.
         static_path_m: a robot that travels less than this is static (nothing to label).
@@ -56,8 +58,7 @@ class AutolabelConfig:
     window_s: float = 10.0
     region: FootprintRegion | None = None
     robot_width_m: float = 0.5
-    waypoint_count: int = 8
-    waypoint_spacing_m: float = 0.4
+    waypoints: WaypointSpec = field(default_factory=WaypointSpec)
     caption_variants: int = 4
     min_frames: int = 10
     static_path_m: float = 0.3
@@ -79,15 +80,15 @@ class AutolabelResult:
 
 
 def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *,
-                        force: bool = False, endpoint: ChatEndpoint | None = None,
+                        topics: dict | None = None, force: bool = False,
+                        endpoint: ChatEndpoint | None = None,
                         progress: Callable[[int, int], None] | None = None) -> AutolabelResult:
-    """Label one recording into `ws`. `progress(done_frames, total_frames)` is called as it
+    """Label one recording into `ws`. `topics` choose the camera (and pose, camera info) and
+    are remembered by the workspace; `progress(done_frames, total_frames)` is called as it
     goes."""
-    from ventura_viz.io import open_recording
-
     store = ws.store
-    rec = open_recording(path)
-    row = store.register_recording(path, rec)
+    row = store.register_recording(path, topics=topics)
+    rec = ws.open_recording(row.id)
     result = AutolabelResult(recording=row.name, status="labelled", frames=len(rec))
     interrupted = store.interrupted_runs(row.id)
     if not force and store.has_track_set(row.id):
@@ -170,8 +171,7 @@ def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *
         poses = rec.poses
         for a in range(0, len(rec), CHUNK_FRAMES):
             store.put_waypoints(row.id, "odometry", {
-                f: waypoints_from_poses(poses, f, count=cfg.waypoint_count,
-                                        spacing_m=cfg.waypoint_spacing_m)
+                f: waypoints_from_poses(poses, f, cfg.waypoints)
                 for f in range(a, min(a + CHUNK_FRAMES, len(rec)))}, staged_for=track_set)
         n_wps = len(rec)
     _import_ground_truth(store, row.id, rec, staged_for=track_set)
@@ -219,34 +219,102 @@ def _import_ground_truth(store, recording_id: int, rec, staged_for: int | None =
 def _add_captions(store, recording_id: int, rec, cfg: AutolabelConfig,
                   endpoint: ChatEndpoint | None) -> list[str]:
     """Seed caption from the log's task (if any) and its variants; never required."""
-    warnings: list[str] = []
     text = rec.text_at(GROUND_TRUTH_TASK_TOPIC, 0) if rec.texts else None
     if not text:
-        return warnings
+        return []
     try:
         task = json.loads(text)
     except ValueError:
         task = {"caption": text}
     caption = str(task.get("caption", "")).strip()
-    if not caption:
-        return warnings
-    existing = store.captions(recording_id)
-    if any(c.kind == "seed" for c in existing):
-        return warnings
+    if not caption or any(c.kind == "seed" for c in store.captions(recording_id)):
+        return []
     last = len(rec) - 1
     task_type = task.get("task_type")
+    variants, warnings = caption_variants(caption, cfg.caption_variants, seed=recording_id,
+                                          endpoint=endpoint,
+                                          image=rec.frame(0) if endpoint is not None else None)
     with store.transaction():
         store.add_caption(recording_id, caption, 0, last, kind="seed", task_type=task_type,
                           author="autolabel", history=False)
-        variants = paraphrase(caption, cfg.caption_variants, seed=recording_id)
-        if endpoint is not None:
-            from ventura_viz.io.codecs import encode_jpeg
-
-            try:
-                variants += endpoint.variants(encode_jpeg(rec.frame(0)), caption)
-            except RuntimeError as exc:
-                warnings.append(f"caption endpoint failed, offline variants only: {exc}")
-        for v in dict.fromkeys(variants):
+        for v in variants:
             store.add_caption(recording_id, v, 0, last, kind="augmented", task_type=task_type,
                               author="autolabel", history=False)
     return warnings
+
+
+def _label_one(job: tuple) -> dict:
+    """One recording in its own process (own store connection): the result as a dict, errors
+    included (a failing recording must not stop the others, unless the store itself fails)."""
+    from tqdm import tqdm
+
+    from ventura_viz.errors import describe_os_error
+    from ventura_viz.store.label_store import StoreError
+
+    ws_root, path, cfg, topics, force, endpoint, position, show = job
+    ws = Workspace(ws_root, author="autolabel")
+    bar = tqdm(total=None, desc=Path(path).name[:32], unit="frame", position=position,
+               leave=False, disable=not show)
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    try:
+        return asdict(autolabel_recording(ws, path, cfg, topics=topics, force=force,
+                                          endpoint=endpoint, progress=progress))
+    except VenturaError as exc:
+        # The store itself failing (full disk, damage) fails every recording alike: stop.
+        return {"recording": Path(path).name, "status": "error", "error": str(exc),
+                "fatal": isinstance(exc, StoreError), "warnings": []}
+    except OSError as exc:  # a full disk while writing, a file that vanished
+        return {"recording": Path(path).name, "status": "error",
+                "error": describe_os_error(exc), "fatal": True, "warnings": []}
+    finally:
+        bar.close()
+        ws.store.close()
+
+
+def label_many(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig, *,
+               topics: dict | None = None, force: bool = False,
+               endpoint: ChatEndpoint | None = None, jobs: int = 1,
+               progress: bool = False) -> list[dict]:
+    """Label recordings into a workspace, `jobs` at a time in worker processes (which die with
+    this one). Returns one result dict per recording (`AutolabelResult` fields, or `status`
+    "error" with `error`, or "not run" after the store itself failed)."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    from tqdm import tqdm
+
+    from ventura_viz.procs import die_with_parent
+
+    Workspace(ws_root).store.close()  # create / validate before forking workers
+    work = [(ws_root, str(p), cfg, topics, force, endpoint, 1 + (i % max(jobs, 1)), progress)
+            for i, p in enumerate(paths)]
+    results: list[dict] = []
+    overall = tqdm(total=len(work), desc="recordings", unit="rec", position=0,
+                   disable=not progress)
+    try:
+        if jobs <= 1:
+            for j in work:
+                results.append(_label_one(j))
+                overall.update(1)
+                if results[-1].get("fatal"):
+                    break
+        else:
+            with ProcessPoolExecutor(max_workers=jobs, initializer=die_with_parent) as pool:
+                futures = [pool.submit(_label_one, j) for j in work]
+                for fut in as_completed(futures):
+                    results.append(fut.result())
+                    overall.update(1)
+                    if results[-1].get("fatal"):
+                        for other in futures:
+                            other.cancel()
+                        break
+    finally:
+        overall.close()
+    done = {r["recording"] for r in results}
+    results += [{"recording": Path(j[1]).name, "status": "not run", "warnings": []}
+                for j in work if Path(j[1]).name not in done]
+    return results

@@ -1,0 +1,66 @@
+"""The `ventura-viz` command line: one console script, one module per verb.
+
+Each verb module has `NAME`, `HELP`, `add_arguments(parser)` and `run(args) -> int`: a thin
+layer over an importable library function. Expected mistakes (bad files, wrong flags) print one
+line `ventura-viz: error: ...` and exit 2; Ctrl-C exits 130 after the running job has left its
+outputs consistent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from ventura_viz import __version__
+from ventura_viz.errors import VenturaError, describe_os_error
+
+# In the order `--help` lists them.
+VERBS = ("info", "convert", "sample", "autolabel", "workspace", "export", "log", "app", "train",
+         "eval", "pack_models")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ventura-viz",
+        description="Turn robot logs into language-conditioned path-planning datasets: ingest, "
+                    "auto-label, review in a web app, export, train and evaluate (VENTURA).")
+    parser.add_argument("--version", action="version", version=f"ventura-viz {__version__}")
+    sub = parser.add_subparsers(dest="verb", metavar="VERB", required=True)
+    for name in VERBS:
+        verb = importlib.import_module(f"ventura_viz.commands.{name}")
+        p = sub.add_parser(verb.NAME, help=verb.HELP, description=verb.HELP)
+        verb.add_arguments(p)
+        p.set_defaults(_run=verb.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    import sqlite3
+
+    # File names need not be UTF-8: print them escaped rather than die on them.
+    for stream in (sys.stdout, sys.stderr):
+        if hasattr(stream, "reconfigure"):
+            stream.reconfigure(errors="backslashreplace")
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except VenturaError as exc:
+        print(f"ventura-viz: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("ventura-viz: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+    except OSError as exc:  # expected on a full disk, an unreadable file, a too-long name
+        print(f"ventura-viz: error: {describe_os_error(exc)}", file=sys.stderr)
+        return 2
+    except sqlite3.Error as exc:  # outside the store's own translation
+        print(f"ventura-viz: error: label database: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

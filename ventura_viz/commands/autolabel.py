@@ -1,0 +1,88 @@
+"""`ventura-viz autolabel`: label one or many recordings into a workspace."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from ventura_viz.commands._args import add_topic_args, add_workspace_arg, topic_kwargs
+from ventura_viz.errors import VenturaError
+from ventura_viz.vocab import TRACKERS
+
+NAME = "autolabel"
+HELP = "auto-label recordings: breadcrumb tracks, path masks, waypoints, captions"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ventura_viz.jobs.autolabel import AutolabelConfig
+
+    d = AutolabelConfig()
+    p.add_argument("paths", nargs="+", type=Path, metavar="PATH",
+                   help="recordings or folders of recordings")
+    add_workspace_arg(p)
+    add_topic_args(p, stored=True)
+    p.add_argument("--tracker", choices=TRACKERS, default=d.tracker,
+                   help=f"lk: OpenCV Lucas-Kanade, offline (default {d.tracker}); cotracker3: "
+                        "Meta's CoTracker3 (licence CC-BY-NC-4.0, weights via torch.hub or "
+                        "--cotracker-repo); geometric: odometry + camera model baseline")
+    p.add_argument("--crumb-interval", type=float, default=d.crumb_interval_s,
+                   help=f"seconds between crumb drops (default {d.crumb_interval_s:g}, the "
+                        "paper's value)")
+    p.add_argument("--horizon", type=float, default=d.horizon_s,
+                   help=f"seconds each crumb is tracked back (default {d.horizon_s:g})")
+    p.add_argument("--robot-width", type=float, default=d.robot_width_m,
+                   help=f"robot width in metres, sizes the seed box (default {d.robot_width_m:g})")
+    p.add_argument("--cotracker-repo", type=Path, help="local clone of facebookresearch/co-tracker")
+    p.add_argument("--cotracker-checkpoint", type=Path, help="CoTracker3 checkpoint (.pth)")
+    p.add_argument("--caption-endpoint", help="OpenAI-compatible base URL for caption variants "
+                                              "(or $VENTURA_CAPTION_BASE_URL)")
+    p.add_argument("--caption-key-env", default="VENTURA_CAPTION_API_KEY",
+                   help="environment variable holding the endpoint's API key")
+    p.add_argument("--caption-model", default="gpt-4o-mini", help="model name for the endpoint")
+    p.add_argument("--jobs", type=int, default=1, help="recordings labelled in parallel")
+    p.add_argument("--force", action="store_true", help="re-label finished recordings")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ventura_viz.io import expand_paths
+    from ventura_viz.jobs.autolabel import AutolabelConfig, label_many
+    from ventura_viz.labels.captions import ChatEndpoint
+
+    if args.crumb_interval <= 0 or args.horizon <= 0:
+        raise VenturaError("--crumb-interval and --horizon must be positive")
+    paths = expand_paths(args.paths)
+    if not paths:
+        raise VenturaError("no recordings found in the given paths")
+    options = {}
+    if args.tracker == "cotracker3":
+        options = {"repo": args.cotracker_repo, "checkpoint": args.cotracker_checkpoint}
+    cfg = AutolabelConfig(tracker=args.tracker, crumb_interval_s=args.crumb_interval,
+                          horizon_s=args.horizon, robot_width_m=args.robot_width,
+                          tracker_options=options)
+    base = args.caption_endpoint or os.environ.get("VENTURA_CAPTION_BASE_URL")
+    endpoint = (ChatEndpoint(base_url=base, api_key=os.environ.get(args.caption_key_env, ""),
+                             model=args.caption_model) if base else None)
+    results = label_many(args.workspace, paths, cfg, topics=topic_kwargs(args) or None,
+                         force=args.force, endpoint=endpoint, jobs=args.jobs, progress=True)
+    print_summary(results)
+    errors = list(dict.fromkeys(r["error"] for r in results if r["status"] == "error"))
+    for e in errors:
+        print(f"ventura-viz: error: {e}", file=sys.stderr)
+    return 2 if errors else 0
+
+
+def print_summary(results: list[dict]) -> None:
+    print(f"\n{'recording':<40} {'status':<9} {'frames':>6} {'ok':>5} {'failed':>6} "
+          f"{'inside':>6} {'IoU-GT':>6}")
+    for r in sorted(results, key=lambda r: r["recording"]):
+        iou = r.get("median_iou_vs_ground_truth")
+        print(f"{r['recording'][:40]:<40} {r['status']:<9} {r.get('frames', 0):>6} "
+              f"{r.get('labelled', 0):>5} {r.get('failed', 0):>6} "
+              f"{r.get('mean_inside_fraction', 0):>6.2f} "
+              f"{(f'{iou:.2f}' if iou is not None else '-'):>6}")
+        if r.get("error"):
+            print(f"    error: {r['error']}")
+        for w in r.get("warnings", []):
+            print(f"    note: {w}")

@@ -1,0 +1,62 @@
+"""`ventura-viz export`: a curated dataset from a workspace."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ventura_viz.commands._args import add_workspace_arg
+from ventura_viz.vocab import PROVENANCES, REVIEW_STATUSES, TASK_TYPES
+
+NAME = "export"
+HELP = "export a curated dataset (ventura Parquet, GNM, or MCAP with labels)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ventura_viz.datasets.export import ExportOptions
+    from ventura_viz.datasets.schema import FORMATS
+
+    d = ExportOptions()
+    add_workspace_arg(p)
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--format", choices=FORMATS, default=d.format,
+                   help=f"ventura: images/, masks/, samples.parquet, dataset.json (default "
+                        f"{d.format}); gnm: GNM/NoMaD/LeLaN trajectory folders; mcap: "
+                        "recordings with label channels")
+    p.add_argument("--status", nargs="+", choices=REVIEW_STATUSES, default=list(d.statuses),
+                   help=f"review statuses to include (default: {' '.join(d.statuses)})")
+    p.add_argument("--task-types", nargs="+", choices=TASK_TYPES, help="only these task types")
+    p.add_argument("--recordings", nargs="+", help="only these recordings (names or ids)")
+    p.add_argument("--split", nargs=3, type=float, default=list(d.fractions),
+                   metavar=("TRAIN", "VAL", "TEST"),
+                   help="split fractions by recording (default "
+                        f"{' '.join(f'{x:g}' for x in d.fractions)})")
+    p.add_argument("--seed", type=int, default=d.seed, help="split seed")
+    p.add_argument("--mask-source", choices=("label",) + PROVENANCES, default=d.mask_source,
+                   help="label = the frame's label: edited, else propagated, else auto "
+                        "(default); or one provenance")
+    p.add_argument("--stride", type=int, default=d.stride, help="export every n-th frame")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing export")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ventura_viz.datasets.export import ExportOptions, export_dataset
+    from ventura_viz.store.workspace import Workspace
+
+    ws = Workspace(args.workspace, create=False)
+    opts = ExportOptions(format=args.format, statuses=tuple(args.status),
+                         task_types=tuple(args.task_types) if args.task_types else None,
+                         recordings=tuple(args.recordings) if args.recordings else None,
+                         fractions=tuple(args.split), seed=args.seed,
+                         mask_source=args.mask_source, stride=args.stride)
+    res = export_dataset(ws, args.out, opts, overwrite=args.overwrite, progress=True)
+    for note in res.notes:
+        print(f"note: {note}")
+    print(f"exported {res.samples} samples ({res.format}) to {res.path}")
+    for why, n in sorted(res.left_out.items()):
+        print(f"  left out {n} frame(s) {why}")
+    for split, n in sorted(res.counts["split"].items()):
+        print(f"  {split:<6} {n}")
+    for task, n in sorted(res.counts["task_type"].items()):
+        print(f"  {task:<20} {n}")
+    return 0

@@ -1,0 +1,120 @@
+"""`ventura-viz train planner` and `ventura-viz train grounding`: two models, two parsers (a flag
+that does not apply to the model is an error, not silently ignored)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+NAME = "train"
+HELP = "train the planner (pi_plan) or the grounding policy (pi_gnd) on an export"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ventura_viz.grounding.config import GroundingTrainConfig
+    from ventura_viz.planner.config import PLANNER_PRESETS, PlannerTrainConfig
+
+    sub = p.add_subparsers(dest="model", metavar="MODEL", required=True)
+    d = PlannerTrainConfig()
+    pl = sub.add_parser("planner", help="the diffusion planner (pi_plan)",
+                        description="Train the diffusion planner on a `ventura` export.")
+    pl.add_argument("--data", type=Path, required=True, help="a `ventura` export folder")
+    pl.add_argument("--out", type=Path, required=True, help="output model folder")
+    pl.add_argument("--preset", choices=PLANNER_PRESETS, default=d.preset,
+                    help=f"tiny (trains its own VAE) or sd2 (default {d.preset})")
+    pl.add_argument("--pretrained", help="sd2: a Stable Diffusion 2 folder or hub id")
+    pl.add_argument("--init-from", type=Path, metavar="PLANNER_DIR",
+                    help="fine-tune a trained planner (its UNet and frozen VAE) with a fresh "
+                         "optimiser and schedule, instead of starting from scratch")
+    pl.add_argument("--resolution", type=int, nargs=2, default=list(d.resolution),
+                    metavar=("H", "W"),
+                    help=f"processing resolution (default {d.resolution[0]} {d.resolution[1]})")
+    pl.add_argument("--steps", type=int, default=d.steps,
+                    help=f"UNet optimiser steps (default {d.steps})")
+    pl.add_argument("--vae-steps", type=int, default=d.vae_steps,
+                    help=f"tiny: VAE stage steps (default {d.vae_steps})")
+    pl.add_argument("--vae-crop", type=int, nargs=2, metavar=("H", "W"),
+                    help="tiny: train the VAE on random H x W crops (more steps for the same "
+                         "time; default whole frames)")
+    pl.add_argument("--contrast-weight", type=float, default=d.contrast_weight,
+                    help="extra loss weight where labels of the same image disagree (several "
+                         f"instructions per frame); 0 disables (default {d.contrast_weight:g})")
+    pl.add_argument("--contrast-fraction", type=float, default=d.contrast_fraction,
+                    help="share of each batch drawn from those samples "
+                         f"(default {d.contrast_fraction:g})")
+    pl.add_argument("--batch-size", type=int, default=d.batch_size,
+                    help=f"batch size (default {d.batch_size})")
+    pl.add_argument("--grad-accum", type=int, default=d.grad_accum,
+                    help="gradient accumulation steps")
+    pl.add_argument("--lr", type=float, default=d.lr, help=f"learning rate (default {d.lr:g})")
+    pl.add_argument("--mixed-precision", default=d.mixed_precision,
+                    choices=["auto", "no", "fp16", "bf16"])
+    pl.add_argument("--val-every", type=int, default=d.val_every)
+    pl.add_argument("--seed", type=int, default=d.seed)
+    pl.set_defaults(_train=_train_planner)
+
+    g = GroundingTrainConfig()
+    gr = sub.add_parser("grounding", help="the grounding policy (pi_gnd)",
+                        description="Train the grounding policy on the frozen planner's plans "
+                                    "of a `ventura` export (made with the settings it will be "
+                                    "served with: the planner's default guidance).")
+    gr.add_argument("--data", type=Path, required=True, help="a `ventura` export folder")
+    gr.add_argument("--out", type=Path, required=True, help="output model folder")
+    gr.add_argument("--planner", type=Path, help="the frozen planner (needed with --plans "
+                                                 "predicted)")
+    gr.add_argument("--preset", choices=("tiny", "resnet34"), default=g.preset,
+                    help=f"tiny or the paper's ResNet-34 (default {g.preset})")
+    gr.add_argument("--resnet-pretrained", help="ResNet weights (hub id or folder)")
+    gr.add_argument("--plans", choices=["predicted", "labels"], default=g.plans,
+                    help=f"train on the planner's plans or on the labels (default {g.plans})")
+    gr.add_argument("--planner-guidance", type=float, default=g.planner_guidance,
+                    help="guidance of the training plans (default: the planner's recorded "
+                         "default, which the app and eval serve)")
+    gr.add_argument("--planner-steps", type=int, default=g.planner_steps,
+                    help=f"denoising steps of the training plans (default {g.planner_steps})")
+    gr.add_argument("--steps", type=int, default=g.steps,
+                    help=f"optimiser steps (default {g.steps})")
+    gr.add_argument("--batch-size", type=int, default=g.batch_size,
+                    help=f"batch size (default {g.batch_size})")
+    gr.add_argument("--lr", type=float, default=g.lr, help=f"learning rate (default {g.lr:g})")
+    gr.add_argument("--max-samples", type=int, default=g.max_samples,
+                    help=f"samples used (default {g.max_samples})")
+    gr.add_argument("--seed", type=int, default=g.seed)
+    gr.set_defaults(_train=_train_grounding)
+
+
+def _train_planner(args: argparse.Namespace) -> dict:
+    from ventura_viz.planner.config import PlannerTrainConfig
+    from ventura_viz.planner.train import train_planner
+
+    cfg = PlannerTrainConfig(preset=args.preset, pretrained=args.pretrained,
+                             resolution=tuple(args.resolution), steps=args.steps,
+                             vae_steps=args.vae_steps, batch_size=args.batch_size,
+                             grad_accum=args.grad_accum, lr=args.lr,
+                             mixed_precision=args.mixed_precision, val_every=args.val_every,
+                             seed=args.seed,
+                             init_from=str(args.init_from) if args.init_from else None,
+                             vae_crop=tuple(args.vae_crop) if args.vae_crop else None,
+                             contrast_weight=args.contrast_weight,
+                             contrast_fraction=args.contrast_fraction)
+    return train_planner(args.data, args.out, cfg)
+
+
+def _train_grounding(args: argparse.Namespace) -> dict:
+    from ventura_viz.grounding.config import GroundingTrainConfig
+    from ventura_viz.grounding.train import train_grounding
+
+    cfg = GroundingTrainConfig(preset=args.preset, pretrained_resnet=args.resnet_pretrained,
+                               plans=args.plans, planner_guidance=args.planner_guidance,
+                               planner_steps=args.planner_steps, steps=args.steps,
+                               batch_size=args.batch_size, lr=args.lr,
+                               max_samples=args.max_samples, seed=args.seed)
+    return train_grounding(args.data, args.planner, args.out, cfg)
+
+
+def run(args: argparse.Namespace) -> int:
+    summary = args._train(args)
+    print(json.dumps({k: v for k, v in summary.items() if k != "config"}, default=str))
+    print(f"saved to {args.out}")
+    return 0

@@ -1,0 +1,1 @@
+"""Curated datasets: one schema (`schema`), the writer (`export`) and the reader (`reader`)."""

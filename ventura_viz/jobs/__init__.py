@@ -1,0 +1,1 @@
+"""Batch jobs over a workspace: auto-labelling recordings (one machine's processes)."""

@@ -1,0 +1,74 @@
+"""Planner settings importable without torch: training settings (the command line builds its
+flags from these defaults) and a planner folder's `planner_config.json`."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from ventura_viz.errors import VenturaError
+
+CONFIG_NAME = "planner_config.json"
+
+
+def read_planner_config(folder: str | Path) -> dict:
+    """A planner folder's `planner_config.json` (cheap: no weights are loaded)."""
+    folder = Path(folder)
+    cfg_path = folder / CONFIG_NAME
+    if not cfg_path.exists():
+        raise VenturaError("not a ventura-viz planner folder (no planner_config.json); "
+                           "train one with `ventura-viz train planner`", folder)
+    try:
+        return json.loads(cfg_path.read_text())
+    except ValueError as exc:
+        raise VenturaError(f"planner_config.json is not valid JSON ({exc})", cfg_path) from exc
+
+PLANNER_PRESETS = ("tiny", "sd2")
+
+
+@dataclass
+class PlannerTrainConfig:
+    """Planner training settings (paper values where it gives them: lr 3e-4, p_drop 0.05).
+
+    Attributes:
+        preset: `tiny` (trains its own VAE) or `sd2` (needs `pretrained`).
+        pretrained: SD2 folder or hub id for the sd2 preset.
+        resolution: (H, W) processing resolution.
+        steps: optimiser steps for the UNet; vae_steps: steps of the tiny VAE stage.
+        batch_size, grad_accum: per-step batch and accumulation.
+        lr, warmup, final_lr_frac: Adam schedule (warm-up, then exponential decay).
+        drop_prob: probability of training with the empty instruction (for guidance).
+        multires_noise: Marigold multi-resolution noise strength (0 disables), annealed in t.
+        mixed_precision: `auto`, `no`, `fp16`, `bf16`.
+        val_every, val_samples: validation cadence and size; checkpoint_every: resume points.
+        init_from: a trained planner folder to fine-tune (UNet and VAE taken from it; no VAE
+            stage), with a fresh optimiser and schedule.
+        vae_crop: (h, w) crops for the tiny VAE stage (None: whole frames).
+        contrast_weight: extra loss weight on the latent pixels where labels of the same image
+            disagree (several instructions for one frame): only the instruction can tell those
+            pixels apart, and without the weight they are a few percent of the loss. 0 disables.
+        contrast_fraction: share of each batch drawn from those samples (0: uniform sampling).
+    """
+
+    preset: str = "tiny"
+    pretrained: str | None = None
+    resolution: tuple[int, int] = (96, 128)
+    steps: int = 3000
+    vae_steps: int = 1500
+    batch_size: int = 8
+    grad_accum: int = 1
+    lr: float = 3e-4
+    warmup: int = 100
+    final_lr_frac: float = 0.1
+    drop_prob: float = 0.05
+    multires_noise: float = 0.9
+    mixed_precision: str = "auto"
+    val_every: int = 500
+    val_samples: int = 16
+    checkpoint_every: int = 500
+    seed: int = 0
+    init_from: str | None = None
+    vae_crop: tuple[int, int] | None = None
+    contrast_weight: float = 0.0
+    contrast_fraction: float = 0.0
