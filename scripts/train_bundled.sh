@@ -8,6 +8,7 @@ V=.venv/bin/ventura-viz
 DATA=${DATA:-train_data}
 STEPS=${STEPS:-8000}
 ROUNDS=${ROUNDS:-1}
+GUIDANCE=${GUIDANCE:-5}   # the classifier-free guidance the planner is validated and served with
 mkdir -p "$DATA"
 # 1. Episodes. Each object-goal "choice" scene has 2 or 3 goal objects of different kinds, 4-8 m
 #    ahead, and is rendered once per object, naming each in turn. Only the first 1.4 s are
@@ -46,7 +47,9 @@ for ROUND in $(seq 1 "$ROUNDS"); do
         --init-from "$PREV" --steps "$STEPS" --lr 5e-4 $CONTRAST --val-every 4000 --seed "$ROUND"
     PREV="$OUT"
 done
+# The grounding policy learns from plans made the way the system serves them: at the guidance
+# the planner is packed with (GUIDANCE), 4 steps.
 $V train grounding --data "$DATA/export" --out "$DATA/grounding" --planner "$PREV" \
-    --steps 4000 --max-samples 2700
+    --planner-guidance "$GUIDANCE" --steps 4000 --max-samples 2700
 # 5. Half precision into ventura_viz/models/.
-.venv/bin/ventura-viz pack-models "$PREV" "$DATA/grounding" --guidance 5
+.venv/bin/ventura-viz pack-models "$PREV" "$DATA/grounding" --guidance "$GUIDANCE"

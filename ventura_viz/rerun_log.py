@@ -68,6 +68,10 @@ class RerunFile:
         # 255-byte limit, where the final name does not.
         tag = hashlib.sha1(self.path.name.encode("utf-8", "surrogateescape")).hexdigest()[:12]
         self._tmp = self.path.with_name(f".rrd-{tag}.{os.getpid()}.partial")
+        for stale in self.path.parent.glob(".rrd-*.partial"):  # what killed writes left
+            pid = stale.name.split(".")[-2]
+            if pid.isdigit() and not pid_alive(int(pid)):
+                stale.unlink(missing_ok=True)
         self.rr = rr
         self.stream = rr.RecordingStream(application_id, recording_id=recording_id)
         self.stream.save(self._tmp, default_blueprint=blueprint())
@@ -232,13 +236,8 @@ def append_planner_run(folder: str | Path, run: dict, *, index: int, title: str,
     `WS/rerun/planner_runs/`, one file per run (`run-000017.rrd`), all of one recording
     (`planner_runs`), so `rerun WS/rerun/planner_runs/*.rrd` shows them together on the `run`
     timeline. Earlier runs are never rewritten, and each file is published atomically (a run
-    killed half-way leaves no torn file; its temp file is removed by the next run)."""
+    killed half-way leaves no torn file; its temp file is removed by the next write)."""
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    for stale in folder.glob(".rrd-*.partial"):
-        pid = stale.name.split(".")[-2]
-        if pid.isdigit() and not pid_alive(int(pid)):
-            stale.unlink(missing_ok=True)
     out = folder / f"run-{int(index):06d}.rrd"
     with RerunFile(out, recording_id="planner_runs") as rf:
         rf.stream.set_time("run", sequence=int(index))

@@ -202,7 +202,7 @@ def test_plan_from_the_app(app, browser, labelled_workspace):
     page.get_by_role("button", name="Plan", exact=True).click()
     box.fill("typed while it runs")  # the run keeps what it was started with
     box.press("Enter")
-    ui.wait_text_input("Status", "planned in", timeout=120)
+    ui.wait_text_input("Status", "planned frame", timeout=120)
     assert "go to the blue trash can" in ui.value("Status")
     time.sleep(1.5)
     after = canvas()

@@ -27,11 +27,32 @@ def _status(url: str, cookie: str | None = None) -> int:
         return exc.code
 
 
+def _listening_ports(pid: int) -> set[int]:
+    """TCP ports the process listens on (from /proc: its socket inodes in LISTEN state)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    ports = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            f = line.split()
+            if f[3] == "0A" and f[9] in inodes:  # 0A: LISTEN
+                ports.add(int(f[1].rsplit(":", 1)[1], 16))
+    return ports
+
+
 def test_off_loopback_the_app_needs_its_token(labelled_workspace, browser):
     app = AppProcess(labelled_workspace.root, extra=["--host", "0.0.0.0", "--token",
                                                      "s3cret-token"]).start()
     try:
         assert "?token=s3cret-token" in app.url
+        # one port, and it is the gated one: no open loopback port beside it
+        assert _listening_ports(app.proc.pid) == {app.port}
         base = f"http://127.0.0.1:{app.port}/"
         assert _status(base) == 403
         assert _status(base + "?token=wrong") == 403
@@ -40,6 +61,13 @@ def test_off_loopback_the_app_needs_its_token(labelled_workspace, browser):
         page = browser.new_page(viewport=VIEWPORT)
         page.goto(base)
         assert "access token" in page.content()
+        # the websocket is gated too
+        from websockets.exceptions import InvalidStatus
+        from websockets.sync.client import connect
+
+        with pytest.raises(InvalidStatus) as refused:
+            connect(f"ws://127.0.0.1:{app.port}/", subprotocols=["viser-v1"], open_timeout=10)
+        assert refused.value.response.status_code == 403
         ui = Page(page)
         ui.goto(base + "?token=s3cret-token")  # the GUI comes up through the gate's websocket
         assert "token" not in page.url  # the token moved into a cookie
@@ -73,6 +101,20 @@ def _running(pid: int) -> bool:
         return "zombie" not in Path(f"/proc/{pid}/status").read_text().lower()
     except OSError:
         return False
+
+
+def test_a_taken_port_is_an_error(labelled_workspace):
+    import socket
+
+    from helpers import run_cli
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        proc = run_cli("app", "-w", labelled_workspace.root, "--no-autolabel", "--port", port,
+                       timeout=60)
+    assert proc.returncode == 2 and "choose another --port" in proc.stderr
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])

@@ -155,3 +155,27 @@ def test_python_api_raises_library_errors_for_os_failures(tmp_path):
 
     with pytest.raises(RecordingError, match="too long"):
         open_recording(tmp_path / ("z" * 400))
+
+
+def test_convert_does_not_overwrite_by_accident(make_ros2_mcap, tmp_path):
+    a, b = make_ros2_mcap(name="a.mcap", n=6), make_ros2_mcap(name="b.mcap", n=9)
+    out = tmp_path / "out.mcap"
+    run_cli("convert", a, out, check=True)
+    first = out.read_bytes()
+    assert_one_error(run_cli("convert", b, out), "out.mcap", "--overwrite")
+    assert out.read_bytes() == first
+    run_cli("convert", b, out, "--overwrite", check=True)
+    assert out.read_bytes() != first
+    assert_one_error(run_cli("convert", a, "/proc/out.mcap"), "/proc/out.mcap", "cannot write")
+
+
+def test_a_recording_cut_mid_chunk_keeps_the_frames_it_holds(tmp_path):
+    from ventura_viz.io import open_recording
+
+    path = _mcap(tmp_path / "whole.mcap", n=60)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.3)])
+    rec = open_recording(cut)
+    assert 5 < len(rec) < 60
+    np.testing.assert_array_equal(rec.frame(len(rec) - 1).shape, (H, W, 3))

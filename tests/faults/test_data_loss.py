@@ -8,6 +8,7 @@ import random
 import shutil
 import signal
 import sqlite3
+import time
 
 import numpy as np
 import pytest
@@ -287,3 +288,101 @@ def test_killed_overwrite_exports_always_leave_one_export(labelled_workspace):
         assert [p.name for p in out.parent.iterdir() if p.name.startswith(".ds.")] == []
     assert json.loads((out / "dataset.json").read_text())["samples"] > 0
     assert os.listdir(ws.exports_dir) == ["ds"]
+
+
+def test_two_relabels_of_one_recording_never_mix(labelled_workspace, episodes_dir):
+    """A second `autolabel --force` of a recording another run is labelling refuses (it
+    used to drop the live run's staged labels and both ended with masks missing)."""
+    ws = labelled_workspace
+    row = _first(ws)
+    ws.store.close()
+    path = row.path
+    first = start_cli("autolabel", path, "-w", ws.root, "--force")
+    time.sleep(1.5)
+    second = run_cli("autolabel", path, "-w", ws.root, "--force")
+    out, err = first.communicate(timeout=300)
+    assert first.returncode == 0, err
+    if second.returncode != 0:
+        assert "another run is labelling this recording" in second.stderr
+    store = Workspace(ws.root).store
+    assert len(store.mask_table(row.id)["auto"]) == row.frames
+    assert len(store.waypoint_frames(row.id)) == row.frames
+    conn = sqlite3.connect(ws.root / "labels.sqlite")
+    assert conn.execute("SELECT COUNT(*) FROM staged_masks").fetchone()[0] == 0
+    assert conn.execute("SELECT COUNT(*) FROM track_sets WHERE recording_id = ?",
+                        (row.id,)).fetchone()[0] == 1
+
+
+def test_a_changed_file_is_not_taken_for_the_recording(labelled_workspace, episodes_dir,
+                                                       tmp_path):
+    import shutil as sh
+
+    ws = labelled_workspace
+    rows = sorted(ws.store.recordings(), key=lambda r: r.name)
+    copy = tmp_path / "a.mcap"
+    sh.copy(rows[0].path, copy)
+    rid = ws.store.register_recording(copy).id      # the same content: relinked
+    assert rid == rows[0].id
+    ws.store.set_review(rid, 0, rows[0].frames - 1, "accepted")
+    sh.copy(rows[1].path, copy)                      # another drive under the same name
+    proc = run_cli("export", "-w", ws.root, "--out", tmp_path / "ds")
+    assert_one_error(proc, "content changed")
+    assert not (tmp_path / "ds").exists()
+
+
+def test_same_file_names_in_two_folders_stay_apart(episodes_dir, tmp_path):
+    import shutil as sh
+
+    import pyarrow.parquet as pq
+
+    src = sorted(episodes_dir.glob("*.mcap"))
+    for folder, ep in (("a", src[0]), ("b", src[1])):
+        (tmp_path / folder).mkdir()
+        sh.copy(ep, tmp_path / folder / "ep.mcap")
+    ws_dir = tmp_path / "ws"
+    run_cli("autolabel", tmp_path / "a" / "ep.mcap", tmp_path / "b" / "ep.mcap", "-w", ws_dir,
+            check=True)
+    names = sorted(r.name for r in Workspace(ws_dir).store.recordings())
+    assert names == ["ep (b).mcap", "ep.mcap"]
+    run_cli("workspace", "review", "-w", ws_dir, "ep.mcap", "ep (b).mcap", "--frames", "0:20",
+            check=True)
+    run_cli("export", "-w", ws_dir, "--out", tmp_path / "ds", "--status", "accepted",
+            "--mask-source", "ground_truth", check=True)
+    rows = pq.read_table(tmp_path / "ds" / "samples.parquet").to_pylist()
+    assert len({r["image_path"] for r in rows}) == len(rows) == 42
+
+
+def test_ctrl_c_stops_parallel_autolabel_promptly(episodes_dir, tmp_path):
+    proc = start_cli("autolabel", episodes_dir, "-w", tmp_path / "ws", "--jobs", "2",
+                     start_new_session=True)
+    time.sleep(3.0)
+    os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C sends: the whole process group
+    t0 = time.time()
+    proc.communicate(timeout=120)
+    assert time.time() - t0 < 15, "Ctrl-C waited for the queued recordings"
+    assert proc.returncode == 130
+    conn = sqlite3.connect(tmp_path / "ws" / "labels.sqlite")
+    assert conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+
+
+def test_export_targets_a_user_prepared_or_shared_folder(labelled_workspace, tmp_path):
+    ws = labelled_workspace
+    ws.store.set_review(_first(ws).id, 0, 20, "accepted")
+    ws.store.close()
+    made = tmp_path / "prepared"
+    made.mkdir()  # an empty folder made for the export is used
+    run_cli("export", "-w", ws.root, "--out", made, check=True)
+    assert (made / "dataset.json").exists()
+    umask = os.umask(0)
+    os.umask(umask)
+    assert made.stat().st_mode & 0o777 == 0o777 & ~umask  # as shareable as any new folder
+    link = tmp_path / "link"
+    link.symlink_to(made)
+    assert_one_error(run_cli("export", "-w", ws.root, "--out", link, "--overwrite"),
+                     "symbolic link")
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "x.txt").write_text("x")
+    assert_one_error(run_cli("export", "-w", ws.root, "--out", other), "not a ventura-viz export")
+    assert_one_error(run_cli("export", "-w", ws.root, "--out", tmp_path / "n", "--split", "nan",
+                             "1", "0"), "split fractions")

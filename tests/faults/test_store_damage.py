@@ -8,6 +8,7 @@ import pickle
 import shutil
 import sqlite3
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -210,3 +211,33 @@ def test_two_writers_and_tabs_see_every_commit(labelled_workspace):
         assert ws.store.undo(row.id) is not None
         assert watcher.data_version() != before  # each undo is seen
     assert np.sum(ws.store.review_status(row.id) != "unreviewed") >= 19
+
+
+def test_check_and_recover_leave_nothing_behind(labelled_workspace):
+    root, _row = _labelled_copy(labelled_workspace)
+    db = root / "labels.sqlite"
+    conn = sqlite3.connect(db)
+    conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    conn.close()
+    for side in ("-wal", "-shm"):
+        Path(f"{db}{side}").unlink(missing_ok=True)
+    before = sorted(p.name for p in root.iterdir())
+    assert run_cli("workspace", "check", "-w", root).returncode == 0
+    assert sorted(p.name for p in root.iterdir()) == before   # "writes nothing"
+    healthy = run_cli("workspace", "recover", "-w", root)
+    assert_one_error(healthy, "healthy")
+    assert sorted(p.name for p in root.iterdir()) == before
+    # what a killed recover left is removed by the next one
+    stale = root / f".labels.sqlite.recovering-{2 ** 22 + 17}"
+    stale.write_bytes(b"half a database")
+    run_cli("workspace", "recover", "-w", root, "--empty", check=True)
+    assert not stale.exists()
+
+
+def test_zero_byte_check_advises_what_works(labelled_workspace):
+    root, _row = _labelled_copy(labelled_workspace)
+    (root / "labels.sqlite").write_bytes(b"")
+    for f in root.glob("labels.sqlite-*"):
+        f.unlink()
+    check = run_cli("workspace", "check", "-w", root)
+    assert check.returncode == 1 and "--from-backup" in check.stdout and "--empty" in check.stdout

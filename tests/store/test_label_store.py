@@ -188,7 +188,8 @@ def test_workspace_cli_add_list_review(tmp_path, make_ros2_mcap):
 
     rec = make_ros2_mcap(name="drive.mcap", n=20)
     ws = tmp_path / "ws"
-    assert "registered drive.mcap" in run_cli("workspace", "add", rec, "-w", ws, check=True).stdout
+    assert "drive.mcap: id 1, 20 frames" in run_cli("workspace", "add", rec, "-w", ws,
+                                                 check=True).stdout
     out = run_cli("workspace", "review", "-w", ws, "drive.mcap", "--frames", "2:9", "--status",
                   "rejected", "--note", "blurry", check=True).stdout
     assert "frames 2..9 marked rejected" in out

@@ -45,7 +45,7 @@ class LabelApp:
     def __post_init__(self) -> None:
         import viser
 
-        from ventura_viz.app.access import AccessGate, is_loopback, new_token
+        from ventura_viz.app.access import gated, is_loopback, new_token
 
         self.ws = Workspace(self.workspace)
         self.jobs: list[Job] = []
@@ -58,15 +58,16 @@ class LabelApp:
             row = self.ws.store.register_recording(path, topics=self.topics)
             if self.autolabel and not self.ws.store.has_track_set(row.id):
                 pending.append((path, row))
-        self.gate = None
+        check_port_free(self.host, self.port)  # viser would silently take the next one
         if is_loopback(self.host):
+            self.token = None
             self.server = viser.ViserServer(host=self.host, port=self.port,
                                             label="ventura-viz", verbose=False)
-        else:  # reachable from the network: viser stays on loopback behind the token gate
+        else:  # reachable from the network: every request must carry the token
             self.token = self.token or new_token()
-            self.server = viser.ViserServer(host="127.0.0.1", port=free_port(),
-                                            label="ventura-viz", verbose=False)
-            self.gate = AccessGate(self.host, self.port, self.server.get_port(), self.token)
+            with gated(self.token):
+                self.server = viser.ViserServer(host=self.host, port=self.port,
+                                                label="ventura-viz", verbose=False)
         self.server.gui.configure_theme(dark_mode=False, show_logo=False)
         self.server.on_client_connect(self._connect)
         self.server.on_client_disconnect(self._disconnect)
@@ -76,9 +77,8 @@ class LabelApp:
     @property
     def url(self) -> str:
         """The address to open (with the access token when one is required)."""
-        if self.gate is not None:
-            return f"http://{self.host}:{self.gate.port}/?token={self.token}"
-        return f"http://{self.host}:{self.server.get_port()}"
+        base = f"http://{self.host}:{self.server.get_port()}"
+        return f"{base}/?token={self.token}" if self.token else base
 
     def _connect(self, client) -> None:
         from ventura_viz.app.session import Session
@@ -184,8 +184,6 @@ class LabelApp:
         """Stop serving and end the child processes (the Rerun viewer)."""
         if self._viewer is not None:
             self._viewer.stop()
-        if self.gate is not None:
-            self.gate.stop()
         self.server.stop()
 
 
@@ -201,6 +199,21 @@ def rerun_binary() -> str:
     except ImportError:
         pass
     return str(Path(sys.executable).with_name("rerun"))
+
+
+def check_port_free(host: str, port: int) -> None:
+    """Raise a VenturaError when `port` is taken (0 means any free port)."""
+    from ventura_viz.errors import VenturaError
+
+    if port == 0:
+        return
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server will
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            raise VenturaError(f"cannot serve on {host}:{port} ({exc.strerror}); another "
+                               "program (another app?) uses it: choose another --port") from None
 
 
 def free_port() -> int:

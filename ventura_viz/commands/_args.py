@@ -43,6 +43,8 @@ def parse_range(text: str, frames: int) -> tuple[int, int]:
         start, end = int(a or 0), int(b) if b else frames - 1
     except ValueError:
         raise VenturaError(f"frame range {text!r} must be START:END or 'all'") from None
+    if start > end:
+        raise VenturaError(f"frame range {text!r} is reversed: START must not be after END")
     if not 0 <= start <= end < frames:
         raise VenturaError(f"frame range {text!r} is outside 0..{frames - 1}")
     return start, end

@@ -15,6 +15,7 @@ HELP = "convert any supported recording to ROS 2 MCAP"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("path", type=Path, metavar="PATH", help="input recording")
     p.add_argument("out", type=Path, metavar="OUT.mcap", help="output MCAP file")
+    p.add_argument("--overwrite", action="store_true", help="replace OUT.mcap if it exists")
     add_topic_args(p)
 
 
@@ -24,6 +25,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.out.suffix != ".mcap":
         raise VenturaError("output must end in .mcap", args.out)
+    if args.out.exists() and not args.out.is_dir() and not args.overwrite:
+        raise VenturaError("exists; choose another name or pass --overwrite", args.out)
     rec = open_recording(args.path, **topic_kwargs(args))
     out = write_recording(rec, args.out, progress=True)
     print(f"wrote {out} ({len(rec)} frames)")

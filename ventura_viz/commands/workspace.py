@@ -26,7 +26,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                     help="recording names, paths or ids (the same range in each)")
     rv.add_argument("--status", choices=REVIEW_STATUSES, default="accepted",
                     help="status to set (default accepted)")
-    rv.add_argument("--frames", default="all", help="START:END inclusive, or 'all'")
+    rv.add_argument("--frames", default="all",
+                    help="START:END inclusive, or 'all' (default: the whole recording)")
     rv.add_argument("--note", default="", help="optional note")
     cr = sub.add_parser("crumbs", help="count a recording's breadcrumbs")
     cr.add_argument("recording", metavar="RECORDING", help="name, path or id")
@@ -72,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
     if args.action == "add":
         for path in expand_paths(args.paths):
             row = ws.store.register_recording(path, topics=topic_kwargs(args))
-            print(f"registered {row.name} ({row.frames} frames) as id {row.id}")
+            print(f"{row.name}: id {row.id}, {row.frames} frames, at {row.path}")
     elif args.action == "review":
         rows = [ws.store.find_recording(r) for r in args.recordings]
         ranges = [parse_range(args.frames, row.frames) for row in rows]  # all valid first
@@ -164,7 +165,10 @@ def _repair(args: argparse.Namespace) -> int:
                 print(f"  problem: {problem}")
             for table, n in out["rows"].items():
                 print(f"  {table:<18} {n}")
-            if not out["ok"]:
+            if not out["ok"] and out["size_bytes"] == 0:
+                print(f"  restore a backup: ventura-viz workspace recover -w {root} "
+                      "--from-backup, or start afresh: ... recover --empty (the file is kept)")
+            elif not out["ok"]:
                 print("  recover with: ventura-viz workspace recover -w "
                       f"{root} (the damaged file is kept)")
         return 0 if out["ok"] else 1
@@ -177,7 +181,10 @@ def _repair(args: argparse.Namespace) -> int:
               + (f"; the damaged file is kept as {out['kept_damaged_file']}"
                  if out["kept_damaged_file"] else ""))
         for table, t in out["tables"].items():
-            lost = t.get("unreadable_ranges")
-            print(f"  {table:<18} {t['rows']} rows" + (f", {lost} unreadable" if lost else ""))
+            lost = t.get("rows_lost")
+            print(f"  {table:<18} {t['rows']} rows"
+                  + (f", {lost} lost" if lost else "")
+                  + (" (the damaged table did not say how many it held)"
+                     if "rows_before" in t and t["rows_before"] is None else ""))
         print(f"  check: {'ok' if out['check']['ok'] else 'still damaged'}")
     return 0 if out["check"]["ok"] else 1

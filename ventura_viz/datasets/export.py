@@ -11,6 +11,7 @@ cleaned up by the next export to the same place, and reported.
 from __future__ import annotations
 
 import json
+import math
 import os
 import pickle
 import shutil
@@ -72,7 +73,8 @@ class ExportOptions:
         for s in self.statuses:
             if s not in REVIEW_STATUSES:
                 raise VenturaError(f"review status must be one of {', '.join(REVIEW_STATUSES)}")
-        if len(self.fractions) != 3 or any(f < 0 for f in self.fractions) or \
+        if len(self.fractions) != 3 or not all(math.isfinite(f) and f >= 0
+                                                   for f in self.fractions) or \
                 abs(sum(self.fractions) - 1) > 1e-6:
             raise VenturaError("split fractions must be three non-negative numbers summing to 1")
         if self.stride < 1:
@@ -117,18 +119,20 @@ def check_export_target(ws: Workspace, out: Path, overwrite: bool) -> None:
     if target == ws.exports_dir.resolve():
         raise VenturaError("that is the workspace's exports folder itself; give the export a "
                            "name inside it", out)
-    if not out.exists():
-        return
+    if out.is_symlink():
+        raise VenturaError("is a symbolic link; give the folder it points to", out)
+    if not out.exists() or (out.is_dir() and not any(out.iterdir())):
+        return  # nothing there, or an empty folder made for it
     if not out.is_dir():
         raise VenturaError("exists and is not a folder; choose another export name", out)
-    if not overwrite:
-        raise VenturaError("an export of that name already exists (choose another name, or "
-                           "overwrite it)", out)
     if not is_export(out):
         raise VenturaError("exists and is not a ventura-viz export (no dataset.json of ours); "
-                           "refusing to replace it", out)
+                           "choose another name (an export only ever replaces an export)", out)
     if any(is_export(p) for p in out.iterdir() if p.is_dir()):
         raise VenturaError("holds other exports; refusing to replace it", out)
+    if not overwrite:
+        raise VenturaError("an export of that name already exists; choose another name, or "
+                           "overwrite it", out)
 
 
 def recover_interrupted(out: Path) -> list[str]:
@@ -314,6 +318,9 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
         check_export_target(ws, out, overwrite)  # a recovered export now stands there
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.{os.getpid()}.", suffix=".partial",
                                     dir=out.parent))
+        umask = os.umask(0)
+        os.umask(umask)
+        tmp.chmod(0o777 & ~umask)  # mkdtemp makes it private; an export is for sharing
     except OSError as exc:
         raise VenturaError(f"cannot create the export ({os_error_reason(exc)})", out) from exc
     total = sum(sum(1 for f in range(0, r.frames, opts.stride)
@@ -349,12 +356,14 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
         (tmp / META_NAME).write_text(json.dumps(meta, indent=1))
         validate_export(tmp, opts.format, len(samples))
         (tmp / VALIDATED_MARK).touch()
-        if out.exists():
+        if out.exists() and any(out.iterdir()):
             trash = out.with_name(f".{out.name}.old-{os.getpid()}")
             out.rename(trash)
             tmp.rename(out)
             shutil.rmtree(trash, ignore_errors=True)
         else:
+            if out.exists():
+                out.rmdir()  # the empty folder made for it
             tmp.rename(out)
         (out / VALIDATED_MARK).unlink(missing_ok=True)
         return ExportResult(out, opts.format, len(samples), counts, notes, left_out)

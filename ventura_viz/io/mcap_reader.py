@@ -8,15 +8,17 @@ the first damaged record, with payloads spilled to a temp file.
 
 from __future__ import annotations
 
+import io
 import json
 import threading
 from pathlib import Path
 from typing import Any, Callable
 
 from mcap.reader import make_reader
+from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Metadata, Schema
 from mcap.data_stream import ReadDataStream
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import breakup_chunk
 
 from ventura_viz.errors import RecordingError
 from ventura_viz.io.messages import (
@@ -122,8 +124,102 @@ def _scan_indexed(path: Path, summary, f
     return scans, payloads, n, damaged
 
 
+def _decompress_prefix(compression: str, data: bytes) -> bytes:
+    """As much of a chunk's records as a (possibly cut short) compressed buffer holds."""
+    try:
+        if compression == "zstd":
+            import zstandard
+
+            return zstandard.ZstdDecompressor().decompressobj().decompress(data)
+        if compression == "lz4":
+            import lz4.frame
+
+            return lz4.frame.LZ4FrameDecompressor().decompress(data)
+    except Exception:  # damaged inside the compressed stream: nothing from this chunk
+        return b""
+    return data
+
+
+def _complete_records(data: bytes) -> list:
+    """The Schema, Channel and Message records at the start of a chunk's records, up to the
+    first one that is cut short."""
+    out, pos, n = [], 0, len(data)
+    while pos + 9 <= n:
+        op = data[pos]
+        length = int.from_bytes(data[pos + 1:pos + 9], "little")
+        if pos + 9 + length > n:
+            break
+        stream = ReadDataStream(io.BytesIO(data[pos + 9:pos + 9 + length]))
+        try:
+            if op == Opcode.MESSAGE:
+                out.append(Message.read(stream, length))
+            elif op == Opcode.CHANNEL:
+                out.append(Channel.read(stream))
+            elif op == Opcode.SCHEMA:
+                out.append(Schema.read(stream))
+        except Exception:  # a damaged record: what came before is kept
+            break
+        pos += 9 + length
+    return out
+
+
+def _partial_chunk(content: bytes) -> list:
+    """Records of a Chunk whose content was cut short (a recorder that died mid-chunk)."""
+    stream = ReadDataStream(io.BytesIO(content))
+    try:
+        stream.read8(), stream.read8(), stream.read8(), stream.read4()
+        compression = stream.read_prefixed_string()
+        stream.read8()
+    except Exception:
+        return []
+    return _complete_records(_decompress_prefix(compression, content[stream.count:]))
+
+
+def _top_level_records(f, size: int):
+    """(record or None, truncated) for each top-level record of an MCAP file read in order:
+    a Chunk is broken up into its records; the record cut short by the end of the file (or
+    damaged) ends the reading, a cut-short Chunk still giving its complete records."""
+    f.seek(len(MCAP_MAGIC))
+    pos = len(MCAP_MAGIC)
+    readers = {Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.METADATA: Metadata}
+    while pos + 9 <= size:
+        head = f.read(9)
+        op, length = head[0], int.from_bytes(head[1:9], "little")
+        if op == Opcode.FOOTER:
+            return
+        content = f.read(min(length, max(0, size - pos - 9)))
+        pos += 9 + len(content)
+        cut = len(content) < length
+        if op == Opcode.CHUNK:
+            try:
+                if cut:
+                    raise ValueError("cut short")
+                records = breakup_chunk(Chunk.read(ReadDataStream(io.BytesIO(content))))
+            except Exception:
+                for rec in _partial_chunk(content):
+                    yield rec, False
+                yield None, True
+                return
+            for rec in records:
+                yield rec, False
+        elif cut:
+            yield None, True
+            return
+        elif op == Opcode.MESSAGE:
+            yield Message.read(ReadDataStream(io.BytesIO(content)), length), False
+        elif op in readers:
+            try:
+                yield readers[op].read(ReadDataStream(io.BytesIO(content))), False
+            except Exception:
+                yield None, True
+                return
+    if pos < size:
+        yield None, True
+
+
 def _scan_linear(path: Path) -> tuple[dict[str, TopicScan], PayloadAccess, int, bool, dict]:
-    """Read records in order until the end or the first damaged record."""
+    """Read records in order until the end or the first damaged record; a chunk cut short
+    still gives the messages it holds whole."""
     decoders = _Decoders()
     scans: dict[str, TopicScan] = {}
     schemas: dict[int, Schema] = {}
@@ -155,16 +251,13 @@ def _scan_linear(path: Path) -> tuple[dict[str, TopicScan], PayloadAccess, int, 
         elif isinstance(rec, Metadata):
             metadata[rec.name] = dict(rec.metadata)
 
+    size = path.stat().st_size
     with open(path, "rb") as f:
-        try:
-            for rec in StreamReader(f, skip_magic=False).records:
-                if isinstance(rec, Chunk):
-                    for inner in breakup_chunk(rec):
-                        handle(inner)
-                else:
-                    handle(rec)
-        except Exception:  # any damage ends the readable part; what came before is kept
-            truncated = True
+        for rec, cut in _top_level_records(f, size):
+            if cut:
+                truncated = True
+            elif rec is not None:
+                handle(rec)
     return scans, spill, n, truncated, metadata
 
 

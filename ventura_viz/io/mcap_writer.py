@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from ventura_viz.errors import RecordingError
+from ventura_viz.errors import RecordingError, os_error_reason
 from ventura_viz.io.codecs import encode_png
 from ventura_viz.io.recording import CameraIntrinsics, Recording
 
@@ -56,7 +56,11 @@ class Ros2McapWriter:
         # A short temp name: the final name may be near the file system's 255-byte limit.
         tag = hashlib.sha1(os.fsencode(self.path.name)).hexdigest()[:12]
         self._tmp = self.path.with_name(f".mcap-{tag}.{os.getpid()}.partial")
-        self._file = open(self._tmp, "wb")
+        try:
+            self._file = open(self._tmp, "wb")
+        except OSError as exc:  # name the file the user asked for, not the temp file
+            raise RecordingError(f"cannot write here ({os_error_reason(exc)})",
+                                 self.path) from exc
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}[compression]
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=comp)
@@ -111,14 +115,15 @@ class Ros2McapWriter:
                      is_bigendian=0, step=w * ch * itemsize,
                      data=np.frombuffer(np.ascontiguousarray(rgb).tobytes(), np.uint8)), t_ns)
 
-    def camera_info(self, topic: str, t_ns: int, intr: CameraIntrinsics) -> None:
+    def camera_info(self, topic: str, t_ns: int, intr: CameraIntrinsics,
+                    frame_id: str = "camera") -> None:
         T = typestore().types["sensor_msgs/msg/CameraInfo"]
         ROI = typestore().types["sensor_msgs/msg/RegionOfInterest"]
         K = np.asarray(intr.K, np.float64).reshape(9)
         P = np.zeros(12)
         P[[0, 1, 2, 4, 5, 6, 10]] = [K[0], K[1], K[2], K[3], K[4], K[5], 1.0]
         self.write(topic, "sensor_msgs/msg/CameraInfo",
-                   T(header=header(t_ns, "camera"), height=intr.height, width=intr.width,
+                   T(header=header(t_ns, frame_id), height=intr.height, width=intr.width,
                      distortion_model=intr.distortion_model,
                      d=np.asarray(intr.distortion, np.float64), k=K,
                      r=np.eye(3).reshape(9), p=P, binning_x=0, binning_y=0,
@@ -142,6 +147,18 @@ class Ros2McapWriter:
                                                              covariance=np.zeros(36)))
         self.write(topic, "nav_msgs/msg/Odometry", msg, t_ns)
 
+    def static_transform(self, parent: str, child: str, xyz, quaternion_xyzw, t_ns: int = 0,
+                         topic: str = "/tf_static") -> None:
+        """One tf2_msgs/TFMessage with a single parent -> child transform (for /tf_static)."""
+        ts = typestore().types
+        V, Q = ts["geometry_msgs/msg/Vector3"], ts["geometry_msgs/msg/Quaternion"]
+        tf = ts["geometry_msgs/msg/TransformStamped"](
+            header=header(t_ns, parent), child_frame_id=child,
+            transform=ts["geometry_msgs/msg/Transform"](translation=V(*map(float, xyz)),
+                                                        rotation=Q(*map(float, quaternion_xyzw))))
+        self.write(topic, "tf2_msgs/msg/TFMessage", ts["tf2_msgs/msg/TFMessage"](transforms=[tf]),
+                   t_ns)
+
     def string(self, topic: str, t_ns: int, text: str) -> None:
         self.write(topic, "std_msgs/msg/String", typestore().types["std_msgs/msg/String"](
             data=text), t_ns)
@@ -162,6 +179,10 @@ class Ros2McapWriter:
                 self._writer.finish()
                 self._file.close()
                 os.replace(self._tmp, self.path)
+            except OSError as exc:
+                self.abort()
+                raise RecordingError(f"writing it failed ({os_error_reason(exc)}); nothing was "
+                                     "kept", self.path) from exc
             except BaseException:
                 self.abort()
                 raise
@@ -183,8 +204,11 @@ class Ros2McapWriter:
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is None:
             self.close()
-        else:
-            self.abort()
+            return
+        self.abort()
+        if isinstance(exc, OSError):  # a full disk mid-write: name the output, not a chunk
+            raise RecordingError(f"writing it failed ({os_error_reason(exc)}); nothing was "
+                                 "kept", self.path) from exc
 
 
 IMAGE_TOPIC = "/camera/image/compressed"

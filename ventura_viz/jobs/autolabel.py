@@ -93,12 +93,19 @@ def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *
     interrupted = store.interrupted_runs(row.id)
     if not force and store.has_track_set(row.id):
         result.status = "skipped"
-        if interrupted:
+        running = store.running_run(row.id)
+        if running:
+            result.warnings.append(f"another run ({running}) is relabelling it now; these are "
+                                   "the labels from before it")
+        elif interrupted:
             result.warnings.append("an earlier relabel of this recording was interrupted; its "
                                    "labels are as they were before it (relabel with --force)")
         table = store.mask_table(row.id)["auto"]
         result.labelled = sum(v["success"] for v in table.values())
         result.failed = len(table) - result.labelled
+        inside = [v["quality"].get("inside_fraction") for v in table.values() if v["success"]]
+        inside = [x for x in inside if x is not None]
+        result.mean_inside_fraction = float(np.mean(inside)) if inside else 0.0
         return result
     if len(rec) < cfg.min_frames:
         raise VenturaError(f"too short to auto-label: {len(rec)} frames (need at least "
@@ -303,15 +310,22 @@ def label_many(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig, *,
                 if results[-1].get("fatal"):
                     break
         else:
-            with ProcessPoolExecutor(max_workers=jobs, initializer=die_with_parent) as pool:
+            pool = ProcessPoolExecutor(max_workers=jobs, initializer=die_with_parent)
+            try:
                 futures = [pool.submit(_label_one, j) for j in work]
                 for fut in as_completed(futures):
                     results.append(fut.result())
                     overall.update(1)
                     if results[-1].get("fatal"):
-                        for other in futures:
-                            other.cancel()
                         break
+            except BaseException:
+                # Ctrl-C: stop now, not after every queued recording. A worker killed mid-run
+                # leaves only invisible staged rows; the next run drops them.
+                for proc in list(getattr(pool, "_processes", {}).values()):
+                    proc.terminate()
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
+            pool.shutdown(wait=True, cancel_futures=True)
     finally:
         overall.close()
     done = {r["recording"] for r in results}

@@ -19,7 +19,9 @@ import hashlib
 import base64
 import io
 import json
+import os
 import re
+import socket
 import sqlite3
 import threading
 import time
@@ -31,6 +33,7 @@ import cv2
 import numpy as np
 
 from ventura_viz.errors import VenturaError
+from ventura_viz.procs import pid_alive
 from ventura_viz.store.schema import MIGRATIONS, SCHEMA_VERSION
 from ventura_viz.vocab import (
     CAPTION_KINDS,
@@ -436,10 +439,11 @@ class LabelStore:
         rec = recording if recording is not None else open_recording(path, **topics)
         info = summarise(rec)
         info.pop("topics", None)
-        name = path.name if not camera else f"{path.name} [{camera}]"
         with self.transaction() as conn:
             row = _same_recording(conn.execute("SELECT * FROM recordings WHERE fingerprint = ?",
                                                (fp,)).fetchall(), camera)
+            taken = {r[0] for r in conn.execute("SELECT name FROM recordings")}
+            name = _unique_name(path, camera, taken)
             if row is None:  # another process may have registered it meanwhile
                 cur = conn.execute(
                     "INSERT INTO recordings(fingerprint, camera, path, name, format, frames, "
@@ -489,8 +493,13 @@ class LabelStore:
                  or conn.execute("SELECT * FROM recordings WHERE fingerprint = ?",
                                  (fingerprint_path(p),)).fetchone())
         if r is None:
-            r = conn.execute("SELECT * FROM recordings WHERE name IN (?, ?) ORDER BY name = ? "
-                             "DESC, id", (s, p.name, s)).fetchone()
+            named = conn.execute("SELECT * FROM recordings WHERE name = ?", (s,)).fetchall() or \
+                conn.execute("SELECT * FROM recordings WHERE name = ?", (p.name,)).fetchall()
+            if len(named) > 1:
+                raise StoreError(f"{len(named)} recordings are named {s!r}; give its id or "
+                                 f"path instead (ids {', '.join(str(n['id']) for n in named)})",
+                                 self.path)
+            r = named[0] if named else None
         if r is None:
             raise StoreError(f"recording {s!r} is not in the workspace", self.path)
         return self._recording_row(r)
@@ -502,6 +511,10 @@ class LabelStore:
         if not p.exists():
             raise StoreError(f"recording {row.name!r} is no longer at {row.path}; pass its new "
                              "location (it is recognised by content and relinked)", p)
+        if fingerprint_path(p) != row.fingerprint:
+            raise StoreError(f"this file is no longer the recording labelled as {row.name!r} "
+                             "(its content changed); pass the recording's current location "
+                             "(it is recognised by content and relinked)", p)
         return p
 
     # -- track sets ----------------------------------------------------------------------------
@@ -516,22 +529,39 @@ class LabelStore:
     def begin_track_set(self, recording_id: int, tracker: str, params: dict) -> int:
         """Start a run of the labeller: a track set written chunk by chunk, with its masks and
         waypoints staged beside the current labels (`put_masks(..., staged_for=id)`). All of
-        it stays invisible until `finish_track_set` switches over. What an interrupted run left
-        (an incomplete set and its staged labels) is dropped here; `interrupted_runs` before
-        this call says whether there was any."""
+        it stays invisible until `finish_track_set` switches over.
+
+        The run owns the recording until then: a run that is still alive elsewhere (same host:
+        its process runs; another host: it wrote within `STALE_RUN_S`) makes this one refuse
+        with a StoreError. What dead runs left (incomplete sets and their staged labels) is
+        dropped here; `interrupted_runs` before this call says whether there was any."""
         with self.transaction() as conn:
+            for r in conn.execute("SELECT id, owner, heartbeat FROM track_sets WHERE "
+                                  "recording_id = ? AND complete = 0", (recording_id,)).fetchall():
+                if _run_alive(r["owner"], r["heartbeat"]):
+                    raise StoreError(f"another run is labelling this recording ({r['owner']}); "
+                                     "let it finish, or stop it first", self.path)
             conn.execute("DELETE FROM track_sets WHERE recording_id = ? AND complete = 0",
                          (recording_id,))
             cur = conn.execute("INSERT INTO track_sets(recording_id, tracker, params_json, data, "
-                               "created_at, complete) VALUES (?, ?, ?, ?, ?, 0)",
-                               (recording_id, tracker, json.dumps(params), b"", time.time()))
+                               "created_at, complete, owner, heartbeat) "
+                               "VALUES (?, ?, ?, ?, ?, 0, ?, ?)",
+                               (recording_id, tracker, json.dumps(params), b"", time.time(),
+                                _OWNER, time.time()))
             return int(cur.lastrowid)
 
     def interrupted_runs(self, recording_id: int) -> int:
-        """Runs of the labeller on this recording that never finished (their output is
+        """Runs of the labeller on this recording that died before finishing (their output is
         invisible and is dropped by the next run)."""
-        return int(self.read("SELECT COUNT(*) FROM track_sets WHERE recording_id = ? AND "
-                             "complete = 0", (recording_id,))[0][0])
+        rows = self.read("SELECT owner, heartbeat FROM track_sets WHERE recording_id = ? AND "
+                         "complete = 0", (recording_id,))
+        return sum(1 for r in rows if not _run_alive(r["owner"], r["heartbeat"]))
+
+    def running_run(self, recording_id: int) -> str | None:
+        """The owner (host:pid) of a labeller run on this recording that is running now."""
+        rows = self.read("SELECT owner, heartbeat FROM track_sets WHERE recording_id = ? AND "
+                         "complete = 0", (recording_id,))
+        return next((r["owner"] for r in rows if _run_alive(r["owner"], r["heartbeat"])), None)
 
     def append_track_chunk(self, track_set_id: int, first_crumb: int, crumbs) -> None:
         """Crumbs `first_crumb ...` of a set (a BandedTracks slice), in one transaction."""
@@ -539,10 +569,20 @@ class LabelStore:
                     seed_frame=crumbs.seed_frame.astype(np.int32),
                     side=crumbs.side.astype(np.int8), disabled=crumbs.disabled.astype(bool))
         with self.transaction() as conn:
+            self._own(conn, track_set_id)
             conn.execute("INSERT INTO track_chunks(track_set_id, first_crumb, data) "
                          "VALUES (?, ?, ?) ON CONFLICT(track_set_id, first_crumb) "
                          "DO UPDATE SET data = excluded.data", (track_set_id, int(first_crumb),
                                                                 data))
+
+    def _own(self, conn, track_set_id: int) -> None:
+        """Check this run still owns its track set (a later run may have found it dead and
+        dropped it) and keep its heartbeat."""
+        cur = conn.execute("UPDATE track_sets SET heartbeat = ? WHERE id = ? AND complete = 0",
+                           (time.time(), track_set_id))
+        if cur.rowcount != 1:
+            raise StoreError(f"this run's track set {track_set_id} is gone (dropped by another "
+                             "run that found it stale); nothing was switched over", self.path)
 
     def finish_track_set(self, track_set_id: int) -> dict:
         """Switch a run over, in one transaction: its staged masks and waypoints replace the
@@ -550,12 +590,9 @@ class LabelStore:
         and their refits) are dropped, so undo can never write an old run's labels over the
         new one. Returns {"replaced_runs", "dropped_undo_entries"}."""
         with self.transaction() as conn:
-            r = conn.execute("SELECT recording_id FROM track_sets WHERE id = ?",
-                             (track_set_id,)).fetchone()
-            if r is None:
-                raise StoreError(f"no track set {track_set_id} (dropped by a newer run?)",
-                                 self.path)
-            rid = int(r[0])
+            self._own(conn, track_set_id)
+            rid = int(conn.execute("SELECT recording_id FROM track_sets WHERE id = ?",
+                                   (track_set_id,)).fetchone()[0])
             now = time.time()
             for prov in [p[0] for p in conn.execute(
                     "SELECT DISTINCT provenance FROM staged_masks WHERE track_set_id = ?",
@@ -577,7 +614,8 @@ class LabelStore:
                              "WHERE track_set_id = ? AND source = ?", (rid, track_set_id, src))
             conn.execute("DELETE FROM staged_masks WHERE track_set_id = ?", (track_set_id,))
             conn.execute("DELETE FROM staged_waypoints WHERE track_set_id = ?", (track_set_id,))
-            conn.execute("UPDATE track_sets SET complete = 1 WHERE id = ?", (track_set_id,))
+            conn.execute("UPDATE track_sets SET complete = 1, owner = '' WHERE id = ?",
+                         (track_set_id,))
             replaced = conn.execute("DELETE FROM track_sets WHERE recording_id = ? AND id != ?",
                                     (rid, track_set_id)).rowcount
             dropped = 0
@@ -652,10 +690,12 @@ class LabelStore:
 
         row = self.recording(recording_id)
         if not 0 <= frame < row.frames:
-            raise StoreError(f"frame {frame} is outside 0..{row.frames - 1}")
+            raise StoreError(f"frame {frame} is outside 0..{row.frames - 1}", row.path)
+        if len(rect) != 4 or not all(np.isfinite(v) for v in rect):
+            raise StoreError(f"the rectangle must be four finite pixel coordinates, not {rect}")
         ts = self.latest_track_set(recording_id)
         if ts is None:
-            raise StoreError(f"{row.name} has no breadcrumb tracks (auto-label it first)")
+            raise StoreError("has no breadcrumb tracks (auto-label it first)", row.path)
         crumbs = ts.crumbs
         hit = crumbs_in_rect(crumbs, frame, rect)
         if not len(hit):
@@ -674,7 +714,7 @@ class LabelStore:
 
         row = self.recording(recording_id)
         if frame is not None and not 0 <= frame < row.frames:
-            raise StoreError(f"frame {frame} is outside 0..{row.frames - 1}")
+            raise StoreError(f"frame {frame} is outside 0..{row.frames - 1}", row.path)
         ts = self.latest_track_set(recording_id)
         return crumb_counts(ts.crumbs if ts else None, row.frames, frame)
 
@@ -691,6 +731,7 @@ class LabelStore:
         with self.transaction() as conn:
             if staged_for is not None:
                 _check(provenance, STAGED_PROVENANCES, "staged provenance")
+                self._own(conn, staged_for)
                 conn.executemany(
                     "INSERT INTO staged_masks(track_set_id, frame, provenance, png, quality_json, "
                     "success) VALUES (?, ?, ?, ?, ?, ?) ON CONFLICT(track_set_id, frame, "
@@ -826,6 +867,7 @@ class LabelStore:
                 for f, (w, ok) in waypoints.items()]
         with self.transaction() as conn:
             if staged_for is not None:
+                self._own(conn, staged_for)
                 conn.executemany(
                     "INSERT INTO staged_waypoints(track_set_id, frame, source, data, complete) "
                     "VALUES (?, ?, ?, ?, ?) ON CONFLICT(track_set_id, frame, source) DO UPDATE "
@@ -955,6 +997,34 @@ class _EditRecorder:
 def _plain(store: LabelStore):
     with store.transaction() as conn:
         yield _EditRecorder(store, conn)
+
+
+_OWNER = f"{socket.gethostname()}:{os.getpid()}"
+STALE_RUN_S = 600.0  # a run on another host that has not written for this long is dead
+
+
+def _run_alive(owner: str, heartbeat: float) -> bool:
+    """Is the labeller run `owner` (host:pid) still running? A run writes at least every
+    tracking window; one silent for `STALE_RUN_S` is dead whatever its pid (pids get reused).
+    This process's own leftovers are dead (one process runs one labeller per recording)."""
+    host, _, pid = owner.rpartition(":")
+    if not pid.isdigit() or time.time() - heartbeat > STALE_RUN_S:
+        return False
+    if host == socket.gethostname():
+        return int(pid) != os.getpid() and pid_alive(int(pid))
+    return True
+
+
+def _unique_name(path: Path, camera: str, taken: set[str]) -> str:
+    """The recording's name: the file name (with the camera when one was chosen), told apart
+    from another recording's by its folder (`ep (b).mcap`), then by a number."""
+    def named(stem: str) -> str:
+        base = f"{stem}{path.suffix}"
+        return base if not camera else f"{base} [{camera}]"
+
+    options = [named(path.stem), named(f"{path.stem} ({path.parent.name})")]
+    options += [named(f"{path.stem} ({path.parent.name} {k})") for k in range(2, 1000)]
+    return next(n for n in options if n not in taken)
 
 
 def _same_recording(rows: list, camera: str):

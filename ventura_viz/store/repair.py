@@ -23,6 +23,7 @@ import subprocess
 import time
 from pathlib import Path
 
+from ventura_viz.procs import pid_alive
 from ventura_viz.store.label_store import POST_MIGRATIONS, LabelStore, StoreError
 from ventura_viz.store.schema import SCHEMA_VERSION
 
@@ -35,6 +36,22 @@ def _open_ro(db: Path) -> sqlite3.Connection:
     conn = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=30.0)
     conn.row_factory = sqlite3.Row
     return conn
+
+
+@contextlib.contextmanager
+def _leaves_no_trace(db: Path):
+    """A read-only look at a WAL database makes SQLite create its -wal and -shm files, and a
+    read-only connection cannot remove them: remove them after, when they were not there
+    before (then no other connection had the database open)."""
+    sides = [Path(f"{db}{suffix}") for suffix in ("-wal", "-shm")]
+    existed = [p.exists() for p in sides]
+    try:
+        yield
+    finally:
+        if not any(existed):
+            for p in sides:
+                if p.exists() and (p.name.endswith("-shm") or p.stat().st_size == 0):
+                    p.unlink(missing_ok=True)
 
 
 def _tables(conn: sqlite3.Connection) -> list[str]:
@@ -55,6 +72,11 @@ def check_store(db: str | Path) -> dict:
     if out["size_bytes"] == 0:
         out["problems"] = ["the file is empty (0 bytes)"]
         return out
+    with _leaves_no_trace(db):
+        return _check(db, out)
+
+
+def _check(db: Path, out: dict) -> dict:
     try:
         conn = _open_ro(db)
         out["problems"] = [r[0] for r in conn.execute("PRAGMA integrity_check(100)")
@@ -99,8 +121,8 @@ def backup_store(db: str | Path, dest: str | Path) -> Path:
 
 
 def _copy_rows(src: sqlite3.Connection, dst: sqlite3.Connection, table: str) -> tuple[int, int]:
-    """Copy the readable rows of `table`; returns (copied, ranges lost). Rows on a damaged
-    page are found by bisecting rowid ranges until single rows fail."""
+    """Copy the readable rows of `table`; returns (copied, rowids that failed to read). Rows on
+    a damaged page are found by bisecting rowid ranges until single rows fail."""
     try:
         cols = [r[1] for r in src.execute(f"PRAGMA table_info({table})")]
         dst_cols = {r[1] for r in dst.execute(f"PRAGMA table_info({table})")}
@@ -155,8 +177,14 @@ def _salvage(db: Path, out: Path) -> dict:
     for t in TABLES:
         if t == "meta":
             continue
-        copied, lost = _copy_rows(src, dst, t)
-        report[t] = {"rows": copied, "unreadable_ranges": lost}
+        try:  # what the damaged table says it holds (a damaged b-tree may not know)
+            before = int(src.execute(f"SELECT COUNT(*) FROM {t}").fetchone()[0])
+        except sqlite3.DatabaseError:
+            before = None
+        copied, failed = _copy_rows(src, dst, t)
+        report[t] = {"rows": copied, "rows_before": before,
+                     "rows_lost": None if before is None else max(0, before - copied),
+                     "unreadable_rowids": failed}
     with contextlib.suppress(sqlite3.DatabaseError):  # ids of lost rows stay used
         for name, seq in src.execute("SELECT name, seq FROM sqlite_sequence").fetchall():
             dst.execute("UPDATE sqlite_sequence SET seq = max(seq, ?) WHERE name = ?",
@@ -220,6 +248,10 @@ def recover_store(root: str | Path, *, from_backup: str | Path | None = None,
     root = Path(root)
     db = root / "labels.sqlite"
     stamp = time.strftime("%Y%m%d-%H%M%S")
+    for stale in root.glob(".labels.sqlite.recovering-*"):  # what a killed recover left
+        pid = stale.name.split("recovering-")[1].split("-")[0]
+        if pid.isdigit() and not pid_alive(int(pid)):
+            stale.unlink(missing_ok=True)
     new = root / f".labels.sqlite.recovering-{os.getpid()}"
     for p in (new, Path(f"{new}-wal"), Path(f"{new}-shm")):
         p.unlink(missing_ok=True)
@@ -244,6 +276,9 @@ def recover_store(root: str | Path, *, from_backup: str | Path | None = None,
             if not db.exists() or db.stat().st_size == 0:
                 raise StoreError("nothing to recover: the database is missing or empty; use "
                                  "--from-backup or --empty", db)
+            if check_store(db)["ok"]:
+                raise StoreError("the label database is healthy (workspace check: ok); nothing "
+                                 "to recover", db)
             tables, why = (_sqlite_recover(db, new) if method in ("auto", "sqlite")
                            else (None, ""))
             if tables is not None:

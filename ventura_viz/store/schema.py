@@ -145,6 +145,28 @@ INSERT INTO recordings_v3(id, fingerprint, path, name, format, frames, duration_
 DROP TABLE recordings;
 ALTER TABLE recordings_v3 RENAME TO recordings;
 
+-- A run of the labeller owns its track set while it runs (`owner` host:pid, `heartbeat` time):
+-- another run of the same recording waits for it or refuses, and never drops a live one. Ids
+-- are never reused, so two runs can never write under one id.
+CREATE TABLE track_sets_v3 (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    recording_id INTEGER NOT NULL REFERENCES recordings(id) ON DELETE CASCADE,
+    tracker TEXT NOT NULL,
+    params_json TEXT NOT NULL,
+    data BLOB NOT NULL,
+    disabled BLOB,
+    created_at REAL NOT NULL,
+    complete INTEGER NOT NULL DEFAULT 1,
+    owner TEXT NOT NULL DEFAULT '',
+    heartbeat REAL NOT NULL DEFAULT 0
+);
+INSERT INTO track_sets_v3(id, recording_id, tracker, params_json, data, disabled, created_at,
+    complete) SELECT id, recording_id, tracker, params_json, data, disabled, created_at, complete
+    FROM track_sets;
+DROP TABLE track_sets;
+ALTER TABLE track_sets_v3 RENAME TO track_sets;
+CREATE INDEX track_sets_by_recording ON track_sets(recording_id);
+
 CREATE TABLE masks_v3 (
     recording_id INTEGER NOT NULL REFERENCES recordings(id) ON DELETE CASCADE,
     frame INTEGER NOT NULL,

@@ -38,6 +38,7 @@ class ExportPanel(Panel):
         self.run.disabled = True
         self.progress.visible = True
         self.progress.value = 0.0
+        self.result.value = "exporting..."
         threading.Thread(target=self._export, daemon=True).start()
 
     def _export(self) -> None:

@@ -74,7 +74,7 @@ class PlannerPanel(Panel):
         frame_index, row, rec = request["frame"], request["row"], request["rec"]
         try:
             pipe = s.app.planner()
-            self.status.value = f"planning \"{request['instruction']}\"..."
+            self.status.value = f"planning frame {frame_index}: \"{request['instruction']}\"..."
 
             def callback(step: int, total: int) -> None:
                 self.progress.value = 100.0 * step / max(total, 1)
@@ -91,7 +91,8 @@ class PlannerPanel(Panel):
                    "ensemble": request["ensemble"], "seed": request["seed"]}
             s.app.log_plan_run(row, rec, frame_index, run, request["mount"])
             s.selected_run.pop((row.id, frame_index), None)  # show the newest
-            self.status.value = f"planned in {ms:.0f} ms: \"{request['instruction']}\""
+            self.status.value = (f"planned frame {frame_index} in {ms:.0f} ms: "
+                                 f"\"{request['instruction']}\"")
             s.store_changed()
         except VenturaError as exc:
             self.status.value = f"failed: {exc}"
