@@ -3,9 +3,11 @@
 Generates fresh sample-world episodes in the run (not only the committed ones), labels each with
 every tracker available offline (lk, geometric baseline), and scores fitted masks by IoU against
 /ground_truth/path_mask on frames whose true path covers >= 1% of the image.
-Keys: median_iou_lk (target >= 0.8), median_iou_geometric, frames_scored, failed_fraction, and
-per task type. `lk` uses the recording's odometry for its initial guesses (the default);
-`lk_pixels` is the same tracker from pixels alone (what a recording without odometry gets).
+Keys: median_iou (the default tracker, target >= 0.8 and >= 0.05 above the geometric
+baseline), median_iou_<tracker> for each tracker, failed_fraction, frames_scored, and per task
+type; mount_height_error_frac / mount_pitch_error_deg: self-calibration against the true mount.
+`lk` uses the recording's odometry for its initial guesses; `lk_pixels` is the same tracker
+from pixels alone (what a recording without odometry gets).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import emit  # noqa: E402
 
-from ventura_viz.jobs.autolabel import AutolabelConfig, autolabel_recording  # noqa
+from ventura_viz.jobs.autolabel import AutolabelConfig, autolabel_recording  # noqa: E402
 from ventura_viz.metrics import mask_iou  # noqa
 from ventura_viz.sim.episode import EpisodeConfig, generate_episode  # noqa: E402
 from ventura_viz.vocab import TASK_TYPES  # noqa: E402
@@ -51,8 +53,8 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--seed", type=int, default=2026)
-    ap.add_argument("--trackers", nargs="+", default=["lk", "lk_pixels", "geometric"],
-                    choices=["lk", "lk_pixels", "geometric"])
+    ap.add_argument("--trackers", nargs="+", default=["ground", "lk", "geometric"],
+                    choices=["ground", "lk", "lk_pixels", "geometric"])
     args = ap.parse_args()
     result: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -73,10 +75,11 @@ def main() -> None:
             result[f"failed_fraction_{tracker}"] = round(failed / max(total, 1), 4)
             for task, v in sorted(per_task.items()):
                 result[f"median_iou_{tracker}_{task}"] = round(float(np.median(v)), 4)
-            if tracker == "lk":
+            if tracker == AutolabelConfig().tracker:
                 result["frames_scored"] = total
-                result["failed_fraction"] = result["failed_fraction_lk"]
-    result["target_median_iou_lk"] = 0.8
+                result["median_iou"] = result[f"median_iou_{tracker}"]
+                result["failed_fraction"] = result[f"failed_fraction_{tracker}"]
+    result["target_median_iou"] = 0.8
     from dataclasses import asdict
 
     from ventura_viz.jobs.autolabel import AutolabelConfig

@@ -27,9 +27,9 @@ STAGED_PROVENANCES = ("auto", "ground_truth")
 
 CAPTION_KINDS = ("seed", "augmented", "human")
 REVIEW_STATUSES = ("unreviewed", "accepted", "rejected")
-TRACKERS = ("lk", "cotracker3", "geometric")
-"""Breadcrumb trackers: OpenCV Lucas-Kanade (offline default), CoTracker3, the camera-model
-baseline."""
+TRACKERS = ("ground", "lk", "cotracker3", "geometric")
+"""Breadcrumb trackers: the ground plane's homography refined by local Lucas-Kanade (offline
+default), OpenCV Lucas-Kanade alone, CoTracker3, the camera-model baseline."""
 
 # -- logs ---------------------------------------------------------------------------------------
 GROUND_TRUTH_MASK_TOPIC = "/ground_truth/path_mask"

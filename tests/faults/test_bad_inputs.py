@@ -179,3 +179,24 @@ def test_a_recording_cut_mid_chunk_keeps_the_frames_it_holds(tmp_path):
     rec = open_recording(cut)
     assert 5 < len(rec) < 60
     np.testing.assert_array_equal(rec.frame(len(rec) - 1).shape, (H, W, 3))
+
+
+@pytest.mark.parametrize("args,needle", [
+    (("autolabel", "X", "--crumb-interval", "nan"), "finite"),
+    (("autolabel", "X", "--crumb-interval", "1e-9"), "too short"),
+    (("autolabel", "X", "--horizon", "inf"), "finite"),
+    (("autolabel", "X", "--robot-width", "-1"), "must be positive"),
+    (("autolabel", "X", "--robot-width", "0"), "must be positive"),
+    (("autolabel", "X", "--camera-height", "nan"), "finite"),
+    (("autolabel", "X", "--jobs", "0"), "greater than 0"),
+    (("autolabel", "X", "--robot", "no-such-robot"), "no such robot profile"),
+    (("eval", "--max-samples", "-1"), "greater than 0"),
+    (("eval", "--guidance", "nan"), "finite"),
+    (("train", "planner", "--data", "X", "--out", "Y", "--steps", "-5"), "greater than 0"),
+])
+def test_nonsense_numbers_are_one_line(args, needle, tmp_path):
+    args = [str(tmp_path / "ws") if a == "X" and i == 1 else a for i, a in enumerate(args)]
+    out = run_cli(*args, "-w", tmp_path / "ws") if args[0] == "autolabel" else run_cli(*args)
+    stderr = out.stderr
+    assert out.returncode == 2 and "Traceback" not in stderr, stderr
+    assert needle in stderr, stderr

@@ -386,3 +386,13 @@ def test_export_targets_a_user_prepared_or_shared_folder(labelled_workspace, tmp
     assert_one_error(run_cli("export", "-w", ws.root, "--out", other), "not a ventura-viz export")
     assert_one_error(run_cli("export", "-w", ws.root, "--out", tmp_path / "n", "--split", "nan",
                              "1", "0"), "split fractions")
+
+
+def test_export_never_lands_among_the_workspace_files(labelled_workspace):
+    ws = labelled_workspace
+    ws.store.set_review(_first(ws).id, 0, 20, "accepted")
+    ws.store.close()
+    for inside in ("backups", "rerun", "models", "backups/x"):
+        assert_one_error(run_cli("export", "-w", ws.root, "--out", ws.root / inside),
+                         "inside the workspace but not under its exports/")
+    run_cli("export", "-w", ws.root, "--out", ws.root / "exports" / "ok", check=True)

@@ -230,8 +230,38 @@ def test_check_and_recover_leave_nothing_behind(labelled_workspace):
     # what a killed recover left is removed by the next one
     stale = root / f".labels.sqlite.recovering-{2 ** 22 + 17}"
     stale.write_bytes(b"half a database")
-    run_cli("workspace", "recover", "-w", root, "--empty", check=True)
+    assert_one_error(run_cli("workspace", "recover", "-w", root, "--empty"), "healthy",
+                     "--force")
+    run_cli("workspace", "recover", "-w", root, "--empty", "--force", check=True)
     assert not stale.exists()
+    assert list(root.glob("labels.sqlite.replaced-*")), "the healthy file is kept, named so"
+
+
+def test_recover_refuses_a_store_in_use_and_empty_salvage(labelled_workspace):
+    root, _row = _labelled_copy(labelled_workspace)
+    run_cli("workspace", "backup", "-w", root, check=True)
+    app_like = Workspace(root)          # an app or a job with the store open
+    try:
+        for flags in (("--from-backup", "--force"), ("--empty", "--force")):
+            assert_one_error(run_cli("workspace", "recover", "-w", root, *flags),
+                             "open in another process", "stop it first")
+        # a healthy store is not rolled back to a backup without --force
+    finally:
+        app_like.store.close()
+    assert_one_error(run_cli("workspace", "recover", "-w", root, "--from-backup"), "healthy")
+    # a store damaged beyond salvage: an error that points at the backup, nothing replaced
+    db = root / "labels.sqlite"
+    for side in ("-wal", "-shm"):
+        Path(f"{db}{side}").unlink(missing_ok=True)
+    with open(db, "r+b") as f:
+        f.write(b"\0" * 100)           # the header and the first page's start: nothing readable
+    before = db.read_bytes()
+    out = run_cli("workspace", "recover", "-w", root)
+    if out.returncode != 0:
+        assert_one_error(out, "nothing could be salvaged", "--from-backup")
+        assert db.read_bytes() == before
+    run_cli("workspace", "recover", "-w", root, "--from-backup", check=True)
+    assert run_cli("workspace", "check", "-w", root).returncode == 0
 
 
 def test_zero_byte_check_advises_what_works(labelled_workspace):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from ventura_viz import __version__
@@ -51,7 +52,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         print("ventura-viz: interrupted", file=sys.stderr)
-        return 130
+        # Leave now: every write is already committed or rolled back, and interpreter exit
+        # can hang joining a process pool whose workers were killed mid-message.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
     except BrokenPipeError:
         return 0
     except OSError as exc:  # expected on a full disk, an unreadable file, a too-long name

@@ -8,6 +8,43 @@ from pathlib import Path
 
 from ventura_viz.errors import VenturaError
 
+def _number(kind, text: str, *, positive: bool = False, nonnegative: bool = False):
+    try:
+        v = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a{'n integer' if kind is int else ' number'}") from None
+    import math
+
+    if kind is float and not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a finite number")
+    if positive and v <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be greater than 0")
+    if nonnegative and v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: must not be negative")
+    return v
+
+
+def finite_float(text: str) -> float:
+    """argparse type: a finite float (no nan / inf)."""
+    return _number(float, text)
+
+
+def positive_float(text: str) -> float:
+    return _number(float, text, positive=True)
+
+
+def nonnegative_float(text: str) -> float:
+    return _number(float, text, nonnegative=True)
+
+
+def positive_int(text: str) -> int:
+    return _number(int, text, positive=True)
+
+
+def nonnegative_int(text: str) -> int:
+    return _number(int, text, nonnegative=True)
+
+
 DEFAULT_WORKSPACE = Path(os.environ.get("VENTURA_WORKSPACE", "ventura_workspace"))
 
 
@@ -48,3 +85,42 @@ def parse_range(text: str, frames: int) -> tuple[int, int]:
     if not 0 <= start <= end < frames:
         raise VenturaError(f"frame range {text!r} is outside 0..{frames - 1}")
     return start, end
+
+
+GEOMETRY_FLAGS = (("--camera-height", "height_m", "camera height above the ground, m"),
+                  ("--camera-pitch", "pitch_deg", "camera pitch, degrees down"),
+                  ("--camera-roll", "roll_deg", "camera roll, degrees (right side down)"),
+                  ("--camera-forward", "forward_m", "camera ahead of the robot centre, m"),
+                  ("--camera-lateral", "lateral_m", "camera left of the robot centre, m"),
+                  ("--camera-yaw", "yaw_deg", "camera turned left, degrees"),
+                  ("--robot-width", "width_m", "robot width, m"),
+                  ("--camera-to-front", "front_m", "camera to the front of the footprint, m"))
+
+
+def add_geometry_args(p: argparse.ArgumentParser) -> None:
+    """--robot PROFILE and the explicit geometry flags (they beat /tf_static, the profile and
+    self-calibration, field by field)."""
+    from ventura_viz.geometry.robot import shipped_profiles
+
+    g = p.add_argument_group(
+        "robot geometry", "where the camera sits and how wide the robot is; each value comes "
+        "from the best source that has it: these flags, the log's /tf_static, --robot, the "
+        "log's metadata, self-calibration from odometry and the video, then assumptions")
+    g.add_argument("--robot", metavar="PROFILE",
+                   help="robot profile: a .json/.yaml file or one of "
+                        f"{', '.join(shipped_profiles())}")
+    for flag, _, text in GEOMETRY_FLAGS:
+        g.add_argument(flag, type=finite_float, metavar="X", help=text)
+    g.add_argument("--no-self-calibration", action="store_true",
+                   help="never estimate the mount from the video (use assumptions instead)")
+
+
+def geometry_kwargs(args: argparse.Namespace) -> dict:
+    """{"robot", "geometry", "self_calibrate"} from the geometry flags."""
+    values = {}
+    for flag, name, _ in GEOMETRY_FLAGS:
+        v = getattr(args, flag.lstrip("-").replace("-", "_"))
+        if v is not None:
+            values[name] = v
+    return {"robot": args.robot, "geometry": values,
+            "self_calibrate": not args.no_self_calibration}

@@ -7,7 +7,15 @@ import os
 import sys
 from pathlib import Path
 
-from ventura_viz.commands._args import add_topic_args, add_workspace_arg, topic_kwargs
+from ventura_viz.commands._args import (
+    add_geometry_args,
+    add_topic_args,
+    add_workspace_arg,
+    geometry_kwargs,
+    positive_float,
+    positive_int,
+    topic_kwargs,
+)
 from ventura_viz.errors import VenturaError
 from ventura_viz.vocab import TRACKERS
 
@@ -24,16 +32,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_workspace_arg(p)
     add_topic_args(p, stored=True)
     p.add_argument("--tracker", choices=TRACKERS, default=d.tracker,
-                   help=f"lk: OpenCV Lucas-Kanade, offline (default {d.tracker}); cotracker3: "
-                        "Meta's CoTracker3 (licence CC-BY-NC-4.0, weights via torch.hub or "
-                        "--cotracker-repo); geometric: odometry + camera model baseline")
-    p.add_argument("--crumb-interval", type=float, default=d.crumb_interval_s,
+                   help=f"ground: crumbs carried by the ground plane's homography, refined by "
+                        f"local Lucas-Kanade (offline; default {d.tracker}); lk: OpenCV "
+                        "Lucas-Kanade alone; cotracker3: Meta's CoTracker3 (licence "
+                        "CC-BY-NC-4.0, weights via torch.hub or --cotracker-repo); geometric: "
+                        "odometry + camera model baseline")
+    p.add_argument("--crumb-interval", type=positive_float, default=d.crumb_interval_s,
                    help=f"seconds between crumb drops (default {d.crumb_interval_s:g}, the "
                         "paper's value)")
-    p.add_argument("--horizon", type=float, default=d.horizon_s,
+    p.add_argument("--horizon", type=positive_float, default=d.horizon_s,
                    help=f"seconds each crumb is tracked back (default {d.horizon_s:g})")
-    p.add_argument("--robot-width", type=float, default=d.robot_width_m,
-                   help=f"robot width in metres, sizes the seed box (default {d.robot_width_m:g})")
     p.add_argument("--cotracker-repo", type=Path, help="local clone of facebookresearch/co-tracker")
     p.add_argument("--cotracker-checkpoint", type=Path, help="CoTracker3 checkpoint (.pth)")
     p.add_argument("--caption-endpoint", help="OpenAI-compatible base URL for caption variants "
@@ -41,8 +49,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--caption-key-env", default="VENTURA_CAPTION_API_KEY",
                    help="environment variable holding the endpoint's API key")
     p.add_argument("--caption-model", default="gpt-4o-mini", help="model name for the endpoint")
-    p.add_argument("--jobs", type=int, default=1, help="recordings labelled in parallel")
+    p.add_argument("--jobs", type=positive_int, default=1, help="recordings labelled in parallel")
     p.add_argument("--force", action="store_true", help="re-label finished recordings")
+    add_geometry_args(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -50,8 +59,17 @@ def run(args: argparse.Namespace) -> int:
     from ventura_viz.jobs.autolabel import AutolabelConfig, label_many
     from ventura_viz.labels.captions import ChatEndpoint
 
-    if args.crumb_interval <= 0 or args.horizon <= 0:
-        raise VenturaError("--crumb-interval and --horizon must be positive")
+    if args.crumb_interval < 0.02:
+        raise VenturaError(f"--crumb-interval {args.crumb_interval:g} s is too short (at least "
+                           "0.02 s; the paper drops crumbs every 0.25 s)")
+    if args.horizon > 3600:
+        raise VenturaError(f"--horizon {args.horizon:g} s is too long (at most 3600 s)")
+    geo = geometry_kwargs(args)
+    from ventura_viz.geometry.robot import RobotGeometry, load_profile
+
+    RobotGeometry().with_values(geo["geometry"], "flag")   # one clear error, before any work
+    if geo["robot"]:
+        load_profile(geo["robot"])
     paths = expand_paths(args.paths)
     if not paths:
         raise VenturaError("no recordings found in the given paths")
@@ -59,8 +77,8 @@ def run(args: argparse.Namespace) -> int:
     if args.tracker == "cotracker3":
         options = {"repo": args.cotracker_repo, "checkpoint": args.cotracker_checkpoint}
     cfg = AutolabelConfig(tracker=args.tracker, crumb_interval_s=args.crumb_interval,
-                          horizon_s=args.horizon, robot_width_m=args.robot_width,
-                          tracker_options=options)
+                          horizon_s=args.horizon, tracker_options=options,
+                          **geo)
     base = args.caption_endpoint or os.environ.get("VENTURA_CAPTION_BASE_URL")
     endpoint = (ChatEndpoint(base_url=base, api_key=os.environ.get(args.caption_key_env, ""),
                              model=args.caption_model) if base else None)

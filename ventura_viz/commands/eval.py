@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from ventura_viz.datasets.schema import SPLITS
+from ventura_viz.commands._args import nonnegative_float, nonnegative_int, positive_int
 
 NAME = "eval"
 HELP = "evaluate planner + grounding on an export (mask IoU, L2, Hausdorff, baselines)"
@@ -16,13 +17,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", type=Path, required=True, help="a `ventura` export folder")
     p.add_argument("--planner", type=Path, help="planner folder (default: bundled)")
     p.add_argument("--grounding", type=Path, help="grounding folder (default: bundled)")
-    p.add_argument("--split", choices=SPLITS + ("all",), default="test")
-    p.add_argument("--steps", type=int, default=4, help="denoising steps (default 4)")
-    p.add_argument("--guidance", type=float,
+    p.add_argument("--split", choices=SPLITS + ("all",), default="test",
+                   help="which split of the export to evaluate (default test)")
+    p.add_argument("--steps", type=positive_int, default=4, help="denoising steps (default 4)")
+    p.add_argument("--guidance", type=nonnegative_float,
                    help="classifier-free guidance (default: the planner's recorded default, "
                         "what the app runs)")
-    p.add_argument("--max-samples", type=int, help="evaluate a random subset")
-    p.add_argument("--seed", type=int, default=0, help="seed of the subset and the noise")
+    p.add_argument("--max-samples", type=positive_int, help="evaluate a random subset")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the subset and the noise")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
 
 

@@ -5,7 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ventura_viz.commands._args import add_workspace_arg
+from ventura_viz.commands._args import (
+    add_workspace_arg,
+    nonnegative_float,
+    positive_int,
+)
 from ventura_viz.vocab import PROVENANCES, REVIEW_STATUSES, TASK_TYPES
 
 NAME = "export"
@@ -27,7 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"review statuses to include (default: {' '.join(d.statuses)})")
     p.add_argument("--task-types", nargs="+", choices=TASK_TYPES, help="only these task types")
     p.add_argument("--recordings", nargs="+", help="only these recordings (names or ids)")
-    p.add_argument("--split", nargs=3, type=float, default=list(d.fractions),
+    p.add_argument("--split", nargs=3, type=nonnegative_float, default=list(d.fractions),
                    metavar=("TRAIN", "VAL", "TEST"),
                    help="split fractions by recording (default "
                         f"{' '.join(f'{x:g}' for x in d.fractions)})")
@@ -35,7 +39,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mask-source", choices=("label",) + PROVENANCES, default=d.mask_source,
                    help="label = the frame's label: edited, else propagated, else auto "
                         "(default); or one provenance")
-    p.add_argument("--stride", type=int, default=d.stride, help="export every n-th frame")
+    p.add_argument("--stride", type=positive_int, default=d.stride, help="export every n-th frame")
     p.add_argument("--overwrite", action="store_true", help="replace an existing export")
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from ventura_viz.commands._args import nonnegative_float
 
 NAME = "pack-models"
 HELP = "copy a trained planner and grounding policy into the bundled models (half precision)"
@@ -14,7 +15,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("planner", type=Path, help="trained planner folder")
     p.add_argument("grounding", type=Path, help="trained grounding folder")
-    p.add_argument("--guidance", type=float,
+    p.add_argument("--guidance", type=nonnegative_float,
                    help="record the guidance the planner was validated with (its default: the "
                         "app's initial value and what eval and the benchmarks run)")
     p.add_argument("--dest", type=Path, default=MODELS,

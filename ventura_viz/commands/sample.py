@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from ventura_viz.vocab import TASK_TYPES
+from ventura_viz.commands._args import positive_float, positive_int
 
 NAME = "sample"
 HELP = "generate sample-world episodes (MuJoCo) as ROS 2 MCAP with ground truth"
@@ -18,22 +19,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     d = SampleConfig()
     p.add_argument("--out", type=Path, required=True, help="output folder")
-    p.add_argument("--episodes", type=int, default=d.episodes,
+    p.add_argument("--episodes", type=positive_int, default=d.episodes,
                    help=f"number of episodes (default {d.episodes})")
     p.add_argument("--seed", type=int, default=d.seed, help="base seed; same seed, same episodes")
-    p.add_argument("--width", type=int, default=d.width, help=f"image width (default {d.width})")
-    p.add_argument("--height", type=int, default=d.height,
+    p.add_argument("--width", type=positive_int, default=d.width, help=f"image width (default {d.width})")
+    p.add_argument("--height", type=positive_int, default=d.height,
                    help=f"image height (default {d.height})")
-    p.add_argument("--rate", type=float, default=d.rate_hz,
+    p.add_argument("--rate", type=positive_float, default=d.rate_hz,
                    help=f"frame rate in Hz (default {d.rate_hz:g})")
     p.add_argument("--tasks", nargs="+", choices=TASK_TYPES, default=list(d.tasks),
                    help="task types to cycle through (default: all)")
-    p.add_argument("--goal-choices", type=int, default=d.goal_choices, metavar="K",
+    p.add_argument("--goal-choices", type=positive_int, default=d.goal_choices, metavar="K",
                    help="object_goal scenes with K goal objects of different kinds, rendered K "
                         "times naming each in turn (contrastive training data; default off)")
-    p.add_argument("--max-duration", type=float, default=d.max_duration_s, metavar="S",
+    p.add_argument("--max-duration", type=positive_float, default=d.max_duration_s, metavar="S",
                    help="stop each episode after S seconds (default: drive to the goal)")
-    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+    p.add_argument("--jobs", type=positive_int, default=os.cpu_count() or 1,
                    help="parallel rendering processes (default: CPU count)")
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from ventura_viz.commands._args import nonnegative_float, nonnegative_int, positive_float, positive_int
 
 NAME = "train"
 HELP = "train the planner (pi_plan) or the grounding policy (pi_gnd) on an export"
@@ -27,31 +28,35 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     pl.add_argument("--init-from", type=Path, metavar="PLANNER_DIR",
                     help="fine-tune a trained planner (its UNet and frozen VAE) with a fresh "
                          "optimiser and schedule, instead of starting from scratch")
-    pl.add_argument("--resolution", type=int, nargs=2, default=list(d.resolution),
+    pl.add_argument("--resolution", type=positive_int, nargs=2, default=list(d.resolution),
                     metavar=("H", "W"),
                     help=f"processing resolution (default {d.resolution[0]} {d.resolution[1]})")
-    pl.add_argument("--steps", type=int, default=d.steps,
+    pl.add_argument("--steps", type=positive_int, default=d.steps,
                     help=f"UNet optimiser steps (default {d.steps})")
-    pl.add_argument("--vae-steps", type=int, default=d.vae_steps,
+    pl.add_argument("--vae-steps", type=nonnegative_int, default=d.vae_steps,
                     help=f"tiny: VAE stage steps (default {d.vae_steps})")
-    pl.add_argument("--vae-crop", type=int, nargs=2, metavar=("H", "W"),
+    pl.add_argument("--vae-crop", type=positive_int, nargs=2, metavar=("H", "W"),
                     help="tiny: train the VAE on random H x W crops (more steps for the same "
                          "time; default whole frames)")
-    pl.add_argument("--contrast-weight", type=float, default=d.contrast_weight,
+    pl.add_argument("--contrast-weight", type=nonnegative_float, default=d.contrast_weight,
                     help="extra loss weight where labels of the same image disagree (several "
                          f"instructions per frame); 0 disables (default {d.contrast_weight:g})")
-    pl.add_argument("--contrast-fraction", type=float, default=d.contrast_fraction,
+    pl.add_argument("--contrast-fraction", type=nonnegative_float, default=d.contrast_fraction,
                     help="share of each batch drawn from those samples "
                          f"(default {d.contrast_fraction:g})")
-    pl.add_argument("--batch-size", type=int, default=d.batch_size,
+    pl.add_argument("--batch-size", type=positive_int, default=d.batch_size,
                     help=f"batch size (default {d.batch_size})")
-    pl.add_argument("--grad-accum", type=int, default=d.grad_accum,
+    pl.add_argument("--grad-accum", type=positive_int, default=d.grad_accum,
                     help="gradient accumulation steps")
-    pl.add_argument("--lr", type=float, default=d.lr, help=f"learning rate (default {d.lr:g})")
+    pl.add_argument("--lr", type=positive_float, default=d.lr, help=f"learning rate (default {d.lr:g})")
     pl.add_argument("--mixed-precision", default=d.mixed_precision,
-                    choices=["auto", "no", "fp16", "bf16"])
-    pl.add_argument("--val-every", type=int, default=d.val_every)
-    pl.add_argument("--seed", type=int, default=d.seed)
+                    choices=["auto", "no", "fp16", "bf16"],
+                    help=f"accelerate's mixed precision (default {d.mixed_precision}: bf16 on "
+                         "a GPU that has it, fp16 on other GPUs, full precision on CPU)")
+    pl.add_argument("--val-every", type=positive_int, default=d.val_every,
+                    help=f"validate every n steps (default {d.val_every})")
+    pl.add_argument("--seed", type=nonnegative_int, default=d.seed,
+                    help=f"random seed (default {d.seed})")
     pl.set_defaults(_train=_train_planner)
 
     g = GroundingTrainConfig()
@@ -68,19 +73,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     gr.add_argument("--resnet-pretrained", help="ResNet weights (hub id or folder)")
     gr.add_argument("--plans", choices=["predicted", "labels"], default=g.plans,
                     help=f"train on the planner's plans or on the labels (default {g.plans})")
-    gr.add_argument("--planner-guidance", type=float, default=g.planner_guidance,
+    gr.add_argument("--planner-guidance", type=nonnegative_float, default=g.planner_guidance,
                     help="guidance of the training plans (default: the planner's recorded "
                          "default, which the app and eval serve)")
-    gr.add_argument("--planner-steps", type=int, default=g.planner_steps,
+    gr.add_argument("--planner-steps", type=positive_int, default=g.planner_steps,
                     help=f"denoising steps of the training plans (default {g.planner_steps})")
-    gr.add_argument("--steps", type=int, default=g.steps,
+    gr.add_argument("--steps", type=positive_int, default=g.steps,
                     help=f"optimiser steps (default {g.steps})")
-    gr.add_argument("--batch-size", type=int, default=g.batch_size,
+    gr.add_argument("--batch-size", type=positive_int, default=g.batch_size,
                     help=f"batch size (default {g.batch_size})")
-    gr.add_argument("--lr", type=float, default=g.lr, help=f"learning rate (default {g.lr:g})")
-    gr.add_argument("--max-samples", type=int, default=g.max_samples,
+    gr.add_argument("--lr", type=positive_float, default=g.lr, help=f"learning rate (default {g.lr:g})")
+    gr.add_argument("--max-samples", type=positive_int, default=g.max_samples,
                     help=f"samples used (default {g.max_samples})")
-    gr.add_argument("--seed", type=int, default=g.seed)
+    gr.add_argument("--seed", type=nonnegative_int, default=g.seed,
+                    help=f"random seed (default {g.seed})")
     gr.set_defaults(_train=_train_grounding)
 
 

@@ -6,7 +6,14 @@ import argparse
 import json
 from pathlib import Path
 
-from ventura_viz.commands._args import add_topic_args, add_workspace_arg, parse_range, topic_kwargs
+from ventura_viz.commands._args import (
+    add_topic_args,
+    add_workspace_arg,
+    finite_float,
+    nonnegative_int,
+    parse_range,
+    topic_kwargs,
+)
 from ventura_viz.errors import VenturaError
 from ventura_viz.vocab import REVIEW_STATUSES
 
@@ -31,13 +38,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     rv.add_argument("--note", default="", help="optional note")
     cr = sub.add_parser("crumbs", help="count a recording's breadcrumbs")
     cr.add_argument("recording", metavar="RECORDING", help="name, path or id")
-    cr.add_argument("--frame", type=int, help="also count the crumbs this frame sees")
+    cr.add_argument("--frame", type=nonnegative_int, help="also count the crumbs this frame sees")
     dc = sub.add_parser("delete-crumbs", help="delete the crumbs a frame sees inside a "
                                               "rectangle and refit the frames they touched "
                                               "(one undoable action)")
     dc.add_argument("recording", metavar="RECORDING", help="name, path or id")
-    dc.add_argument("--frame", type=int, required=True, help="the frame the rectangle is on")
-    dc.add_argument("--rect", type=float, nargs=4, required=True,
+    dc.add_argument("--frame", type=nonnegative_int, required=True, help="the frame the rectangle is on")
+    dc.add_argument("--rect", type=finite_float, nargs=4, required=True,
                     metavar=("X0", "Y0", "X1", "Y1"), help="pixel rectangle")
     history = {}
     for verb, text in (("undo", "undo the latest edit of a recording"),
@@ -54,6 +61,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                     help="restore a backup (default: the newest in WS/backups/)")
     rc.add_argument("--empty", action="store_true",
                     help="start with an empty database (when nothing can be recovered)")
+    rc.add_argument("--force", action="store_true",
+                    help="with --from-backup / --empty: replace even a healthy database (it is "
+                         "kept beside it as labels.sqlite.replaced-TIME)")
     rc.add_argument("--method", choices=("auto", "sqlite", "salvage"), default="auto",
                     help="auto: SQLite's .recover when the sqlite3 program is installed, else "
                          "salvage the readable rows")
@@ -61,6 +71,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         q.add_argument("--json", action="store_true", help="JSON output")
     for q in (add, ls, rv, cr, dc, history["undo"], history["redo"], ck, bk, rc):
         add_workspace_arg(q)
+    for action in sub._choices_actions:  # each sub-verb's --help opens with its one line
+        sub.choices[action.dest].description = action.help
 
 
 def run(args: argparse.Namespace) -> int:
@@ -123,17 +135,19 @@ def run(args: argparse.Namespace) -> int:
             rows.append({"id": r.id, "name": r.name, "frames": r.frames,
                          "duration_s": round(r.duration_s, 2), "path": r.path,
                          "auto_masks": len(table["auto"]),
+                         "auto_ok": sum(1 for v in table["auto"].values() if v["success"]),
                          "edited_masks": len(table["edited"]),
                          "accepted": int((status == "accepted").sum()),
                          "rejected": int((status == "rejected").sum())})
         if args.json:
             print(json.dumps(rows))
         else:
-            print(f"{'id':>3}  {'recording':<40} {'frames':>6} {'auto':>5} {'edited':>6} "
-                  f"{'accepted':>8} {'rejected':>8}")
+            print(f"{'id':>3}  {'recording':<40} {'frames':>6} {'auto ok':>7} {'failed':>6} "
+                  f"{'edited':>6} {'accepted':>8} {'rejected':>8}")
             for r in rows:
-                print(f"{r['id']:>3}  {r['name']:<40} {r['frames']:>6} {r['auto_masks']:>5} "
-                      f"{r['edited_masks']:>6} {r['accepted']:>8} {r['rejected']:>8}")
+                print(f"{r['id']:>3}  {r['name']:<40} {r['frames']:>6} {r['auto_ok']:>7} "
+                      f"{r['auto_masks'] - r['auto_ok']:>6} {r['edited_masks']:>6} "
+                      f"{r['accepted']:>8} {r['rejected']:>8}")
     return 0
 
 
@@ -173,12 +187,13 @@ def _repair(args: argparse.Namespace) -> int:
                       f"{root} (the damaged file is kept)")
         return 0 if out["ok"] else 1
     out = recover_store(root, from_backup=args.from_backup, empty=args.empty,
-                        method=args.method)
+                        method=args.method, force=args.force)
     if args.json:
         print(json.dumps(out))
     else:
         print(f"recovered the label database ({out['method']})"
-              + (f"; the damaged file is kept as {out['kept_damaged_file']}"
+              + (f"; the {'replaced' if 'replaced' in str(out['kept_damaged_file']) else 'damaged'}"
+                 f" file is kept as {out['kept_damaged_file']}"
                  if out["kept_damaged_file"] else ""))
         for table, t in out["tables"].items():
             lost = t.get("rows_lost")

@@ -116,9 +116,16 @@ def check_export_target(ws: Workspace, out: Path, overwrite: bool) -> None:
     if target == root or target in root.parents:
         raise VenturaError("the export folder would contain the workspace; choose a folder "
                            "outside it or under its exports/", out)
-    if target == ws.exports_dir.resolve():
+    exports = ws.exports_dir.resolve()
+    if target == exports:
         raise VenturaError("that is the workspace's exports folder itself; give the export a "
                            "name inside it", out)
+    if root in target.parents and exports not in target.parents:
+        # backups/, rerun/, models/ ... belong to the workspace: an export there could later
+        # be overwritten together with them
+        raise VenturaError("is inside the workspace but not under its exports/ folder; "
+                           f"choose {ws.exports_dir / out.name} or a folder outside the "
+                           "workspace", out)
     if out.is_symlink():
         raise VenturaError("is a symbolic link; give the folder it points to", out)
     if not out.exists() or (out.is_dir() and not any(out.iterdir())):
@@ -356,6 +363,10 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
         (tmp / META_NAME).write_text(json.dumps(meta, indent=1))
         validate_export(tmp, opts.format, len(samples))
         (tmp / VALIDATED_MARK).touch()
+        if out.exists() and any(out.iterdir()) and not overwrite:
+            raise VenturaError("another export of that name was published while this one "
+                               "ran; nothing was replaced (choose another name, or overwrite "
+                               "it)", out)
         if out.exists() and any(out.iterdir()):
             trash = out.with_name(f".{out.name}.old-{os.getpid()}")
             out.rename(trash)

@@ -36,6 +36,7 @@ CAMERA_INFO_TYPES = {"sensor_msgs/CameraInfo", "foxglove.CameraCalibration"}
 ODOM_TYPES = {"nav_msgs/Odometry"}
 POSE_TYPES = {"geometry_msgs/PoseStamped", "foxglove.PoseInFrame", "foxglove.PosesInFrame"}
 STRING_TYPES = {"std_msgs/String"}
+TF_TYPES = {"tf2_msgs/TFMessage"}
 AUXILIARY_HINTS = ("mask", "ground_truth", "depth", "label", "segmentation", "ventura")
 
 
@@ -46,7 +47,7 @@ def normalise_type(name: str) -> str:
 
 def is_small_type(msgtype: str) -> bool:
     t = normalise_type(msgtype)
-    return t in CAMERA_INFO_TYPES | ODOM_TYPES | POSE_TYPES | STRING_TYPES
+    return t in CAMERA_INFO_TYPES | ODOM_TYPES | POSE_TYPES | STRING_TYPES | TF_TYPES
 
 
 class TopicScan:
@@ -67,6 +68,9 @@ class TopicScan:
         self.first_message: Any = None  # camera info: the first one decoded, the rest counted
         self._poses = array("d")  # flattened (x, y, z, qx, qy, qz, qw)
         self.strings: list[str] = []
+        # Static transforms (parent, child, xyz, quaternion xyzw), from /tf_static only: a
+        # dynamic /tf topic can carry hundreds of messages a second and is not needed.
+        self.transforms: list[tuple[str, str, list[float], list[float]]] = []
 
     @property
     def count(self) -> int:
@@ -103,6 +107,13 @@ class TopicScan:
         if kind in CAMERA_INFO_TYPES:
             if self.first_message is None:
                 self.first_message = self.decode(data)
+        elif kind in TF_TYPES:
+            if self.topic.rstrip("/").endswith("tf_static") and len(self.transforms) < 1000:
+                for tf in _field(self.decode(data), "transforms", default=[]) or []:
+                    t, r = tf.transform.translation, tf.transform.rotation
+                    self.transforms.append((str(tf.header.frame_id).lstrip("/"),
+                                            str(tf.child_frame_id).lstrip("/"),
+                                            [t.x, t.y, t.z], [r.x, r.y, r.z, r.w]))
         else:
             msg = self.decode(data)
             if kind in STRING_TYPES:
@@ -300,8 +311,14 @@ def build_recording(source: Path, fmt: str, scans: dict[str, TopicScan],
         cam = _pick(scans, CAMERA_INFO_TYPES, camera_info_topic, "camera info", source)
     else:
         cam = max(cams, key=lambda s: (_common_prefix(s.topic, img.topic), s.count), default=None)
+    camera_frame = None
     if cam is not None and cam.first_message is not None:
         intrinsics = _intrinsics_from(cam.kind, cam.first_message)
+        head = _field(cam.first_message, "header", default=None)
+        camera_frame = (str(_field(head, "frame_id", default="") or "").lstrip("/") if head
+                        is not None else str(_field(cam.first_message, "frame_id", default="")
+                                             or ""))
+    static_tf = [tf for s in scans.values() if s.kind in TF_TYPES for tf in s.transforms]
 
     pose_track = None
     pose = _pick(scans, ODOM_TYPES | POSE_TYPES, pose_topic, "pose", source,
@@ -326,6 +343,8 @@ def build_recording(source: Path, fmt: str, scans: dict[str, TopicScan],
         "image_topic": img.topic,
         "pose_topic": pose.topic if pose is not None else None,
         "camera_info_topic": cam.topic if cam is not None else None,
+        "camera_frame_id": camera_frame or None,
+        "static_transforms": static_tf,
         "topics": {t: {"type": s.msgtype, "count": s.count} for t, s in sorted(scans.items())},
     })
     return Recording(source=source, format=fmt, timestamps_ns=frame_times, images=images,

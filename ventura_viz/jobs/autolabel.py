@@ -19,10 +19,11 @@ from typing import Callable
 import numpy as np
 
 from ventura_viz.errors import VenturaError
-from ventura_viz.geometry import CameraMount
+from ventura_viz.geometry import GroundPlane, assumed_intrinsics
 from ventura_viz.vocab import GROUND_TRUTH_MASK_TOPIC, GROUND_TRUTH_TASK_TOPIC
 from ventura_viz.labels.breadcrumbs import (
     FootprintRegion,
+    path_seeds,
     region_from_geometry,
     track_breadcrumbs,
 )
@@ -40,24 +41,33 @@ class AutolabelConfig:
     """Auto-labelling parameters (paper values where it gives them).
 
     Attributes:
-        tracker: `lk` (offline default), `cotracker3` (CC-BY-NC-4.0) or `geometric`.
+        tracker: `ground` (offline default: crumbs carried by the ground's homography), `lk`,
+            `cotracker3` (CC-BY-NC-4.0) or `geometric`.
         crumb_interval_s: time between crumb drops (paper: 0.25 s).
         horizon_s: how far back (in real time) a crumb is tracked.
         window_s: seed window per tracking clip; memory holds window + horizon frames.
-        region: seed box; None derives it from the robot width and camera geometry.
-        robot_width_m: robot footprint width, used to size the seed box.
+        region: seed box; None derives it from the robot's geometry.
+        robot: a robot profile (a JSON / YAML file or a shipped profile's name), or None.
+        geometry: explicit geometry values (`height_m`, `pitch_deg`, `roll_deg`, `forward_m`,
+            `lateral_m`, `yaw_deg`, `width_m`, `front_m`); they beat every other source.
+        robot_width_m: the robot's width (same as geometry["width_m"]); None: from the
+            geometry's sources.
+        self_calibrate: estimate the camera mount from the video when no source gives it.
         waypoints: how many waypoint labels per frame, how far apart (paper: 8 at 0.4 m).
         caption_variants: offline paraphrases per seed caption.
         min_frames: shorter recordings are refused.
         static_path_m: a robot that travels less than this is static (nothing to label).
     """
 
-    tracker: str = "lk"
+    tracker: str = "ground"
     crumb_interval_s: float = 0.25
     horizon_s: float = 12.0
     window_s: float = 10.0
     region: FootprintRegion | None = None
-    robot_width_m: float = 0.5
+    robot: str | None = None
+    geometry: dict = field(default_factory=dict)
+    robot_width_m: float | None = None
+    self_calibrate: bool = True
     waypoints: WaypointSpec = field(default_factory=WaypointSpec)
     caption_variants: int = 4
     min_frames: int = 10
@@ -77,6 +87,7 @@ class AutolabelResult:
     median_iou_vs_ground_truth: float | None = None
     waypoints: int = 0
     warnings: list[str] = field(default_factory=list)
+    geometry: dict = field(default_factory=dict)
 
 
 def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *,
@@ -120,11 +131,31 @@ def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *
         result.warnings.append("an interrupted earlier run left partial labels, never shown; "
                                "they were discarded and the recording labelled afresh")
 
-    mount = CameraMount.for_recording(rec)
+    geometry = robot_geometry(ws, row, rec, cfg)
+    result.geometry = geometry.to_dict()
+    result.warnings += geometry.notes
+    mount = geometry.mount
+    intr = rec.intrinsics or assumed_intrinsics(*rec.image_size)
     region = cfg.region
-    if region is None and rec.intrinsics is not None:
-        region = region_from_geometry(rec.intrinsics, mount, cfg.robot_width_m)
+    if region is None:
+        region = region_from_geometry(intr, mount, geometry.width_m, front_m=geometry.front_m)
+        if region is None:
+            result.warnings.append("the camera does not see the ground in front of the robot "
+                                   "with this geometry; the default crumb box is used")
     region = region or FootprintRegion()
+    # Rails are fitted on the ground (following the road's perspective) whenever the camera
+    # sees the ground in front of the robot with this geometry.
+    ground = GroundPlane(mount, intr) if np.isfinite(GroundPlane(mount, intr).bottom_distance_m()) \
+        else None
+    seed_ahead = 0.0
+    seed_points = None
+    if ground is not None and cfg.region is None:
+        base = region.points(*rec.image_size)[0]
+        if rec.has_poses:
+            seed_points = path_seeds(rec.poses, ground, base)   # crumbs on the driven path
+        else:   # without odometry the fitter corrects the rails on curves (`unbend`)
+            seeds_xy, seen = ground.to_ground(base)
+            seed_ahead = float(np.median(seeds_xy[seen, 0])) if seen.any() else 0.0
     tracker = make_tracker(cfg.tracker, **cfg.tracker_options)
     fps = rec.fps or 10.0
     horizon = max(4, int(round(cfg.horizon_s * fps)))
@@ -139,7 +170,7 @@ def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *
         for f in range(a, b):
             idx, pos = crumbs.at_frame(f)
             mask, quality, ok = fit_path_mask(pos, crumbs.seed_frame[idx], crumbs.side[idx],
-                                              size, cfg.mask)
+                                              size, cfg.mask, ground, seed_ahead)
             out[f] = (mask, quality, ok)
             stats["ok" if ok else "failed"] += 1
             if ok:
@@ -156,7 +187,11 @@ def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *
             progress(done[0], len(rec))
 
     params = {**asdict(cfg), "region": asdict(region), "tracker_params": tracker.params(),
-              "horizon_frames": horizon, "window_frames": window}
+              "horizon_frames": horizon, "window_frames": window,
+              "geometry": geometry.to_dict(), "intrinsics": intr.to_dict(),
+              "intrinsics_assumed": rec.intrinsics is None,
+              "ground_plane_fit": ground is not None, "seed_ahead_m": seed_ahead,
+              "seeding": "on the path (odometry)" if seed_points is not None else "box"}
     track_set = store.begin_track_set(row.id, cfg.tracker,
                                       json.loads(json.dumps(params, default=str)))
     moves: list[float] = []
@@ -167,7 +202,7 @@ def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *
 
     track_breadcrumbs(rec, tracker, region, interval_s=cfg.crumb_interval_s, horizon=horizon,
                       window_seeds_frames=window, mount=mount, on_window=fit_window,
-                      on_chunk=on_chunk, progress=tick)
+                      on_chunk=on_chunk, seed_points=seed_points, progress=tick)
     if not rec.has_poses:
         moved = float(np.median(moves)) if moves else 0.0
         if moved < 2.0:
@@ -198,6 +233,24 @@ def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *
 
 
 CHUNK_FRAMES = 500  # frames of waypoints / ground truth per transaction
+
+
+def geometry_overrides(cfg: AutolabelConfig) -> dict:
+    values = dict(cfg.geometry)
+    if cfg.robot_width_m is not None:
+        values["width_m"] = cfg.robot_width_m
+    return values
+
+
+def robot_geometry(ws: Workspace, row, rec, cfg: AutolabelConfig):
+    """The recording's robot geometry (see `geometry.robot.resolve_geometry`), remembered by
+    the workspace: a later run reuses its self-calibration and keeps edits made in the app."""
+    from ventura_viz.geometry.robot import resolve_geometry
+
+    geometry = resolve_geometry(rec, overrides=geometry_overrides(cfg), profile=cfg.robot,
+                                stored=row.geometry or None, calibrate=cfg.self_calibrate)
+    ws.store.set_geometry(row.id, geometry.to_dict())
+    return geometry
 
 
 def _crumb_motions(crumbs, samples: int = 8) -> list[float]:
@@ -321,9 +374,12 @@ def label_many(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig, *,
             except BaseException:
                 # Ctrl-C: stop now, not after every queued recording. A worker killed mid-run
                 # leaves only invisible staged rows; the next run drops them.
-                for proc in list(getattr(pool, "_processes", {}).values()):
-                    proc.terminate()
-                pool.shutdown(wait=False, cancel_futures=True)
+                # No pool.shutdown() here: Ctrl-C can land inside submit(), which holds the
+                # pool's shutdown lock, and shutdown() would then wait for it forever. The CLI
+                # exits at once after this (os._exit), so nothing is left running.
+                for proc in list((getattr(pool, "_processes", None) or {}).values()):
+                    with contextlib.suppress(Exception):
+                        proc.terminate()
                 raise
             pool.shutdown(wait=True, cancel_futures=True)
     finally:

@@ -22,15 +22,22 @@ LEFT, RIGHT = 0, 1
 
 @dataclass(frozen=True)
 class FootprintRegion:
-    """Where crumbs are seeded: the left and right rails of a bottom-centred box.
+    """Where crumbs are seeded: the left and right rails of a bottom-centred box, or, from the
+    robot's geometry, of the trapezoid its footprint's edges make on the ground in the image.
 
     Attributes:
-        width_frac: box width as a fraction of the image width.
+        width_frac: box width (at its top row) as a fraction of the image width.
         height_frac: box height as a fraction of the image height.
         rows: crumbs per rail, stacked vertically.
         cols: crumbs per rail across the rail strip (1: a single column on the box edge, so the
             crumbs lie on the ribbon's border and the inside-fraction gate means what it says).
         strip_frac: rail strip width as a fraction of the box width, centred on the box edge.
+        bottom_width_frac: width at the bottom row (None: as at the top; a perspective
+            trapezoid is wider at the bottom).
+        center_frac: horizontal centre at the top row, as a fraction of the image width.
+        bottom_center_frac: centre at the bottom row (None: as at the top).
+        bottom_frac: the box's bottom row as a fraction of the image height (below it the
+            image may show the robot itself).
     """
 
     width_frac: float = 0.2
@@ -38,38 +45,99 @@ class FootprintRegion:
     rows: int = 8
     cols: int = 1
     strip_frac: float = 0.0
+    bottom_width_frac: float | None = None
+    center_frac: float = 0.5
+    bottom_center_frac: float | None = None
+    bottom_frac: float = 1.0
 
     def points(self, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
         """(K, 2) seed pixels and (K,) rail side for an image of `width` x `height`."""
-        bw, bh = self.width_frac * width, self.height_frac * height
-        strip = self.strip_frac * bw
-        ys = np.linspace(height - bh, height - 3, self.rows)
+        bh = self.height_frac * height
+        bottom = min(self.bottom_frac * height, height) - 3
+        ys = np.linspace(bottom - bh + 3, bottom, self.rows)
+        # 0 at the top row of the box, 1 at its bottom row: the rails are straight lines.
+        a = (ys - ys[0]) / max(ys[-1] - ys[0], 1e-9)
+        bw_top = self.width_frac * width
+        bw_bot = (self.bottom_width_frac if self.bottom_width_frac is not None
+                  else self.width_frac) * width
+        c_top = self.center_frac * width
+        c_bot = (self.bottom_center_frac if self.bottom_center_frac is not None
+                 else self.center_frac) * width
         pts, sides = [], []
-        for side, edge in ((LEFT, width / 2 - bw / 2), (RIGHT, width / 2 + bw / 2)):
-            xs = (np.linspace(edge - strip / 2, edge + strip / 2, self.cols) if self.cols > 1
-                  else np.array([edge]))
-            for y in ys:
+        for side, sign in ((LEFT, -1.0), (RIGHT, 1.0)):
+            for y, t in zip(ys, a):
+                bw = bw_top + t * (bw_bot - bw_top)
+                edge = c_top + t * (c_bot - c_top) + sign * bw / 2
+                strip = self.strip_frac * bw
+                xs = (np.linspace(edge - strip / 2, edge + strip / 2, self.cols) if self.cols > 1
+                      else np.array([edge]))
                 for x in xs:
                     pts.append((np.clip(x, 2, width - 3), y))
                     sides.append(side)
         return np.asarray(pts, np.float32), np.asarray(sides, np.int8)
 
 
-def region_from_geometry(intr: CameraIntrinsics, mount: CameraMount, robot_width_m: float,
-                         height_frac: float = 0.15) -> FootprintRegion | None:
-    """A box as wide as the robot at the ground seen by the box's middle row, or None when
-    that row does not see the ground (camera looking up)."""
-    v = intr.height * (1 - height_frac / 2)
+def ground_row_point(intr: CameraIntrinsics, mount: CameraMount, v: float
+                     ) -> np.ndarray | None:
+    """The ground point (robot frame) seen at image row `v` on the principal column, or None
+    when that row looks above the horizon."""
     ray_cam = np.array([0.0, (v - intr.cy) / intr.fy, 1.0])
     T = mount.robot_from_camera()
     d = T[:3, :3] @ ray_cam
     if d[2] >= -1e-6:
         return None
-    s = -T[2, 3] / d[2]
-    depth = s  # optical-axis depth, since ray_cam has z = 1
-    width_px = intr.fx * robot_width_m / depth
-    return FootprintRegion(width_frac=float(np.clip(width_px / intr.width, 0.05, 0.95)),
-                           height_frac=height_frac)
+    return T[:3, 3] + d * (-T[2, 3] / d[2])
+
+
+def region_from_geometry(intr: CameraIntrinsics, mount: CameraMount, robot_width_m: float,
+                         height_frac: float = 0.15, front_m: float = 0.0
+                         ) -> FootprintRegion | None:
+    """The trapezoid the robot's footprint edges (robot y = +-width / 2) make on the ground
+    over the bottom `height_frac` of the image, or None when those rows do not see the ground
+    (camera looking up). Rows that would show ground closer than the front of the footprint
+    (`front_m` ahead of the camera) see the robot itself: the box starts above them."""
+    from ventura_viz.geometry import project_robot_points
+
+    H, W = intr.height, intr.width
+    bottom = float(H)
+    near = ground_row_point(intr, mount, H - 3)
+    if near is None:
+        return None
+    front_x = mount.forward_m + front_m
+    if front_m > 0 and near[0] < front_x:
+        uv, ok = project_robot_points(np.array([[front_x, 0.0, 0.0]]), mount, intr)
+        if not ok[0] or uv[0, 1] < H * (0.3 + height_frac):
+            return None
+        bottom = float(uv[0, 1])
+    top_v = bottom - height_frac * H
+    far = ground_row_point(intr, mount, top_v)
+    near = ground_row_point(intr, mount, bottom - 3)
+    if far is None or near is None:
+        return None
+    half = robot_width_m / 2
+    pts = np.array([[far[0], half, 0], [far[0], -half, 0], [near[0], half, 0],
+                    [near[0], -half, 0]])
+    uv, ok = project_robot_points(pts, mount, intr)
+    if not ok.all():
+        return None
+    (lt, rt, lb, rb) = uv[:, 0] / W
+    return FootprintRegion(width_frac=float(np.clip(rt - lt, 0.02, 0.98)), height_frac=height_frac,
+                           bottom_width_frac=float(np.clip(rb - lb, 0.02, 1.5)),
+                           center_frac=float((lt + rt) / 2), bottom_center_frac=float((lb + rb) / 2),
+                           bottom_frac=bottom / H)
+
+
+def above_horizon(points: np.ndarray, intr: CameraIntrinsics, mount: CameraMount,
+                  margin_px: float = 2.0) -> np.ndarray:
+    """Which pixels (M, 2) lie above the ground's horizon (or within `margin_px` of it): no
+    ground crumb can be seen there."""
+    n = np.linalg.inv(mount.robot_from_camera())[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    line = np.linalg.inv(intr.K).T @ n          # l . (u, v, 1) > 0 below the horizon
+    line = line / np.hypot(line[0], line[1])
+    if line[1] < 0:                             # orient: positive towards the image bottom
+        line = -line
+    side = points[..., 0] * line[0] + points[..., 1] * line[1] + line[2]
+    return side < margin_px
 
 
 def ground_ahead_m(points: np.ndarray, intr: CameraIntrinsics, mount: CameraMount) -> np.ndarray:
@@ -94,6 +162,41 @@ def past_route_end(rec: Recording, seed_of: np.ndarray, ahead_m: np.ndarray) -> 
     xy = poses[:, :2, 3]
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
     return (arc[-1] - arc[seed_of]) < ahead_m
+
+
+def path_seeds(poses: np.ndarray, ground, base_pts: np.ndarray) -> Callable[[int], np.ndarray]:
+    """Seed pixels that sit on the path the robot will drive, from a short stretch of odometry.
+
+    A seed pixel of the box sees ground x metres ahead and y to the side (a rail). Crumbs mark
+    where the robot will be: instead of the point x ahead along today's heading (outside the
+    path on a curve, by about x^2 / 2R: over a metre for a car that first sees the road 7 m
+    ahead), take the robot's pose once it has driven x further and put the crumb y to its
+    side. Only the next few metres of odometry are used, so drift does not matter; the
+    tracker still carries every crumb back through the video on its own."""
+    xy_box, seen = ground.to_ground(base_pts)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poses[:, :2, 3], axis=0),
+                                                          axis=1))])
+
+    def seeds(frame: int) -> np.ndarray:
+        pts = base_pts.copy()
+        target = arc[frame] + np.maximum(xy_box[:, 0], 0.0)
+        j = np.searchsorted(arc, target)
+        ok = seen & (j < len(arc)) & (arc[-1] - arc[frame] > 0.5)
+        if not ok.any():
+            return pts
+        j = np.minimum(j, len(arc) - 1)
+        inv = np.linalg.inv(poses[frame])
+        rel = inv[None] @ poses[j]                            # robot(frame) from robot(j)
+        side = np.c_[np.zeros(len(j)), xy_box[:, 1], np.zeros(len(j)), np.ones(len(j))]
+        p = np.einsum("nij,nj->ni", rel, side)[:, :2]
+        uv, front = ground.to_image(p)
+        w, h = ground.intr.width, ground.intr.height
+        good = ok & front & (uv[:, 0] >= 2) & (uv[:, 0] <= w - 3) & (uv[:, 1] >= 0) & \
+            (uv[:, 1] <= h - 1)
+        pts[good] = uv[good]
+        return pts
+
+    return seeds
 
 
 def seed_frames(timestamps_ns: np.ndarray, interval_s: float) -> np.ndarray:
@@ -154,6 +257,7 @@ def track_breadcrumbs(rec: Recording, tracker: Tracker, region: FootprintRegion,
                       on_window: Callable[[int, int, "BandedTracks"], None] | None = None,
                       on_chunk: Callable[[int, "BandedTracks"], None] | None = None,
                       trim_past_end: bool = True,
+                      seed_points: Callable[[int], np.ndarray] | None = None,
                       progress: Callable[[int], None] | None = None) -> "BandedTracks | None":
     """Seed and track every crumb of `rec` through its reversed video, window by window.
 
@@ -168,7 +272,9 @@ def track_breadcrumbs(rec: Recording, tracker: Tracker, region: FootprintRegion,
     recording's length; the function then returns None.
 
     With `trim_past_end` (and odometry, intrinsics) crumbs that mark ground beyond the end of
-    the robot's route are marked `disabled` from the start: see `past_route_end`.
+    the robot's route are marked `disabled` from the start: see `past_route_end`. With a
+    `mount` and intrinsics, no crumb is ever visible above the ground's horizon, whatever the
+    tracker says.
     """
     width, height = rec.image_size
     base_pts, base_sides = region.points(width, height)
@@ -177,8 +283,13 @@ def track_breadcrumbs(rec: Recording, tracker: Tracker, region: FootprintRegion,
     poses = rec.poses
     T = len(rec)
     ahead = None
-    if trim_past_end and poses is not None and rec.intrinsics is not None:
-        ahead = ground_ahead_m(base_pts, rec.intrinsics, mount or CameraMount.for_recording(rec))
+    intr = rec.intrinsics
+    if intr is None and mount is not None:
+        from ventura_viz.geometry import assumed_intrinsics
+
+        intr = assumed_intrinsics(width, height)
+    if trim_past_end and poses is not None and intr is not None:
+        ahead = ground_ahead_m(base_pts, intr, mount or CameraMount.for_recording(rec))
     live: list[tuple[int, BandedTracks]] = []   # newest window (earliest seeds) last
     kept: list[tuple[int, BandedTracks]] = []
 
@@ -208,13 +319,19 @@ def track_breadcrumbs(rec: Recording, tracker: Tracker, region: FootprintRegion,
                 clip.append(last_frame)
             video = np.stack(clip)
             del clip
-            queries = np.c_[(b - 1 - seed_of).astype(np.float32), base_pts[np.arange(n) % K]]
+            if seed_points is None:
+                pts = base_pts[np.arange(n) % K]
+            else:
+                pts = np.concatenate([seed_points(int(f)) for f in seeds[s0:s1]])
+            queries = np.c_[(b - 1 - seed_of).astype(np.float32), pts].astype(np.float32)
             context = {}
             if tracker.needs_geometry:
                 context = {"poses": None if poses is None else poses[frames],
-                           "intrinsics": rec.intrinsics, "mount": mount}
+                           "intrinsics": intr, "mount": mount, "frame_ids": frames}
             tr, vi = tracker.track(video, queries, **context)
             del video
+            if mount is not None and intr is not None:
+                vi = vi & ~above_horizon(tr, intr, mount)
             t0 = b - 1 - seed_of                         # reversed index of each drop frame
             for j in range(n):
                 span = min(horizon, len(frames) - int(t0[j]))

@@ -22,6 +22,20 @@ def mask_config_of(params: dict) -> MaskFitConfig:
     return MaskFitConfig(**{k: v for k, v in recorded.items() if k in known})
 
 
+def ground_plane_of(params: dict):
+    """The ground plane the track set's masks were fitted on (its recorded geometry and
+    intrinsics), or None for sets made before geometry was recorded (fitted in pixels)."""
+    from ventura_viz.geometry import CameraMount, GroundPlane
+    from ventura_viz.geometry.robot import MOUNT_FIELDS
+    from ventura_viz.io.recording import CameraIntrinsics
+
+    geo, intr = params.get("geometry"), params.get("intrinsics")
+    if not geo or not intr or not params.get("ground_plane_fit", False):
+        return None
+    mount = CameraMount(**{k: float(geo[k]) for k in MOUNT_FIELDS if k in geo})
+    return GroundPlane(mount, CameraIntrinsics.from_dict(intr))
+
+
 def crumbs_in_rect(crumbs, frame: int, rect: tuple[float, float, float, float]) -> np.ndarray:
     """Indices of the crumbs visible at `frame` (enabled, dropped later) inside the pixel
     rectangle (x0, y0, x1, y1), corners in any order."""
@@ -42,13 +56,15 @@ def frames_seeing(crumbs, indices: np.ndarray, n_frames: int) -> list[int]:
     return sorted(out)
 
 
-def refit_frames(crumbs, frames: list[int], size: tuple[int, int], cfg: MaskFitConfig
+def refit_frames(crumbs, frames: list[int], size: tuple[int, int], cfg: MaskFitConfig,
+                 ground=None, seed_ahead_m: float = 0.0
                  ) -> dict[int, tuple[np.ndarray, dict, bool]]:
     """{frame: (mask, quality, ok)} fitted from the enabled crumbs each frame sees."""
     out = {}
     for f in frames:
         i, p = crumbs.at_frame(f)
-        out[f] = fit_path_mask(p, crumbs.seed_frame[i], crumbs.side[i], size, cfg)
+        out[f] = fit_path_mask(p, crumbs.seed_frame[i], crumbs.side[i], size, cfg, ground,
+                               seed_ahead_m)
     return out
 
 

@@ -3,6 +3,15 @@
 Per frame: the camera image (JPEG), camera info, odometry, and `/ground_truth/path_mask`: the
 robot's footprint (its real width) swept along its *future* trajectory, projected into that
 frame and cut where the rendered depth shows something in front of the ground (occlusion).
+
+With `realism` (the default) the world stops being kind to the labeller, as real logs are
+not: the true camera mount differs from the robot's nominal one (height +-12%, pitch +-3
+degrees, roll +-1.5 degrees) and the log does not say it; the body pitches and rolls on bumps;
+odometry has a scale error, noise and heading drift; plain asphalt / concrete patches without
+texture lie on the route; the light changes (clouds); images have motion blur; people walk
+across the route. The ground truth is computed from the true camera of every frame, so it stays
+exact. Episodes made before (or with `realism=False`) carry their exact mount in the scene
+metadata and have none of this.
 """
 
 from __future__ import annotations
@@ -44,6 +53,70 @@ class EpisodeConfig:
     goal_index: int | None = None  # object_goal: name the k-th object of a choice scene
     goal_choices: int = 3
     max_duration_s: float | None = None  # stop recording early (the masks still see the route)
+    realism: bool = True     # see the module docstring
+
+
+@dataclass(frozen=True)
+class Realism:
+    """What `realism` draws for one episode (from its own random stream, so the scene and the
+    route are the same with and without it)."""
+
+    height_scale: float
+    pitch_offset_deg: float
+    roll_deg: float
+    odom_scale: float
+    odom_yaw_drift_per_m: float
+    bump_pitch_deg: np.ndarray      # per frame
+    bump_roll_deg: np.ndarray
+    light_gain: np.ndarray
+    walkers: list                   # (start xy, velocity xy, t0, t1)
+    plain_patches: list             # (x0, x1, y0, y1, grey)
+
+    @staticmethod
+    def draw(seed: int, n: int, route: np.ndarray, dt: float, plain_ok: bool) -> "Realism":
+        """Everything is drawn in a fixed order and placed relative to the start (the robot
+        starts at route[0] facing +x), never from the route itself: scenes that differ only in
+        their goal (choice scenes) must look the same."""
+        rng = np.random.default_rng(seed + 7_000_001)
+        t = np.arange(n) * dt
+
+        def wobble(amp: float) -> np.ndarray:
+            f = rng.uniform(0.3, 1.5, 3)            # Hz
+            ph = rng.uniform(0, 2 * np.pi, 3)
+            a = rng.uniform(0.5, 1.0, 3)
+            return amp * (a[:, None] * np.sin(2 * np.pi * f[:, None] * t + ph[:, None])).sum(0) \
+                / a.sum()
+
+        height_scale = float(rng.uniform(0.88, 1.12))
+        pitch_offset = float(rng.uniform(-3, 3))
+        roll = float(rng.uniform(-1.5, 1.5))
+        odom_scale = float(rng.uniform(0.97, 1.03))
+        drift = float(rng.uniform(-0.02, 0.02))
+        bump_p, bump_r = wobble(0.8), wobble(0.5)
+        light = 1.0 + 0.25 * np.sin(2 * np.pi * t / rng.uniform(4, 9) + rng.uniform(0, 6.3))
+        x0, y0 = route[0]
+        walkers = []
+        for _ in range(int(rng.integers(1, 3))):
+            ahead, side = rng.uniform(2.5, 9.0), rng.choice([-1.0, 1.0])
+            speed, t_mid = rng.uniform(0.8, 1.4), rng.uniform(0.2, 0.8) * max(n * dt, 1.0)
+            start = np.array([x0 + ahead, y0 + side * speed * 2.5])
+            walkers.append((start, np.array([0.0, -side * speed]), t_mid - 2.5, t_mid + 2.5))
+        plain = []
+        for _ in range(int(rng.integers(1, 3))):
+            cx, cy = x0 + rng.uniform(1.5, 8.0), y0 + rng.uniform(-0.6, 0.6)
+            half_l, half_w = rng.uniform(1.0, 2.5), rng.uniform(0.8, 1.5)
+            plain.append((cx - half_l, cx + half_l, cy - half_w, cy + half_w,
+                          float(rng.uniform(0.32, 0.6))))
+        return Realism(height_scale=height_scale, pitch_offset_deg=pitch_offset, roll_deg=roll,
+                       odom_scale=odom_scale, odom_yaw_drift_per_m=drift, bump_pitch_deg=bump_p,
+                       bump_roll_deg=bump_r, light_gain=light, walkers=walkers,
+                       plain_patches=plain if plain_ok else [])
+
+    def walker_xy(self, k: int, t: float) -> np.ndarray:
+        start, vel, t0, t1 = self.walkers[k]
+        if not t0 <= t <= t1:
+            return np.array([1e3, 1e3])  # far away: out of view
+        return start + vel * (t - t0)
 
 
 def intrinsics_for(cfg: EpisodeConfig) -> CameraIntrinsics:
@@ -68,7 +141,8 @@ def speed_profile(length: float, v_max: float, accel: float, dt: float, hold_s: 
     return np.asarray(ss), np.asarray(vs)
 
 
-def scene_mjcf(scene: Scene, cfg: EpisodeConfig, fovy_deg: float) -> str:
+def scene_mjcf(scene: Scene, cfg: EpisodeConfig, fovy_deg: float,
+               realism: "Realism | None" = None) -> str:
     terrains = sorted({scene.base_terrain} | {p.terrain for p in scene.patches})
     assets = [f'<texture name="sky" type="skybox" builtin="gradient" rgb1="0.5 0.68 0.9" '
               f'rgb2="0.92 0.94 1" width="64" height="64"/>',
@@ -84,6 +158,20 @@ def scene_mjcf(scene: Scene, cfg: EpisodeConfig, fovy_deg: float) -> str:
                      f'0.002" pos="{(p.x0 + p.x1) / 2:.3f} {(p.y0 + p.y1) / 2:.3f} '
                      f'{top - 0.002:.4f}" material="mat_{p.terrain}"/>')
     bodies = [object_mjcf(o, i) for i, o in enumerate(scene.objects)]
+    if realism is not None:
+        for k, (x0, x1, y0, y1, grey) in enumerate(realism.plain_patches):
+            # plain asphalt / concrete: one colour, no texture at all
+            geoms.append(f'<geom type="box" size="{(x1 - x0) / 2:.3f} {(y1 - y0) / 2:.3f} 0.002" '
+                         f'pos="{(x0 + x1) / 2:.3f} {(y0 + y1) / 2:.3f} {0.004 + 0.001 * k:.4f}" '
+                         f'rgba="{grey:.3f} {grey:.3f} {grey * 0.98:.3f} 1" contype="0" '
+                         f'conaffinity="0"/>')
+        for k in range(len(realism.walkers)):
+            shade = 0.25 + 0.2 * k
+            bodies.append(f'<body name="walker{k}" mocap="true" pos="1000 1000 0">'
+                          f'<geom type="capsule" size="0.18 0.55" pos="0 0 0.75" '
+                          f'rgba="{shade:.2f} 0.2 0.5 1" contype="0" conaffinity="0"/>'
+                          f'<geom type="sphere" size="0.12" pos="0 0 1.5" rgba="0.8 0.6 0.5 1" '
+                          f'contype="0" conaffinity="0"/></body>')
     li = scene.light_intensity
     d = scene.light_dir
     return f"""
@@ -108,13 +196,51 @@ def scene_mjcf(scene: Scene, cfg: EpisodeConfig, fovy_deg: float) -> str:
 </mujoco>"""
 
 
-def camera_frames(yaw: float, pitch: float) -> tuple[np.ndarray, np.ndarray]:
+def camera_frames(yaw: float, pitch: float, roll: float = 0.0
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """World-from-camera rotations: MuJoCo (x right, y up, -z forward) and OpenCV (x right,
-    y down, z forward) conventions."""
+    y down, z forward) conventions. `roll` turns the camera about its optical axis as
+    `geometry.CameraMount` does."""
     f = np.array([np.cos(yaw) * np.cos(pitch), np.sin(yaw) * np.cos(pitch), -np.sin(pitch)])
     up = np.array([np.cos(yaw) * np.sin(pitch), np.sin(yaw) * np.sin(pitch), np.cos(pitch)])
     right = np.cross(f, up)
-    return np.stack([right, up, -f], axis=1), np.stack([right, -up, f], axis=1)
+    R_cv = np.stack([right, -up, f], axis=1)
+    if roll:
+        c, s_ = np.cos(roll), np.sin(roll)
+        R_cv = R_cv @ np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+    return R_cv @ np.diag([1.0, -1.0, -1.0]), R_cv
+
+
+def _noisy_odometry(xy: np.ndarray, yaw: np.ndarray, real: "Realism | None"
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Odometry as a wheel encoder and gyro would report it: increments scaled, heading
+    drifting with distance, a little noise. Exact without realism."""
+    if real is None:
+        return xy, yaw
+    rng = np.random.default_rng(int(abs(real.odom_scale * 1e9)) % (2 ** 31))
+    out_xy, out_yaw = [xy[0].copy()], [float(yaw[0])]
+    for i in range(1, len(xy)):
+        d = xy[i] - xy[i - 1]
+        step = float(np.linalg.norm(d)) * real.odom_scale
+        dyaw = float(yaw[i] - yaw[i - 1]) + real.odom_yaw_drift_per_m * step + \
+            rng.normal(0, 0.002) * (step > 1e-4)
+        h = out_yaw[-1] + dyaw
+        # travel along the true direction of motion, seen from the drifted heading
+        heading = np.arctan2(d[1], d[0]) - float(yaw[i - 1]) + out_yaw[-1] if step > 1e-6 else h
+        out_xy.append(out_xy[-1] + step * np.array([np.cos(heading), np.sin(heading)]))
+        out_yaw.append(h)
+    return np.asarray(out_xy), np.asarray(out_yaw)
+
+
+def _motion_blur(rgb: np.ndarray, speed_mps: float) -> np.ndarray:
+    """A short blur along the image's vertical (the ground streams down the image when
+    driving forward), longer the faster the robot goes."""
+    k = int(round(1 + 2.5 * speed_mps))
+    if k < 2:
+        return rgb
+    kernel = np.zeros((k, 1), np.float32)
+    kernel[:, 0] = 1.0 / k
+    return cv2.filter2D(rgb, -1, kernel, borderType=cv2.BORDER_REPLICATE)
 
 
 def footprint_mask(future_xy: np.ndarray, R_cv: np.ndarray, C: np.ndarray,
@@ -173,7 +299,8 @@ def occluded_by_scene(depth: np.ndarray, ground: np.ndarray) -> np.ndarray:
 class SceneRenderer:
     """MuJoCo offscreen renderer for one scene: RGB and metric depth from a camera pose."""
 
-    def __init__(self, scene: Scene, cfg: EpisodeConfig, texture_seed: int):
+    def __init__(self, scene: Scene, cfg: EpisodeConfig, texture_seed: int,
+                 realism: "Realism | None" = None):
         os.environ.setdefault("MUJOCO_GL", "egl")
         import mujoco
 
@@ -182,13 +309,19 @@ class SceneRenderer:
         fovy = float(np.degrees(2 * np.arctan((cfg.height / 2) / intr.fy)))
         tex_rng = np.random.default_rng(texture_seed)
         assets = {f"{t}.png": encode_png(terrain_texture(t, tex_rng)) for t in TERRAINS}
-        self.model = mujoco.MjModel.from_xml_string(scene_mjcf(scene, cfg, fovy), assets)
+        self.model = mujoco.MjModel.from_xml_string(scene_mjcf(scene, cfg, fovy, realism),
+                                                    assets)
+        self._light = self.model.light_diffuse.copy()
         self.data = mujoco.MjData(self.model)
         self.renderer = mujoco.Renderer(self.model, cfg.height, cfg.width)
 
-    def render(self, C: np.ndarray, R_mj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def render(self, C: np.ndarray, R_mj: np.ndarray, *, light_gain: float = 1.0,
+               walkers: list | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(rgb uint8 H x W x 3, depth float32 H x W metres along the optical axis)."""
         mj = self._mj
+        self.model.light_diffuse[:] = self._light * light_gain
+        for k, xy in enumerate(walkers or []):
+            self.data.mocap_pos[k] = [xy[0], xy[1], 0.0]
         self.model.cam_pos[0] = C
         quat = np.zeros(4)
         mj.mju_mat2Quat(quat, np.ascontiguousarray(R_mj).reshape(-1))
@@ -226,17 +359,30 @@ def generate_episode(cfg: EpisodeConfig, out: str | Path) -> dict:
     yaw = np.interp(s_t, arc, yaw_route)
 
     intr = intrinsics_for(cfg)
-    renderer = SceneRenderer(scene, cfg, texture_seed=cfg.seed + 1_000_003)
-    pitch = np.radians(cfg.camera_pitch_deg)
+    n = len(s_t)
+    real = (Realism.draw(cfg.seed, n, route, dt, plain_ok=cfg.task_type != "terrain_preference")
+            if cfg.realism else None)
+    renderer = SceneRenderer(scene, cfg, texture_seed=cfg.seed + 1_000_003, realism=real)
+    height = cfg.camera_height_m * (real.height_scale if real else 1.0)
+    pitch_deg = cfg.camera_pitch_deg + (real.pitch_offset_deg if real else 0.0)
+    odom_xy, odom_yaw = _noisy_odometry(xy, yaw, real)
     mask_pixels = []
     try:
         with Ros2McapWriter(out) as w:
             for i in range(len(s_t)):
                 t_ns = int(round(i * dt * 1e9))
-                R_mj, R_cv = camera_frames(float(yaw[i]), pitch)
+                bump_p = float(real.bump_pitch_deg[i]) if real else 0.0
+                roll = (real.roll_deg + float(real.bump_roll_deg[i])) if real else 0.0
+                R_mj, R_cv = camera_frames(float(yaw[i]), np.radians(pitch_deg + bump_p),
+                                           np.radians(roll))
                 fwd = np.array([np.cos(yaw[i]), np.sin(yaw[i]), 0.0])
-                C = np.array([xy[i, 0], xy[i, 1], cfg.camera_height_m]) + fwd * cfg.camera_forward_m
-                rgb, depth = renderer.render(C, R_mj)
+                C = np.array([xy[i, 0], xy[i, 1], height]) + fwd * cfg.camera_forward_m
+                rgb, depth = renderer.render(
+                    C, R_mj, light_gain=float(real.light_gain[i]) if real else 1.0,
+                    walkers=[real.walker_xy(k, i * dt) for k in range(len(real.walkers))]
+                    if real else None)
+                if real is not None and v_t[i] > 0.05:
+                    rgb = _motion_blur(rgb, float(v_t[i]))
 
                 future = route[arc >= s_t[i] - 1e-9]
                 if length - s_t[i] < 0.05:
@@ -250,9 +396,10 @@ def generate_episode(cfg: EpisodeConfig, out: str | Path) -> dict:
                 w.compressed_image(IMAGE_TOPIC, t_ns, encode_jpeg(rgb, cfg.jpeg_quality))
                 w.camera_info(CAMERA_INFO_TOPIC, t_ns, intr)
                 w.mono_png(GROUND_TRUTH_MASK_TOPIC, t_ns, mask * 255)
-                quat_xyzw = [0.0, 0.0, float(np.sin(yaw[i] / 2)), float(np.cos(yaw[i] / 2))]
-                yaw_rate = float((yaw[min(i + 1, len(yaw) - 1)] - yaw[max(i - 1, 0)]) / (2 * dt))
-                w.odometry(ODOM_TOPIC, t_ns, [xy[i, 0], xy[i, 1], 0.0], quat_xyzw,
+                oy = float(odom_yaw[i])
+                quat_xyzw = [0.0, 0.0, float(np.sin(oy / 2)), float(np.cos(oy / 2))]
+                yaw_rate = float((odom_yaw[min(i + 1, n - 1)] - odom_yaw[max(i - 1, 0)]) / (2 * dt))
+                w.odometry(ODOM_TOPIC, t_ns, [odom_xy[i, 0], odom_xy[i, 1], 0.0], quat_xyzw,
                            linear=(float(v_t[i]), 0.0, 0.0), angular=(0.0, 0.0, yaw_rate))
                 if i % int(max(cfg.rate_hz, 1)) == 0:
                     w.string(GROUND_TRUTH_TASK_TOPIC, t_ns, json.dumps(scene.task))
@@ -262,11 +409,23 @@ def generate_episode(cfg: EpisodeConfig, out: str | Path) -> dict:
                                        "patches": [p.to_dict() for p in scene.patches]}),
                 "light": json.dumps({"dir": scene.light_dir,
                                      "intensity": scene.light_intensity}),
+                # With realism the log, like a real one, does not know its own mount: only the
+                # width (a spec sheet fact). The truth is kept apart for benchmarks.
                 "robot": json.dumps({"width_m": ROBOT_WIDTH, "max_speed_mps": v_max,
+                                     "hfov_deg": cfg.hfov_deg} if real else
+                                    {"width_m": ROBOT_WIDTH, "max_speed_mps": v_max,
                                      "camera_height_m": cfg.camera_height_m,
                                      "camera_pitch_deg": cfg.camera_pitch_deg,
                                      "camera_forward_m": cfg.camera_forward_m,
                                      "hfov_deg": cfg.hfov_deg}),
+                "truth": json.dumps({"camera_height_m": height, "camera_pitch_deg": pitch_deg,
+                                     "camera_roll_deg": real.roll_deg if real else 0.0,
+                                     "camera_forward_m": cfg.camera_forward_m,
+                                     "odom_scale": real.odom_scale if real else 1.0,
+                                     "odom_yaw_drift_per_m":
+                                         real.odom_yaw_drift_per_m if real else 0.0,
+                                     "plain_patches": len(real.plain_patches) if real else 0,
+                                     "walkers": len(real.walkers) if real else 0}),
                 "route": json.dumps(np.round(route[::4], 3).tolist()),
             })
             w.metadata("task", {k: json.dumps(v) for k, v in scene.task.items()})

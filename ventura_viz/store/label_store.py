@@ -177,6 +177,7 @@ class LabelStore:
                              "Nothing was written. Restore a backup with `ventura-viz workspace "
                              "recover --from-backup`, or start afresh with `ventura-viz "
                              "workspace recover --empty`", self.path)
+        self._inuse = _hold_in_use(self.path)
         self._migrate()
         self._quick_check()
 
@@ -280,6 +281,10 @@ class LabelStore:
             with contextlib.suppress(sqlite3.Error):
                 conn.close()
         self._local = threading.local()
+        inuse, self._inuse = getattr(self, "_inuse", None), None
+        if inuse is not None:
+            with contextlib.suppress(OSError):
+                os.close(inuse)
 
     def _quick_check(self) -> None:
         try:
@@ -454,6 +459,18 @@ class LabelStore:
                      json.dumps(topics), time.time()))
                 return self.recording(int(cur.lastrowid))
         return self.recording(row["id"])
+
+    def set_geometry(self, recording_id: int, geometry: dict) -> None:
+        """Remember a recording's robot geometry (`RobotGeometry.to_dict()`: values, sources,
+        uncertainties); the auto-labeller writes what it resolved, the app writes edits."""
+        self.recording(recording_id)
+        with self.transaction() as conn:
+            conn.execute("UPDATE recordings SET geometry_json = ? WHERE id = ?",
+                         (json.dumps(geometry), recording_id))
+
+    def geometry(self, recording_id: int) -> dict:
+        """The stored robot geometry of a recording ({} before it was first resolved)."""
+        return dict(self.recording(recording_id).geometry)
 
     def topics(self, recording_id: int) -> dict:
         """The topics chosen for a recording (only those that were chosen)."""
@@ -684,6 +701,7 @@ class LabelStore:
         from ventura_viz.labels.refit import (
             crumbs_in_rect,
             frames_seeing,
+            ground_plane_of,
             mask_config_of,
             refit_frames,
         )
@@ -704,7 +722,8 @@ class LabelStore:
         disabled[hit] = True
         crumbs.disabled = disabled
         frames = frames_seeing(crumbs, hit, row.frames)
-        masks = refit_frames(crumbs, frames, (row.width, row.height), mask_config_of(ts.params))
+        masks = refit_frames(crumbs, frames, (row.width, row.height), mask_config_of(ts.params),
+                             ground_plane_of(ts.params), float(ts.params.get("seed_ahead_m", 0)))
         self.delete_crumbs_and_refit(recording_id, ts.id, disabled, masks)
         return {"deleted": int(len(hit)), "refit_frames": len(frames), "frames": frames}
 
@@ -1133,3 +1152,25 @@ def _history_to_json(conn: sqlite3.Connection) -> None:
 
 
 POST_MIGRATIONS = {3: _history_to_json}
+
+
+def in_use_path(db_path: Path) -> Path:
+    """A lock file beside the database: every open store holds a shared lock on it, so
+    `workspace recover` can tell that an app or a job still has the database open. A separate
+    file (flock, not POSIX locks on the database itself, which SQLite owns)."""
+    return Path(db_path).with_name(f".{Path(db_path).name}.inuse")
+
+
+def _hold_in_use(db_path: Path) -> int | None:
+    import fcntl
+
+    try:
+        fd = os.open(in_use_path(db_path), os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError:
+        return None  # a read-only workspace: nothing can replace the database either
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH)
+    except OSError:
+        os.close(fd)
+        return None
+    return fd

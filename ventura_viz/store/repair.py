@@ -231,14 +231,36 @@ def _sqlite_recover(db: Path, out: Path) -> tuple[dict | None, str]:
     return report, ""
 
 
+def _refuse_if_in_use(db: Path) -> int | None:
+    """An exclusive lock on the store's in-use file, or a StoreError when an app or a job has
+    the database open (replacing it under them would send their writes to the old file)."""
+    import fcntl
+
+    from ventura_viz.store.label_store import in_use_path
+
+    try:
+        fd = os.open(in_use_path(db), os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise StoreError("the label database is open in another process (the app or a job); "
+                         "stop it first, then recover", db) from None
+    return fd
+
+
 def recover_store(root: str | Path, *, from_backup: str | Path | None = None,
-                  empty: bool = False, method: str = "auto") -> dict:
+                  empty: bool = False, method: str = "auto", force: bool = False) -> dict:
     """Replace the workspace's damaged `labels.sqlite` with a recovered one.
 
     Args:
         root: the workspace folder.
         from_backup: a backup file to restore (`latest`: the newest in WS/backups/).
         empty: start with an empty database (the damaged file is kept beside it).
+        force: with `from_backup` / `empty`, replace even a healthy database (it is kept
+            beside it as `labels.sqlite.replaced-TIME`).
         method: `auto` (SQLite's `.recover` when the `sqlite3` program exists, else
             `salvage`), `sqlite` or `salvage`.
 
@@ -256,6 +278,15 @@ def recover_store(root: str | Path, *, from_backup: str | Path | None = None,
     for p in (new, Path(f"{new}-wal"), Path(f"{new}-shm")):
         p.unlink(missing_ok=True)
     report: dict = {"method": None, "kept_damaged_file": None, "tables": {}}
+    lock = _refuse_if_in_use(db)
+    healthy = db.exists() and db.stat().st_size > 0 and check_store(db)["ok"]
+    if healthy and (from_backup is not None or empty) and not force:
+        if lock is not None:
+            os.close(lock)
+        raise StoreError("the label database is healthy (workspace check: ok); replacing it "
+                         f"with {'a backup' if from_backup is not None else 'an empty one'} "
+                         "would drop the work done since; add --force to do it anyway (it is "
+                         "kept beside it)", db)
     try:
         if from_backup is not None:
             src = Path(from_backup)
@@ -291,8 +322,16 @@ def recover_store(root: str | Path, *, from_backup: str | Path | None = None,
             report["tables"] = tables
         # Open it the normal way: migrates an older schema, checks it.
         LabelStore(new, create=False).close()
+        if report["tables"] and not any(t.get("rows", 0) for t in report["tables"].values()):
+            backups = sorted((root / "backups").glob("labels-*.sqlite"))
+            raise StoreError("nothing could be salvaged from the damaged database (0 rows in "
+                             "every table); it was left as it is. "
+                             + (f"Restore the newest backup ({backups[-1].name}) with "
+                                "`workspace recover --from-backup`" if backups else
+                                "No backup exists: `workspace recover --empty` starts afresh "
+                                "(the damaged file is kept)"), db)
         if db.exists():
-            kept = root / f"labels.sqlite.damaged-{stamp}"
+            kept = root / f"labels.sqlite.{'replaced' if healthy else 'damaged'}-{stamp}"
             os.replace(db, kept)
             for suffix in ("-wal", "-shm"):
                 side = Path(f"{db}{suffix}")
@@ -303,6 +342,8 @@ def recover_store(root: str | Path, *, from_backup: str | Path | None = None,
     finally:
         for p in (new, Path(f"{new}-wal"), Path(f"{new}-shm")):
             p.unlink(missing_ok=True)
+        if lock is not None:
+            os.close(lock)
     report["check"] = check_store(db)
     report["schema_version"] = SCHEMA_VERSION
     return report

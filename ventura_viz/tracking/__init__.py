@@ -14,13 +14,17 @@ from ventura_viz.vocab import TRACKERS
 
 
 def make_tracker(name: str, **kwargs) -> Tracker:
-    """Build a tracker by name (`lk`, `cotracker3`, `geometric`)."""
+    """Build a tracker by name (`ground`, `lk`, `cotracker3`, `geometric`)."""
     if name == "lk":
         return LKTracker(**kwargs)
     if name == "cotracker3":
         from ventura_viz.tracking.cotracker import CoTracker3
 
         return CoTracker3(**kwargs)
+    if name == "ground":
+        from ventura_viz.tracking.ground import GroundHomographyTracker
+
+        return GroundHomographyTracker(**kwargs)
     if name == "geometric":
         from ventura_viz.tracking.geometric import GeometricTracker
 
