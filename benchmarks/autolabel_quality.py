@@ -48,6 +48,31 @@ def score(ws: Workspace) -> tuple[list[float], dict[str, list[float]], int, int]
     return ious, per_task, failed, total
 
 
+def mount_errors(ws: Workspace, result: dict) -> None:
+    """Self-calibrated mount against the sample world's truth (episodes made with realism
+    carry it in their `scene.truth` metadata and nothing in `scene.robot`)."""
+    import json
+
+    h_err, p_err = [], []
+    for row in ws.store.recordings():
+        rec = ws.open_recording(row.id)
+        truth = rec.metadata.get("mcap_metadata", {}).get("scene", {}).get("truth")
+        geo = ws.store.geometry(row.id)
+        if not truth or not geo or not geo["source"].get("height_m", "").startswith("self"):
+            continue
+        t = json.loads(truth)
+        h_err.append(abs(geo["height_m"] - t["camera_height_m"]) / t["camera_height_m"])
+        p_err.append(abs(geo["pitch_deg"] - t["camera_pitch_deg"]))
+    if h_err:
+        result["mount_height_error_frac_median"] = round(float(np.median(h_err)), 4)
+        result["mount_height_error_frac_max"] = round(float(np.max(h_err)), 4)
+        result["mount_pitch_error_deg_median"] = round(float(np.median(p_err)), 3)
+        result["mount_pitch_error_deg_max"] = round(float(np.max(p_err)), 3)
+        result["mount_within_targets"] = int(sum(h < 0.1 and p < 2.0
+                                                 for h, p in zip(h_err, p_err)))
+        result["mount_estimates"] = len(h_err)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--json", action="store_true")
@@ -71,6 +96,8 @@ def main() -> None:
             for p in eps:
                 autolabel_recording(ws, p, cfg)
             ious, per_task, failed, total = score(ws)
+            if tracker == AutolabelConfig().tracker:
+                mount_errors(ws, result)
             result[f"median_iou_{tracker}"] = round(float(np.median(ious)), 4) if ious else 0.0
             result[f"failed_fraction_{tracker}"] = round(failed / max(total, 1), 4)
             for task, v in sorted(per_task.items()):
@@ -80,9 +107,10 @@ def main() -> None:
                 result["median_iou"] = result[f"median_iou_{tracker}"]
                 result["failed_fraction"] = result[f"failed_fraction_{tracker}"]
     result["target_median_iou"] = 0.8
+    if "median_iou_geometric" in result and "median_iou" in result:
+        result["margin_over_geometric"] = round(result["median_iou"]
+                                                - result["median_iou_geometric"], 4)
     from dataclasses import asdict
-
-    from ventura_viz.jobs.autolabel import AutolabelConfig
 
     emit(result, args, autolabel_defaults=asdict(AutolabelConfig()))
 

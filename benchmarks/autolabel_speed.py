@@ -1,5 +1,7 @@
-"""Auto-label speed with the lk tracker: end-to-end frames/s at 320x240 and 640x480 (open,
-track, fit masks, waypoints, write the store), and peak memory on a long recording.
+"""Auto-label speed with default settings (the `ground` tracker, self-calibration included):
+end-to-end frames/s at 320x240 and 640x480 (open, resolve the geometry, track, fit masks,
+waypoints, write the store), and peak memory on a long recording. `fps_320x240_lk` is the `lk`
+tracker on the same episode in the same run (the baseline; `ratio_to_lk` compares them).
 
 The long recording is made by looping a sample-world episode's frames and odometry to
 `--long-frames` (default 10 000) frames. Keys: fps_320x240 (target >= 50 on 2 cores),
@@ -49,21 +51,23 @@ def make_long(src: Path, out: Path, frames: int) -> None:
             w.odometry(ODOM_TOPIC, t, poses[k, :3, 3] + offset, q)
 
 
-def label_once(path: str) -> None:
+def label_once(path: str, tracker: str | None) -> None:
     """Child process: label `path` and print fps and peak RSS (so each run is measured alone)."""
     from ventura_viz.jobs.autolabel import AutolabelConfig, autolabel_recording
     from ventura_viz.store import Workspace
 
+    cfg = AutolabelConfig() if tracker is None else AutolabelConfig(tracker=tracker)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        res = autolabel_recording(Workspace(Path(tmp) / "ws"), path, AutolabelConfig())
+        res = autolabel_recording(Workspace(Path(tmp) / "ws"), path, cfg)
     dt = time.perf_counter() - t0
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"{res.frames / dt} {rss}")
 
 
-def run_child(path: Path) -> tuple[float, float]:
-    out = subprocess.run([sys.executable, __file__, "--child", str(path)], capture_output=True,
+def run_child(path: Path, tracker: str | None = None) -> tuple[float, float]:
+    out = subprocess.run([sys.executable, __file__, "--child", str(path)]
+                         + (["--tracker", tracker] if tracker else []), capture_output=True,
                          text=True, check=True)
     fps, rss = map(float, out.stdout.split()[-2:])
     return fps, rss
@@ -74,9 +78,10 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--long-frames", type=int, default=10_000)
     ap.add_argument("--child")
+    ap.add_argument("--tracker", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
-        label_once(args.child)
+        label_once(args.child, args.tracker)
         return
     from ventura_viz.sim.episode import EpisodeConfig, generate_episode
 
@@ -89,6 +94,8 @@ def main() -> None:
             fps, rss = run_child(p)
             result[f"fps_{w}x{h}"] = round(fps, 1)
             if w == 320:
+                result["fps_320x240_lk"] = round(run_child(p, "lk")[0], 1)
+                result["ratio_to_lk"] = round(fps / max(result["fps_320x240_lk"], 1e-9), 3)
                 result["peak_rss_mb_short"] = round(rss, 1)
                 mid = Path(tmp) / "mid.mcap"
                 make_long(p, mid, args.long_frames // 3)

@@ -38,8 +38,14 @@ DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / 
 
 
 def with_ground_truth(data: Path) -> list[Path]:
+    from ventura_viz.errors import VenturaError
+
     found = []
-    for p in expand_paths([data]):
+    try:
+        candidates = expand_paths([data])
+    except VenturaError:   # a folder without recordings
+        return []
+    for p in candidates:
         try:
             rec = open_recording(p)
         except Exception:  # not a recording this tool reads: not part of the benchmark
@@ -71,7 +77,7 @@ def main() -> None:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=DEFAULT_DATA,
                     help="folder of recordings (default: ../shared/data/real)")
-    ap.add_argument("--trackers", nargs="+", default=None,
+    ap.add_argument("--trackers", nargs="+", default=None, choices=TRACKERS,
                     help=f"trackers to compare (default: the default one, then the others "
                          f"that run offline; from {', '.join(TRACKERS)})")
     ap.add_argument("--json", action="store_true")
@@ -83,6 +89,11 @@ def main() -> None:
         emit({"skipped": f"{args.data} does not exist", "recordings": []}, args)
         return
     paths = with_ground_truth(args.data)
+    if not paths:
+        emit({"skipped": f"no recording with a {GROUND_TRUTH_MASK_TOPIC} channel in {args.data}",
+              "recordings": [], "median_iou_all": None, "failed_fraction": None}, args,
+             trackers=trackers)
+        return
     result: dict = {"recordings": [], "default_tracker": default}
     per_tracker: dict[str, dict] = {t: {"all": [], "labelled": [], "failed": 0, "total": 0,
                                         "frames": 0, "seconds": 0.0} for t in trackers}

@@ -226,3 +226,28 @@ def test_plan_from_the_app(app, browser, labelled_workspace):
     df = RrdReader(rrd).stream().collect().reader(index="run", contents=["/**"]).to_pandas()
     assert "/world/robot/camera/mask_predicted:SegmentationImage:buffer" in df.columns
     assert any("go to the blue trash can" in str(t) for t in df["/log:TextLog:text"].dropna())
+
+
+def test_robot_geometry_shown_and_edited_in_the_app(app, browser, labelled_workspace):
+    """The recording's geometry (resolved by the auto-labeller) is shown with its sources and
+    can be edited; the edit is stored as such and wins at the next relabel."""
+    store = labelled_workspace.store
+    row = sorted(store.recordings(), key=lambda r: r.name)[0]
+    stored = store.geometry(row.id)
+    assert stored, "the auto-labeller stores the geometry it used"
+    page = browser.new_page(viewport=VIEWPORT)
+    ui = Page(page)
+    ui.goto(app.url)
+    page.get_by_text("Robot geometry", exact=True).first.click()
+    time.sleep(0.5)
+    assert abs(float(ui.value("Robot width (m)")) - stored["width_m"]) < 1e-3
+    page.get_by_text("self-calibration", exact=False).first.wait_for(timeout=10_000)
+    ui.set_number("Robot width (m)", 0.61)
+    ui.button("Save geometry")
+    deadline = time.time() + 10
+    while time.time() < deadline and store.geometry(row.id).get("width_m") != 0.61:
+        time.sleep(0.2)
+    geo = store.geometry(row.id)
+    assert geo["width_m"] == 0.61 and geo["source"]["width_m"] == "edited in the app"
+    assert geo["height_m"] == stored["height_m"], "only the edited field changes"
+    page.close()

@@ -384,8 +384,9 @@ def test_export_targets_a_user_prepared_or_shared_folder(labelled_workspace, tmp
     other.mkdir()
     (other / "x.txt").write_text("x")
     assert_one_error(run_cli("export", "-w", ws.root, "--out", other), "not a ventura-viz export")
-    assert_one_error(run_cli("export", "-w", ws.root, "--out", tmp_path / "n", "--split", "nan",
-                             "1", "0"), "split fractions")
+    nan = run_cli("export", "-w", ws.root, "--out", tmp_path / "n", "--split", "nan", "1", "0")
+    assert nan.returncode == 2 and "Traceback" not in nan.stderr
+    assert "argument --split: 'nan': must be a finite number" in nan.stderr
 
 
 def test_export_never_lands_among_the_workspace_files(labelled_workspace):

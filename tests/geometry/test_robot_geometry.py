@@ -78,7 +78,7 @@ def test_profiles_flags_and_bad_profiles(tmp_path, known_mount_mcap):
                                 "robot_width_m": 0.55}))
     g = resolve_geometry(rec, profile=prof, calibrate=False)
     assert (g.mount.height_m, g.mount.pitch_deg, g.width_m) == (0.7, 9.0, 0.55)
-    assert g.source["height_m"] == "profile bot"
+    assert g.source["height_m"] == "profile bot"   # the profile's own name
     yml = tmp_path / "bot.yaml"
     yml.write_text("camera_height_m: 0.65\ncamera_pitch_deg: 11\n")
     assert resolve_geometry(rec, profile=yml, calibrate=False).mount.height_m == 0.65
@@ -90,14 +90,23 @@ def test_profiles_flags_and_bad_profiles(tmp_path, known_mount_mcap):
     assert resolve_geometry(rec, profile="passenger-car", calibrate=False).width_m > 1.5
     for text, needle in (("{", "not a valid profile"), ('{"camera_height": 1}', "unknown key"),
                          ('{"camera_height_m": "high"}', "must be a number"),
-                         ('{"camera_height_m": -1}', "above the ground"), ("[1, 2]", "mapping")):
+                         ('{"camera_height_m": -1}', "camera_height_m: camera height"),
+                         ('{"camera_height_m": true}', "must be a number"),
+                         ('{"camera_pitch_deg": 400}', "within -89 .. 89"),
+                         ("[1, 2]", "mapping")):
         bad = tmp_path / "bad.json"
         bad.write_text(text)
         with pytest.raises(GeometryError, match=needle) as e:
             load_profile(bad)
         assert str(bad) in str(e.value)
-    with pytest.raises(GeometryError, match="no such robot profile"):
+    with pytest.raises(GeometryError, match="no such file"):
         load_profile(tmp_path / "missing.json")
+    with pytest.raises(GeometryError, match="no such robot profile"):
+        load_profile("no-such-robot")
+    yml = tmp_path / "broken.yaml"
+    yml.write_text("camera_height_m: [1, 2\n")
+    with pytest.raises(GeometryError, match="at line"):
+        load_profile(yml)
 
 
 def test_self_calibration_recovers_a_known_mount(known_mount_mcap):

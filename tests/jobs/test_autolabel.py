@@ -166,3 +166,61 @@ def test_chat_endpoint_real_http(status):
 def test_short_recording_library_error(make_ros2_mcap, tmp_path):
     with pytest.raises(VenturaError, match="too short"):
         autolabel_recording(Workspace(tmp_path / "ws"), make_ros2_mcap(n=4), AutolabelConfig())
+
+
+def test_geometry_is_resolved_stored_printed_and_exported(tmp_path):
+    """A log with no mount anywhere: autolabel self-calibrates, the workspace remembers it
+    (with its provenance) in the recording and the track set, `info` prints it, an export
+    records it, and flags beat it field by field."""
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parents[1] / "geometry"))
+    import ground_scene
+
+    from helpers import run_cli
+    from ventura_viz.geometry import CameraMount
+
+    true = CameraMount(height_m=0.6, pitch_deg=12.0)
+    video, poses, intr = ground_scene.scene(true, n=40, speed=0.1, plain=None)
+    path = ground_scene.write_mcap(tmp_path / "drive.mcap", video, poses, intr)
+    info = run_cli("info", path, check=True).stdout
+    assert "robot geometry" in info and "self-calibration" in info
+    ws = tmp_path / "ws"
+    run_cli("autolabel", path, "-w", ws, check=True)
+    store = Workspace(ws).store
+    row = store.recordings()[0]
+    geo = store.geometry(row.id)
+    assert abs(geo["height_m"] - 0.6) < 0.06 and abs(geo["pitch_deg"] - 12) < 1.5
+    assert geo["source"]["height_m"].startswith("self-calibration")
+    assert store.latest_track_set(row.id).params["geometry"]["height_m"] == geo["height_m"]
+    store.close()
+    run_cli("autolabel", path, "-w", ws, "--force", "--robot-width", "0.7",
+            "--camera-height", "0.62", check=True)
+    store = Workspace(ws).store
+    geo2 = store.geometry(row.id)
+    assert (geo2["width_m"], geo2["height_m"]) == (0.7, 0.62)
+    assert geo2["source"]["width_m"] == "flag"
+    assert geo2["pitch_deg"] == geo["pitch_deg"], "the self-calibration is reused, not redone"
+    store.set_review(row.id, 0, 20, "accepted")
+    store.close()
+    run_cli("export", "-w", ws, "--out", tmp_path / "ds", check=True)
+    meta = json.loads((tmp_path / "ds" / "dataset.json").read_text())
+    assert meta["geometry"][row.name]["width_m"] == 0.7
+    # a plain relabel after the flag run: the flags are gone, the kept self-calibration is back,
+    # each value with its true source
+    run_cli("autolabel", path, "-w", ws, "--force", check=True)
+    store = Workspace(ws).store
+    geo3 = store.geometry(row.id)
+    for k in ("height_m", "pitch_deg", "roll_deg"):
+        assert geo3[k] == geo[k] and geo3["source"][k].startswith("self-calibration"), k
+    assert geo3["source"]["width_m"].startswith("assumed")
+    store.close()
+    # --no-self-calibration means assumptions, not the stored estimate
+    run_cli("autolabel", path, "-w", ws, "--force", "--no-self-calibration", check=True)
+    store = Workspace(ws).store
+    assert store.geometry(row.id)["source"]["height_m"] == "assumed"
+    store.close()
+    bad = run_cli("autolabel", path, "-w", ws, "--force", "--camera-pitch", "400")
+    assert bad.returncode == 2 and "--camera-pitch" in bad.stderr and "Traceback" not in bad.stderr

@@ -60,3 +60,43 @@ def test_window_sees_every_crumb_its_frames_need(make_ros2_mcap):
         idx, want = whole.at_frame(f)
         np.testing.assert_array_equal(seeds, whole.seed_frame[idx])
         np.testing.assert_array_equal(pos, want)
+
+
+def test_failure_reason_names_the_rail_and_the_drops():
+    from ventura_viz.labels.breadcrumbs import LEFT, RIGHT
+    from ventura_viz.labels.masks import fit_path_mask
+
+    # the right rail was seen at 7 drop times, the left one at 1
+    pts = np.array([[100 + i, 200 - 10 * i] for i in range(7)] + [[60, 200]], np.float32)
+    drops = np.array(list(range(10, 17)) + [10])
+    sides = np.array([RIGHT] * 7 + [LEFT], np.int8)
+    _, quality, ok = fit_path_mask(pts, drops, sides, (320, 240))
+    assert not ok
+    assert quality["reason"] == ("too little future on the left rail: visible crumb drops left "
+                                 "rail 1, right rail 7 (need 3 per rail)")
+    assert (quality["drops_left"], quality["drops_right"]) == (1, 7)
+
+
+def test_no_crumb_is_ever_seen_above_the_horizon(tmp_path):
+    """A camera rolled and pitched over a drive: whatever a tracker reports, no visible crumb
+    lies above the ground's horizon line."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parents[1] / "geometry"))
+    import ground_scene
+
+    from ventura_viz.labels.breadcrumbs import above_horizon
+
+    mount = CameraMount(height_m=0.6, pitch_deg=4.0, roll_deg=3.0)
+    video, poses, intr = ground_scene.scene(mount, n=40, speed=0.15)
+    rec = open_recording(ground_scene.write_mcap(tmp_path / "d.mcap", video, poses, intr))
+    for tracker in ("lk", "ground"):
+        crumbs = track_breadcrumbs(rec, make_tracker(tracker), FootprintRegion(rows=4),
+                                   horizon=40, window_seeds_frames=20, mount=mount)
+        seen = crumbs.tracks[crumbs.visibility]
+        assert len(seen) > 100
+        assert not above_horizon(seen, intr, mount).any()
+        # and far crumbs do get close to it: the check is not vacuous
+        hz = np.array([mount.horizon_v(intr, u) for u in seen[:, 0]])
+        assert (seen[:, 1] - hz).min() < 25

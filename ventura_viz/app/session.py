@@ -15,11 +15,22 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ventura_viz.app.canvas import Canvas
+from ventura_viz.app.panels import escape_markdown
 from ventura_viz.app.render import Layers, compose
 from ventura_viz.app.store_sync import StoreWatcher
 from ventura_viz.app.world_map import WorldMap
 from ventura_viz.errors import VenturaError
 from ventura_viz.geometry import CameraMount, project_robot_points
+
+
+def mount_of(row, rec) -> CameraMount:
+    """The camera mount the workspace resolved for the recording (its robot geometry, with any
+    edits), else what the log itself says."""
+    from ventura_viz.geometry.robot import RobotGeometry
+
+    if row.geometry and "height_m" in row.geometry:
+        return RobotGeometry.from_dict(row.geometry).mount
+    return CameraMount.for_recording(rec)
 from ventura_viz.rerun_log import crumbs_at
 from ventura_viz.vocab import (
     GROUND_TRUTH_MASK_TOPIC,
@@ -68,6 +79,8 @@ class Session:
         gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
         self.frame_label = gui.add_text("Shown", "no recording", disabled=True,
                                         hint="frame index, log time and label state")
+        # why the frame's auto label failed, in words (the quality gate's own reason)
+        self.frame_why = gui.add_markdown("")
         self.jobs_text = gui.add_text("Jobs", "", disabled=True, visible=False,
                                       hint="auto-labelling of recordings given at start")
         self.jobs_bar = gui.add_progress_bar(0.0, visible=False, animated=True)
@@ -127,7 +140,7 @@ class Session:
             row = self.store.recording(recording_id)
             rec = self.ws.open_recording(recording_id)
             self.row, self.rec = row, rec
-            self.mount = CameraMount.for_recording(rec)
+            self.mount = mount_of(row, rec)
             self.gt = rec.channels.get(GROUND_TRUTH_MASK_TOPIC)
             self.frame = 0
             self.edit = EditState()
@@ -220,6 +233,7 @@ class Session:
                 plan_waypoints=(latest["waypoints"] if latest is not None and self.layers.plan
                                 else None))
             self.frame_label.value = self.describe_frame()
+            self.frame_why.content = self.describe_failure()
         self.shown_frame = f
 
     def describe_frame(self) -> str:
@@ -231,6 +245,16 @@ class Session:
         edited = " | edited keyframe" if f in self.mask_table.get("edited", {}) else ""
         return (f"frame {f} / {len(self.rec) - 1}  t={t:.2f} s  | {self.status[f]} | "
                 f"{auto}{edited}")
+
+    def describe_failure(self) -> str:
+        meta = self.mask_table.get("auto", {}).get(self.frame)
+        if meta is None or meta["success"]:
+            return ""
+        q = meta.get("quality", {})
+        why = q.get("reason") or "failed the quality gate"
+        extra = (f" (crumbs inside {q['inside_fraction']:.0%}, solidity {q['solidity']:.2f})"
+                 if why == "quality gate failed" and "inside_fraction" in q else "")
+        return f"**Auto label failed:** {escape_markdown(why)}{extra}"
 
     # -- pointer mapping -------------------------------------------------------------------------
     def pixel_from_ray(self, origin, direction) -> tuple[float, float] | None:

@@ -112,15 +112,25 @@ def add_geometry_args(p: argparse.ArgumentParser) -> None:
     for flag, _, text in GEOMETRY_FLAGS:
         g.add_argument(flag, type=finite_float, metavar="X", help=text)
     g.add_argument("--no-self-calibration", action="store_true",
-                   help="never estimate the mount from the video (use assumptions instead)")
+                   help="never estimate the mount from the video, nor reuse an earlier estimate "
+                        "(assumptions fill what no other source gives)")
 
 
 def geometry_kwargs(args: argparse.Namespace) -> dict:
-    """{"robot", "geometry", "self_calibrate"} from the geometry flags."""
+    """{"robot", "geometry", "self_calibrate"} from the geometry flags, each value checked
+    (an error names its flag) and the profile read, before any work starts."""
+    from ventura_viz.geometry.robot import GeometryError, RobotGeometry, load_profile
+
     values = {}
     for flag, name, _ in GEOMETRY_FLAGS:
         v = getattr(args, flag.lstrip("-").replace("-", "_"))
         if v is not None:
+            try:
+                RobotGeometry().with_values({name: v}, "flag")
+            except GeometryError as exc:
+                raise VenturaError(f"{flag}: {exc}") from None
             values[name] = v
+    if args.robot:
+        load_profile(args.robot)
     return {"robot": args.robot, "geometry": values,
             "self_calibrate": not args.no_self_calibration}

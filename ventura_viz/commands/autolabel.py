@@ -52,6 +52,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--jobs", type=positive_int, default=1, help="recordings labelled in parallel")
     p.add_argument("--force", action="store_true", help="re-label finished recordings")
     add_geometry_args(p)
+    p.add_argument("--reset-geometry", action="store_true",
+                   help="forget what the workspace remembers of the robot geometry (edits made "
+                        "in the app, the last self-calibration) and resolve it afresh")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -64,12 +67,7 @@ def run(args: argparse.Namespace) -> int:
                            "0.02 s; the paper drops crumbs every 0.25 s)")
     if args.horizon > 3600:
         raise VenturaError(f"--horizon {args.horizon:g} s is too long (at most 3600 s)")
-    geo = geometry_kwargs(args)
-    from ventura_viz.geometry.robot import RobotGeometry, load_profile
-
-    RobotGeometry().with_values(geo["geometry"], "flag")   # one clear error, before any work
-    if geo["robot"]:
-        load_profile(geo["robot"])
+    geo = geometry_kwargs(args)   # one clear error, before any work
     paths = expand_paths(args.paths)
     if not paths:
         raise VenturaError("no recordings found in the given paths")
@@ -78,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
         options = {"repo": args.cotracker_repo, "checkpoint": args.cotracker_checkpoint}
     cfg = AutolabelConfig(tracker=args.tracker, crumb_interval_s=args.crumb_interval,
                           horizon_s=args.horizon, tracker_options=options,
-                          **geo)
+                          reset_geometry=args.reset_geometry, **geo)
     base = args.caption_endpoint or os.environ.get("VENTURA_CAPTION_BASE_URL")
     endpoint = (ChatEndpoint(base_url=base, api_key=os.environ.get(args.caption_key_env, ""),
                              model=args.caption_model) if base else None)

@@ -142,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
         if args.json:
             print(json.dumps(rows))
         else:
-            print(f"{'id':>3}  {'recording':<40} {'frames':>6} {'auto ok':>7} {'failed':>6} "
+            print(f"{'id':>3}  {'recording':<40} {'frames':>6} {'auto-ok':>7} {'failed':>6} "
                   f"{'edited':>6} {'accepted':>8} {'rejected':>8}")
             for r in rows:
                 print(f"{r['id']:>3}  {r['name']:<40} {r['frames']:>6} {r['auto_ok']:>7} "

@@ -359,6 +359,9 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
                 "samples": len(samples), "waypoints": spec.to_dict(), "counts": counts,
                 "left_out": left_out,
                 "filters": asdict(opts), "sources": sorted({s.recording for s in samples}),
+                # each source's robot geometry and where every number of it came from
+                "geometry": {r.name: ws.store.geometry(r.id) for r in rows
+                             if r.name in {s.recording for s in samples}},
                 "workspace": str(ws.root.resolve())}
         (tmp / META_NAME).write_text(json.dumps(meta, indent=1))
         validate_export(tmp, opts.format, len(samples))

@@ -45,6 +45,17 @@ robots, delivery robots, RC cars and passenger cars all sit within about 0.7-1.3
 the real width (a flag or a profile) whenever it is known."""
 
 
+LIMITS = {"height_m": (0.01, 50.0, "camera height (m above the ground)"),
+          "pitch_deg": (-89.0, 89.0, "camera pitch (degrees down)"),
+          "roll_deg": (-89.0, 89.0, "camera roll (degrees)"),
+          "yaw_deg": (-180.0, 180.0, "camera yaw (degrees)"),
+          "forward_m": (-50.0, 50.0, "camera forward offset (m)"),
+          "lateral_m": (-50.0, 50.0, "camera lateral offset (m)"),
+          "width_m": (0.01, 50.0, "robot width (m)"),
+          "front_m": (0.0, 50.0, "camera to front (m)")}
+"""Plausible ranges: anything outside is a typo (degrees for radians, mm for m)."""
+
+
 class GeometryError(VenturaError):
     """A robot profile or geometry value is unusable."""
 
@@ -60,6 +71,9 @@ class RobotGeometry:
     source: dict[str, str] = field(default_factory=dict)
     uncertainty: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    #: The last self-calibration ({values, std, source, notes}), kept whichever source won, so
+    #: a later run reuses it instead of redoing it (and a flag given once does not erase it).
+    calibration: dict = field(default_factory=dict)
 
     def value(self, name: str) -> float:
         return float(getattr(self.mount, name) if name in MOUNT_FIELDS else getattr(self, name))
@@ -75,19 +89,21 @@ class RobotGeometry:
         for k, v in {**mount, **rest}.items():
             if not np.isfinite(v):
                 raise GeometryError(f"{k} must be a finite number, got {v}")
-        if mount.get("height_m", 1.0) <= 0:
-            raise GeometryError(f"camera height must be above the ground, got "
-                                f"{mount['height_m']} m")
-        if rest.get("width_m", 1.0) <= 0:
-            raise GeometryError(f"robot width must be positive, got {rest['width_m']} m")
+        for k, v in {**mount, **rest}.items():
+            lo, hi, what = LIMITS[k]
+            if not lo <= v <= hi:
+                raise GeometryError(f"{what} must be within {lo:g} .. {hi:g}, got {v:g}")
         out = replace(self, mount=replace(self.mount, **mount), **rest,
                       source={**self.source, **{k: source for k in values}},
                       uncertainty={k: v for k, v in self.uncertainty.items() if k not in values})
         return out
 
     def to_dict(self) -> dict:
-        return {**{k: self.value(k) for k in FIELDS}, "source": dict(self.source),
-                "uncertainty": dict(self.uncertainty), "notes": list(self.notes)}
+        out = {**{k: self.value(k) for k in FIELDS}, "source": dict(self.source),
+               "uncertainty": dict(self.uncertainty), "notes": list(self.notes)}
+        if self.calibration:
+            out["calibration"] = self.calibration
+        return out
 
     @staticmethod
     def from_dict(d: dict) -> "RobotGeometry":
@@ -97,6 +113,7 @@ class RobotGeometry:
         g.source = {**g.source, **d.get("source", {})}
         g.uncertainty = {k: float(v) for k, v in d.get("uncertainty", {}).items()}
         g.notes = list(d.get("notes", []))
+        g.calibration = dict(d.get("calibration", {}))
         return g
 
     def describe(self) -> list[str]:
@@ -127,8 +144,9 @@ def load_profile(spec: str | Path) -> tuple[str, dict[str, float]]:
     if not path.exists() and str(spec) in shipped:
         path = shipped[str(spec)]
     if not path.exists():
-        raise GeometryError(f"no such robot profile; give a .json/.yaml file or one of: "
-                            f"{', '.join(shipped)}", spec)
+        looks_like_file = path.suffix.lower() in (".json", ".yaml", ".yml") or "/" in str(spec)
+        raise GeometryError(("no such file" if looks_like_file else "no such robot profile")
+                            + f"; give a .json/.yaml file or one of: {', '.join(shipped)}", spec)
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
@@ -146,7 +164,10 @@ def load_profile(spec: str | Path) -> tuple[str, dict[str, float]]:
     except GeometryError:
         raise
     except Exception as exc:  # yaml / json syntax errors
-        raise GeometryError(f"not a valid profile ({type(exc).__name__}: "
+        mark = getattr(exc, "problem_mark", None)
+        where = (f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else
+                 f" at line {exc.lineno}, column {exc.colno}" if hasattr(exc, "lineno") else "")
+        raise GeometryError(f"not a valid profile{where} ({type(exc).__name__}: "
                             f"{str(exc).splitlines()[0]})", path) from exc
     if not isinstance(data, dict):
         raise GeometryError("a robot profile must be a mapping of keys to numbers", path)
@@ -157,15 +178,15 @@ def load_profile(spec: str | Path) -> tuple[str, dict[str, float]]:
     values = {}
     for key, name in PROFILE_KEYS.items():
         if key in data:
+            v = data[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise GeometryError(f"{key} must be a number, got {v!r}", path)
             try:
-                values[name] = float(data[key])
-            except (TypeError, ValueError) as exc:
-                raise GeometryError(f"{key} must be a number, got {data[key]!r}", path) from exc
-    try:
-        RobotGeometry().with_values(values, "check")
-    except GeometryError as exc:
-        raise GeometryError(str(exc), path) from exc
-    return str(data.get("name") or path.stem), values
+                RobotGeometry().with_values({name: float(v)}, "check")
+            except GeometryError as exc:
+                raise GeometryError(f"{key}: {exc}", path) from exc
+            values[name] = float(v)
+    return str(data.get("name") or path.name), values
 
 
 def _quat_matrix(q) -> np.ndarray:
@@ -284,30 +305,37 @@ def resolve_geometry(rec: Recording, *, overrides: dict[str, float] | None = Non
                                 rec.metadata.get("camera_frame_id"))
     if tf is not None:
         take(tf[0], tf[1])
+        if rec.metadata.get("camera_frame_id") and \
+                rec.metadata["camera_frame_id"] not in tf[1]:
+            notes.append(f"the camera info's frame {rec.metadata['camera_frame_id']!r} is not "
+                         "in /tf_static; another camera frame there was used")
     if profile is not None:
         name, values = load_profile(profile)
         take(values, f"profile {name}")
     take(from_scene_metadata(rec), "log metadata (scene.robot)")
-    if not {"height_m", "pitch_deg"} <= known:
-        reuse = None
-        if stored_geo is not None and any(s.startswith("self-calibration")
-                                          for s in stored_geo.source.values()):
-            reuse = stored_geo
-        if reuse is not None:
-            vals = {k: reuse.value(k) for k in ("height_m", "pitch_deg", "roll_deg")
-                    if reuse.source.get(k, "").startswith("self-calibration")}
-            take(vals, reuse.source.get("pitch_deg", "self-calibration"))
-            g.uncertainty.update({k: v for k, v in reuse.uncertainty.items() if k in vals})
-        elif calibrate:
+    calibration = dict(stored_geo.calibration) if stored_geo is not None else {}
+    if stored_geo is not None and not calibration:   # stored before calibrations were kept
+        old = {k: stored_geo.value(k) for k in ("height_m", "pitch_deg", "roll_deg", "yaw_deg")
+               if stored_geo.source.get(k, "").startswith("self-calibration")}
+        if old:
+            calibration = {"values": old, "std": {k: v for k, v in stored_geo.uncertainty.items()
+                                                  if k in old},
+                           "source": stored_geo.source.get("pitch_deg", "self-calibration"),
+                           "notes": []}
+    if not {"height_m", "pitch_deg"} <= known and calibrate:
+        if not calibration:
             from ventura_viz.geometry.selfcal import self_calibrate
 
             cal = self_calibrate(rec, prior=g.mount, progress=progress)
-            vals = {k: v for k, v in cal.values.items() if k not in known}
-            take(vals, cal.source)
-            g.uncertainty.update({k: v for k, v in cal.std.items() if k in vals})
-            notes += cal.notes
+            calibration = {"values": cal.values, "std": cal.std, "source": cal.source,
+                           "notes": cal.notes}
+        vals = {k: v for k, v in calibration.get("values", {}).items() if k not in known}
+        take(vals, calibration.get("source", "self-calibration"))
+        g.uncertainty.update({k: v for k, v in calibration.get("std", {}).items() if k in vals})
+        notes += calibration.get("notes", [])
     if "width_m" not in known:
         g = g.with_values({"width_m": WIDTH_PER_CAMERA_HEIGHT * g.mount.height_m},
                           "assumed (as wide as the camera is high)")
     g.notes = notes
+    g.calibration = calibration
     return g

@@ -160,7 +160,7 @@ def self_calibrate(rec: Recording, *, prior: CameraMount | None = None, max_pair
             f0, f1 = ground_correspondences(a, b, top_frac=0.0)
             foe = focus_of_expansion(f0.astype(np.float64), f1.astype(np.float64))
             if foe is not None and 0 <= foe[1] < a.shape[0] and -a.shape[1] < foe[0] < 2 * a.shape[1]:
-                foe_rows.append(float(foe[1]))
+                foe_rows.append((float(foe[0]), float(foe[1])))
         if progress is not None:
             progress(p + 1, len(pairs))
         if len(x0) < 8:
@@ -215,7 +215,8 @@ def self_calibrate(rec: Recording, *, prior: CameraMount | None = None, max_pair
     std_d = {k: float(s) for k, s in zip(values, std) if np.isfinite(s)}
     src = f"self-calibration ({n_pairs} frame pairs, {len(x0)} ground features, " \
           f"rms {rms / scale:.1f} px)"
-    if std_d.get("height_m", 0) > 0.2 * values["height_m"] or std_d.get("pitch_deg", 0) > 3:
+    if std_d.get("height_m", 0) > 0.2 * values["height_m"] or std_d.get("pitch_deg", 0) > 3 \
+            or rms / scale > 4.0:
         notes.append("self-calibration is poorly constrained here (little motion or little "
                      "ground texture): check it in the app or give the mount")
     return Calibration(values, std_d, src, notes, n_pairs, int(len(x0)), rms / scale)
@@ -290,7 +291,10 @@ def _calibrate_without_odometry(x0, x1, pair_of, K, prior: CameraMount, notes,
     def mad(v) -> float:
         return float(1.4826 * np.median(np.abs(np.asarray(v) - np.median(v))))
 
-    foe_pitch = [float(np.degrees(np.arctan2(K[1, 2] - v, K[1, 1]))) for v in (foe_rows or [])]
+    foe_pitch = [float(np.degrees(np.arctan2(K[1, 2] - v, K[1, 1]))) for _, v in (foe_rows or [])]
+    # The heading's column: a camera turned left of the direction of travel sees it right of
+    # centre (a dashcam is rarely mounted straight).
+    foe_yaw = [float(np.degrees(np.arctan2(u - K[0, 2], K[0, 0]))) for u, _ in (foe_rows or [])]
     values, std = {}, {}
     if len(foe_pitch) >= 3:
         values["pitch_deg"] = float(np.median(foe_pitch))
@@ -303,6 +307,9 @@ def _calibrate_without_odometry(x0, x1, pair_of, K, prior: CameraMount, notes,
     else:
         return Calibration({}, {}, "self-calibration failed", notes + [
             "no odometry and too little image motion to estimate the camera's pitch"])
+    if len(foe_yaw) >= 3:
+        values["yaw_deg"] = float(np.median(foe_yaw))
+        std["yaw_deg"] = mad(foe_yaw) / np.sqrt(len(foe_yaw))
     if len(rolls) >= 3 and mad(rolls) < 3.0:
         values["roll_deg"] = float(np.median(rolls))
         std["roll_deg"] = mad(rolls) / np.sqrt(len(rolls))

@@ -52,7 +52,10 @@ class AutolabelConfig:
             `lateral_m`, `yaw_deg`, `width_m`, `front_m`); they beat every other source.
         robot_width_m: the robot's width (same as geometry["width_m"]); None: from the
             geometry's sources.
-        self_calibrate: estimate the camera mount from the video when no source gives it.
+        self_calibrate: estimate the camera mount from the video when no source gives it (or
+            reuse the workspace's last estimate); False: assumptions instead.
+        reset_geometry: ignore what the workspace remembers (app edits, the last
+            self-calibration) and resolve the geometry afresh.
         waypoints: how many waypoint labels per frame, how far apart (paper: 8 at 0.4 m).
         caption_variants: offline paraphrases per seed caption.
         min_frames: shorter recordings are refused.
@@ -68,6 +71,7 @@ class AutolabelConfig:
     geometry: dict = field(default_factory=dict)
     robot_width_m: float | None = None
     self_calibrate: bool = True
+    reset_geometry: bool = False
     waypoints: WaypointSpec = field(default_factory=WaypointSpec)
     caption_variants: int = 4
     min_frames: int = 10
@@ -248,7 +252,8 @@ def robot_geometry(ws: Workspace, row, rec, cfg: AutolabelConfig):
     from ventura_viz.geometry.robot import resolve_geometry
 
     geometry = resolve_geometry(rec, overrides=geometry_overrides(cfg), profile=cfg.robot,
-                                stored=row.geometry or None, calibrate=cfg.self_calibrate)
+                                stored=None if cfg.reset_geometry else (row.geometry or None),
+                                calibrate=cfg.self_calibrate)
     ws.store.set_geometry(row.id, geometry.to_dict())
     return geometry
 
@@ -336,6 +341,20 @@ def _label_one(job: tuple) -> dict:
         ws.store.close()
 
 
+def _worker_init() -> None:
+    """A worker dies with its parent, and its progress bars take a lock of their own: tqdm's
+    default lock is shared between processes, and a worker killed while holding it (Ctrl-C
+    terminates workers) would leave the parent waiting for it forever."""
+    import threading
+
+    from tqdm import tqdm
+
+    from ventura_viz.procs import die_with_parent
+
+    die_with_parent()
+    tqdm.set_lock(threading.RLock())
+
+
 def label_many(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig, *,
                topics: dict | None = None, force: bool = False,
                endpoint: ChatEndpoint | None = None, jobs: int = 1,
@@ -346,8 +365,6 @@ def label_many(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig, *,
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     from tqdm import tqdm
-
-    from ventura_viz.procs import die_with_parent
 
     Workspace(ws_root).store.close()  # create / validate before forking workers
     work = [(ws_root, str(p), cfg, topics, force, endpoint, 1 + (i % max(jobs, 1)), progress)
@@ -363,7 +380,7 @@ def label_many(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig, *,
                 if results[-1].get("fatal"):
                     break
         else:
-            pool = ProcessPoolExecutor(max_workers=jobs, initializer=die_with_parent)
+            pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init)
             try:
                 futures = [pool.submit(_label_one, j) for j in work]
                 for fut in as_completed(futures):

@@ -326,8 +326,10 @@ def track_breadcrumbs(rec: Recording, tracker: Tracker, region: FootprintRegion,
             queries = np.c_[(b - 1 - seed_of).astype(np.float32), pts].astype(np.float32)
             context = {}
             if tracker.needs_geometry:
+                # the tracker gets the log's own intrinsics only: it must know when they are a
+                # guess (`intr` may be assumed for a video without calibration)
                 context = {"poses": None if poses is None else poses[frames],
-                           "intrinsics": intr, "mount": mount, "frame_ids": frames}
+                           "intrinsics": rec.intrinsics, "mount": mount, "frame_ids": frames}
             tr, vi = tracker.track(video, queries, **context)
             del video
             if mount is not None and intr is not None:

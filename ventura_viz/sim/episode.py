@@ -5,7 +5,8 @@ robot's footprint (its real width) swept along its *future* trajectory, projecte
 frame and cut where the rendered depth shows something in front of the ground (occlusion).
 
 With `realism` (the default) the world stops being kind to the labeller, as real logs are
-not: the true camera mount differs from the robot's nominal one (height +-12%, pitch +-3
+not: the ground undulates (a height field, 5-9 cm over 3-9 m; the body follows it, flat under
+terrain patches and objects), the true camera mount differs from the robot's nominal one (height +-12%, pitch +-3
 degrees, roll +-1.5 degrees) and the log does not say it; the body pitches and rolls on bumps;
 odometry has a scale error, noise and heading drift; plain asphalt / concrete patches without
 texture lie on the route; the light changes (clouds); images have motion blur; people walk
@@ -18,7 +19,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -71,6 +72,33 @@ class Realism:
     light_gain: np.ndarray
     walkers: list                   # (start xy, velocity xy, t0, t1)
     plain_patches: list             # (x0, x1, y0, y1, grey)
+    bumps: tuple = ()               # (amplitude m, kx, ky, phase) of the ground's undulation
+    flat_boxes: tuple = ()          # (x0, x1, y0, y1): kept flat (terrain patches lie on them)
+
+    def ground_height(self, x, y) -> np.ndarray:
+        """The uneven ground's height (m) at world (x, y); 0 on and near terrain patches."""
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        z = np.zeros(np.broadcast(x, y).shape)
+        for a, kx, ky, ph in self.bumps:
+            z = z + a * np.sin(kx * x + ky * y + ph)
+        if self.flat_boxes:
+            d = np.full(z.shape, np.inf)
+            for x0, x1, y0, y1 in self.flat_boxes:
+                dx = np.maximum(np.maximum(x0 - x, x - x1), 0.0)
+                dy = np.maximum(np.maximum(y0 - y, y - y1), 0.0)
+                d = np.minimum(d, np.hypot(dx, dy))
+            z = z * np.clip(d / 1.0, 0.0, 1.0) ** 2   # smooth ramp over a metre
+        return z
+
+    def ground_slopes(self, x: float, y: float, yaw: float, half: float = 0.3
+                      ) -> tuple[float, float]:
+        """Slope along the heading and to the left, over the robot's footprint."""
+        f = np.array([np.cos(yaw), np.sin(yaw)])
+        left = np.array([-f[1], f[0]])
+        p = np.array([x, y])
+        h = lambda q: float(self.ground_height(q[0], q[1]))
+        return ((h(p + half * f) - h(p - half * f)) / (2 * half),
+                (h(p + half * left) - h(p - half * left)) / (2 * half))
 
     @staticmethod
     def draw(seed: int, n: int, route: np.ndarray, dt: float, plain_ok: bool) -> "Realism":
@@ -107,10 +135,17 @@ class Realism:
             half_l, half_w = rng.uniform(1.0, 2.5), rng.uniform(0.8, 1.5)
             plain.append((cx - half_l, cx + half_l, cy - half_w, cy + half_w,
                           float(rng.uniform(0.32, 0.6))))
+        bumps = []
+        amp = rng.uniform(0.05, 0.09)                  # gentle: a park path, not a ditch
+        for _ in range(4):
+            lam, ang = rng.uniform(3.0, 9.0), rng.uniform(0, np.pi)
+            k = 2 * np.pi / lam
+            bumps.append((amp * rng.uniform(0.4, 1.0) / 2, k * np.cos(ang), k * np.sin(ang),
+                          rng.uniform(0, 2 * np.pi)))
         return Realism(height_scale=height_scale, pitch_offset_deg=pitch_offset, roll_deg=roll,
                        odom_scale=odom_scale, odom_yaw_drift_per_m=drift, bump_pitch_deg=bump_p,
                        bump_roll_deg=bump_r, light_gain=light, walkers=walkers,
-                       plain_patches=plain if plain_ok else [])
+                       plain_patches=plain if plain_ok else [], bumps=tuple(bumps))
 
     def walker_xy(self, k: int, t: float) -> np.ndarray:
         start, vel, t0, t1 = self.walkers[k]
@@ -141,6 +176,9 @@ def speed_profile(length: float, v_max: float, accel: float, dt: float, hold_s: 
     return np.asarray(ss), np.asarray(vs)
 
 
+HF_N, HF_HALF, HF_CX, HF_ZMAX = 321, 30.0, 9.0, 0.4   # height field: 60 m square, 19 cm cells
+
+
 def scene_mjcf(scene: Scene, cfg: EpisodeConfig, fovy_deg: float,
                realism: "Realism | None" = None) -> str:
     terrains = sorted({scene.base_terrain} | {p.terrain for p in scene.patches})
@@ -151,12 +189,21 @@ def scene_mjcf(scene: Scene, cfg: EpisodeConfig, fovy_deg: float,
         assets.append(f'<texture name="tex_{t}" type="2d" file="{t}.png"/>')
         assets.append(f'<material name="mat_{t}" texture="tex_{t}" texuniform="true" '
                       f'texrepeat="0.8 0.8" specular="0.05" shininess="0.1"/>')
-    geoms = [f'<geom type="plane" size="60 60 0.1" pos="9 0 0" material="mat_{scene.base_terrain}"/>']
+    if realism is not None and realism.bumps:
+        # uneven ground: a height field (filled in by SceneRenderer), terrain in geom group 2
+        # so the ground alone can be rendered for the exact occlusion test
+        assets.append(f'<hfield name="ground" nrow="{HF_N}" ncol="{HF_N}" '
+                      f'size="{HF_HALF} {HF_HALF} {HF_ZMAX} 0.1"/>')
+        geoms = [f'<geom type="hfield" hfield="ground" pos="{HF_CX} 0 {-HF_ZMAX / 2}" group="2" '
+                 f'material="mat_{scene.base_terrain}"/>']
+    else:
+        geoms = [f'<geom type="plane" size="60 60 0.1" pos="9 0 0" group="2" '
+                 f'material="mat_{scene.base_terrain}"/>']
     for k, p in enumerate(scene.patches):
         top = 0.002 + 0.001 * k
         geoms.append(f'<geom type="box" size="{(p.x1 - p.x0) / 2:.3f} {(p.y1 - p.y0) / 2:.3f} '
                      f'0.002" pos="{(p.x0 + p.x1) / 2:.3f} {(p.y0 + p.y1) / 2:.3f} '
-                     f'{top - 0.002:.4f}" material="mat_{p.terrain}"/>')
+                     f'{top - 0.002:.4f}" group="2" material="mat_{p.terrain}"/>')
     bodies = [object_mjcf(o, i) for i, o in enumerate(scene.objects)]
     if realism is not None:
         for k, (x0, x1, y0, y1, grey) in enumerate(realism.plain_patches):
@@ -164,7 +211,7 @@ def scene_mjcf(scene: Scene, cfg: EpisodeConfig, fovy_deg: float,
             geoms.append(f'<geom type="box" size="{(x1 - x0) / 2:.3f} {(y1 - y0) / 2:.3f} 0.002" '
                          f'pos="{(x0 + x1) / 2:.3f} {(y0 + y1) / 2:.3f} {0.004 + 0.001 * k:.4f}" '
                          f'rgba="{grey:.3f} {grey:.3f} {grey * 0.98:.3f} 1" contype="0" '
-                         f'conaffinity="0"/>')
+                         f'conaffinity="0" group="2"/>')
         for k in range(len(realism.walkers)):
             shade = 0.25 + 0.2 * k
             bodies.append(f'<body name="walker{k}" mocap="true" pos="1000 1000 0">'
@@ -244,7 +291,8 @@ def _motion_blur(rgb: np.ndarray, speed_mps: float) -> np.ndarray:
 
 
 def footprint_mask(future_xy: np.ndarray, R_cv: np.ndarray, C: np.ndarray,
-                   intr: CameraIntrinsics, width_m: float = ROBOT_WIDTH) -> np.ndarray:
+                   intr: CameraIntrinsics, width_m: float = ROBOT_WIDTH,
+                   height_at=None) -> np.ndarray:
     """The robot footprint swept along `future_xy` (M, 2) on the ground, rasterised (uint8 0/1)."""
     h, w = intr.height, intr.width
     mask = np.zeros((h, w), np.uint8)
@@ -257,7 +305,8 @@ def footprint_mask(future_xy: np.ndarray, R_cv: np.ndarray, C: np.ndarray,
     right = future_xy - normal * width_m / 2
 
     def project(xy):
-        pw = np.c_[xy, np.zeros(len(xy))]
+        z = np.zeros(len(xy)) if height_at is None else height_at(xy[:, 0], xy[:, 1])
+        pw = np.c_[xy, z]
         pc = (pw - C) @ R_cv
         z = pc[:, 2]
         uv = np.stack([intr.fx * pc[:, 0] / np.maximum(z, 1e-6) + intr.cx,
@@ -312,8 +361,19 @@ class SceneRenderer:
         self.model = mujoco.MjModel.from_xml_string(scene_mjcf(scene, cfg, fovy, realism),
                                                     assets)
         self._light = self.model.light_diffuse.copy()
+        self.uneven = realism is not None and bool(realism.bumps)
+        if self.uneven:
+            # rows run along y, columns along x; heights are fractions of HF_ZMAX above the
+            # geom's base, which sits HF_ZMAX / 2 below z = 0
+            g = np.linspace(-HF_HALF, HF_HALF, HF_N)
+            X, Y = np.meshgrid(HF_CX + g, g)
+            z = realism.ground_height(X, Y)
+            self.model.hfield_data[:] = np.clip((z + HF_ZMAX / 2) / HF_ZMAX, 0, 1).ravel()
         self.data = mujoco.MjData(self.model)
         self.renderer = mujoco.Renderer(self.model, cfg.height, cfg.width)
+        self._ground_only = mujoco.MjvOption()
+        self._ground_only.geomgroup[:] = 0
+        self._ground_only.geomgroup[2] = 1
 
     def render(self, C: np.ndarray, R_mj: np.ndarray, *, light_gain: float = 1.0,
                walkers: list | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -321,7 +381,7 @@ class SceneRenderer:
         mj = self._mj
         self.model.light_diffuse[:] = self._light * light_gain
         for k, xy in enumerate(walkers or []):
-            self.data.mocap_pos[k] = [xy[0], xy[1], 0.0]
+            self.data.mocap_pos[k] = [xy[0], xy[1], self.walker_z(xy)]
         self.model.cam_pos[0] = C
         quat = np.zeros(4)
         mj.mju_mat2Quat(quat, np.ascontiguousarray(R_mj).reshape(-1))
@@ -332,8 +392,14 @@ class SceneRenderer:
         self.renderer.enable_depth_rendering()
         self.renderer.update_scene(self.data, camera=0)
         depth = self.renderer.render().copy()
+        self.ground_depth = None
+        if self.uneven:   # the ground alone, for the occlusion test on uneven ground
+            self.renderer.update_scene(self.data, camera=0, scene_option=self._ground_only)
+            self.ground_depth = self.renderer.render().copy()
         self.renderer.disable_depth_rendering()
         return rgb, depth
+
+    walker_z = staticmethod(lambda xy: 0.0)
 
     def close(self) -> None:
         self.renderer.close()
@@ -362,7 +428,15 @@ def generate_episode(cfg: EpisodeConfig, out: str | Path) -> dict:
     n = len(s_t)
     real = (Realism.draw(cfg.seed, n, route, dt, plain_ok=cfg.task_type != "terrain_preference")
             if cfg.realism else None)
+    if real is not None:
+        # terrain patches lie flat; the ground undulates elsewhere
+        real = replace(real, flat_boxes=tuple((p.x0, p.x1, p.y0, p.y1) for p in scene.patches)
+                       + tuple(b[:4] for b in real.plain_patches)
+                       + tuple((o.x - 0.8, o.x + 0.8, o.y - 0.8, o.y + 0.8)
+                               for o in scene.objects))   # objects stand on level ground
     renderer = SceneRenderer(scene, cfg, texture_seed=cfg.seed + 1_000_003, realism=real)
+    if real is not None:
+        renderer.walker_z = lambda q: float(real.ground_height(q[0], q[1]))
     height = cfg.camera_height_m * (real.height_scale if real else 1.0)
     pitch_deg = cfg.camera_pitch_deg + (real.pitch_offset_deg if real else 0.0)
     odom_xy, odom_yaw = _noisy_odometry(xy, yaw, real)
@@ -373,10 +447,18 @@ def generate_episode(cfg: EpisodeConfig, out: str | Path) -> dict:
                 t_ns = int(round(i * dt * 1e9))
                 bump_p = float(real.bump_pitch_deg[i]) if real else 0.0
                 roll = (real.roll_deg + float(real.bump_roll_deg[i])) if real else 0.0
+                z_ground = 0.0
+                if real is not None and real.bumps:
+                    # the body follows the ground: up a slope the nose (and camera) tilt up
+                    along, across = real.ground_slopes(float(xy[i, 0]), float(xy[i, 1]),
+                                                       float(yaw[i]))
+                    bump_p -= float(np.degrees(np.arctan(along)))
+                    roll += float(np.degrees(np.arctan(across)))
+                    z_ground = float(real.ground_height(xy[i, 0], xy[i, 1]))
                 R_mj, R_cv = camera_frames(float(yaw[i]), np.radians(pitch_deg + bump_p),
                                            np.radians(roll))
                 fwd = np.array([np.cos(yaw[i]), np.sin(yaw[i]), 0.0])
-                C = np.array([xy[i, 0], xy[i, 1], height]) + fwd * cfg.camera_forward_m
+                C = np.array([xy[i, 0], xy[i, 1], z_ground + height]) + fwd * cfg.camera_forward_m
                 rgb, depth = renderer.render(
                     C, R_mj, light_gain=float(real.light_gain[i]) if real else 1.0,
                     walkers=[real.walker_xy(k, i * dt) for k in range(len(real.walkers))]
@@ -389,8 +471,11 @@ def generate_episode(cfg: EpisodeConfig, out: str | Path) -> dict:
                     future = future[:0]
                 else:
                     future = np.concatenate([xy[i:i + 1], future])
-                mask = footprint_mask(future, R_cv, C, intr)
-                mask[occluded_by_scene(depth, ground_depth(R_cv, C, intr))] = 0
+                uneven = real is not None and bool(real.bumps)
+                mask = footprint_mask(future, R_cv, C, intr,
+                                      height_at=real.ground_height if uneven else None)
+                ground = renderer.ground_depth if uneven else ground_depth(R_cv, C, intr)
+                mask[occluded_by_scene(depth, ground)] = 0
                 mask_pixels.append(int(mask.sum()))
 
                 w.compressed_image(IMAGE_TOPIC, t_ns, encode_jpeg(rgb, cfg.jpeg_quality))

@@ -20,7 +20,6 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ventura_viz.geometry import assumed_intrinsics
 from ventura_viz.tracking.base import Tracker, check_inputs
 
 MAX_WIDTH = 640
@@ -207,10 +206,12 @@ class GroundHomographyTracker(Tracker):
                 cams = poses @ mount.robot_from_camera()
                 K = intrinsics.K.copy()
                 K[:2] *= s
+        # The five-number ground motion needs the true intrinsics: with a guessed focal length
+        # the ground's flow does not fit any motion of the family, and the fit slides sideways.
+        # Without intrinsics the free homography is used.
         motion = None
-        if mount is not None:
-            Km = (intrinsics.K.copy() if intrinsics is not None else
-                  assumed_intrinsics(W, H).K.copy())
+        if mount is not None and intrinsics is not None:
+            Km = intrinsics.K.copy()
             Km[:2] *= s
             motion = GroundMotion(mount, Km)
         robots = poses
