@@ -190,11 +190,10 @@ def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: 
     from tqdm import tqdm
 
     if mount is None and store is not None and recording_id is not None:
-        stored = store.geometry(recording_id)   # what the labeller resolved, with any edits
-        if stored and "height_m" in stored:
-            mount = CameraMount(**{k: float(stored[k]) for k in (
-                "height_m", "pitch_deg", "forward_m", "roll_deg", "lateral_m", "yaw_deg")
-                if k in stored})
+        from ventura_viz.geometry.robot import stored_mount
+
+        # what the labeller resolved, with any edits made in the app
+        mount = stored_mount(store.geometry(recording_id))
     mount = mount or CameraMount.for_recording(rec)
     frames = list(range(len(rec))) if frames is None else list(frames)
     tracks = store.latest_track_set(recording_id) if store is not None else None

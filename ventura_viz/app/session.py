@@ -26,11 +26,9 @@ from ventura_viz.geometry import CameraMount, project_robot_points
 def mount_of(row, rec) -> CameraMount:
     """The camera mount the workspace resolved for the recording (its robot geometry, with any
     edits), else what the log itself says."""
-    from ventura_viz.geometry.robot import RobotGeometry
+    from ventura_viz.geometry.robot import stored_mount
 
-    if row.geometry and "height_m" in row.geometry:
-        return RobotGeometry.from_dict(row.geometry).mount
-    return CameraMount.for_recording(rec)
+    return stored_mount(row.geometry) or CameraMount.for_recording(rec)
 from ventura_viz.rerun_log import crumbs_at
 from ventura_viz.vocab import (
     GROUND_TRUTH_MASK_TOPIC,

@@ -131,6 +131,14 @@ class RobotGeometry:
         return out
 
 
+def stored_mount(stored: dict | None) -> CameraMount | None:
+    """The camera mount of a stored geometry (`RobotGeometry.to_dict()`, as the workspace,
+    track sets and exports keep it), or None when it holds no resolved values."""
+    if not stored or "height_m" not in stored:
+        return None
+    return CameraMount(**{k: float(stored[k]) for k in MOUNT_FIELDS if k in stored})
+
+
 # -- sources ----------------------------------------------------------------------------------
 def shipped_profiles() -> dict[str, Path]:
     return {p.stem: p for p in sorted(PROFILE_DIR.glob("*.json"))}

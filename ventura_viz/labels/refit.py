@@ -25,14 +25,13 @@ def mask_config_of(params: dict) -> MaskFitConfig:
 def ground_plane_of(params: dict):
     """The ground plane the track set's masks were fitted on (its recorded geometry and
     intrinsics), or None for sets made before geometry was recorded (fitted in pixels)."""
-    from ventura_viz.geometry import CameraMount, GroundPlane
-    from ventura_viz.geometry.robot import MOUNT_FIELDS
+    from ventura_viz.geometry import GroundPlane
+    from ventura_viz.geometry.robot import stored_mount
     from ventura_viz.io.recording import CameraIntrinsics
 
-    geo, intr = params.get("geometry"), params.get("intrinsics")
-    if not geo or not intr or not params.get("ground_plane_fit", False):
+    mount, intr = stored_mount(params.get("geometry")), params.get("intrinsics")
+    if mount is None or not intr or not params.get("ground_plane_fit", False):
         return None
-    mount = CameraMount(**{k: float(geo[k]) for k in MOUNT_FIELDS if k in geo})
     return GroundPlane(mount, CameraIntrinsics.from_dict(intr))
 
 
