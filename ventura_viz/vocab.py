@@ -50,16 +50,18 @@ class MaskClass:
 
 
 MASK_CLASSES = {
-    "auto": MaskClass(1, "auto mask", (170, 60, 255)),
+    "auto": MaskClass(1, "auto mask", (160, 70, 255)),
     "edited": MaskClass(2, "edited mask", (40, 220, 90)),
-    "ground_truth": MaskClass(3, "ground-truth mask", (255, 200, 0)),
-    "predicted": MaskClass(4, "planner mask", (0, 200, 255)),
-    "propagated": MaskClass(5, "propagated mask", (120, 200, 60)),
+    "ground_truth": MaskClass(3, "ground-truth mask", (255, 225, 0)),
+    "predicted": MaskClass(4, "planner mask", (0, 210, 255)),
+    "propagated": MaskClass(5, "propagated mask", (255, 150, 30)),
 }
-"""One colour per mask kind, the same in the app and in Rerun."""
+"""One colour per mask kind, the same in the app and in Rerun, each told apart from the others
+and from the waypoints' (the app's legend lists them)."""
 
-LABELLED_WAYPOINTS_COLOUR = (255, 80, 80)
-GROUNDED_WAYPOINTS_COLOUR = (0, 120, 255)
+LABELLED_WAYPOINTS_COLOUR = (255, 60, 60)
+GROUNDED_WAYPOINTS_COLOUR = (255, 255, 255)
+PLANNER_HEAT_COLOUR = (0, 210, 255)   # the likelihood fades from clear to the planner's cyan
 
 
 # -- waypoints --------------------------------------------------------------------------------

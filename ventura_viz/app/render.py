@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ventura_viz.vocab import MASK_CLASSES
+from ventura_viz.vocab import MASK_CLASSES, PLANNER_HEAT_COLOUR
 
 MASK_COLOURS = {kind: c.colour for kind, c in MASK_CLASSES.items()}
 
@@ -21,12 +21,13 @@ class Layers:
 
     tracks: bool = True
     auto_mask: bool = True
-    edited_mask: bool = True
+    edited_mask: bool = True       # edited and propagated masks
     ground_truth: bool = False
     waypoints: bool = True
     plan: bool = True
     opacity: dict = field(default_factory=lambda: {"auto": 0.35, "edited": 0.45,
-                                                   "ground_truth": 0.35, "plan": 0.5})
+                                                   "propagated": 0.4, "ground_truth": 0.35,
+                                                   "plan": 0.5})
 
 
 def blend_mask(img: np.ndarray, mask: np.ndarray, colour, alpha: float,
@@ -40,12 +41,12 @@ def blend_mask(img: np.ndarray, mask: np.ndarray, colour, alpha: float,
         cv2.drawContours(img, cnts, -1, tuple(int(c) for c in colour), 1, cv2.LINE_AA)
 
 
-def blend_heat(img: np.ndarray, likelihood: np.ndarray, alpha: float) -> None:
-    """A planner likelihood map (H x W in [0, 1]) as a heat overlay."""
-    lut = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_INFERNO)[:, 0]
-    heat = lut[np.clip(likelihood * 255, 0, 255).astype(np.uint8)][..., ::-1]
+def blend_heat(img: np.ndarray, likelihood: np.ndarray, alpha: float,
+               colour=PLANNER_HEAT_COLOUR) -> None:
+    """A planner likelihood map (H x W in [0, 1]) as an overlay of one colour whose strength
+    follows the likelihood (one hue, so it is not mistaken for another layer)."""
     a = (np.clip(likelihood, 0, 1) * alpha)[..., None]
-    img[:] = (img * (1 - a) + heat * a).astype(np.uint8)
+    img[:] = (img * (1 - a) + np.asarray(colour, np.float32) * a).astype(np.uint8)
 
 
 def compose(frame: np.ndarray, layers: Layers, *, masks: dict[str, np.ndarray | None],
@@ -73,12 +74,16 @@ def compose(frame: np.ndarray, layers: Layers, *, masks: dict[str, np.ndarray | 
     if layers.auto_mask:
         blend_mask(img, up(masks.get("auto")), MASK_COLOURS["auto"], op["auto"])
     if layers.edited_mask:
-        blend_mask(img, up(masks.get("edited")), MASK_COLOURS["edited"], op["edited"])
+        if masks.get("edited") is not None:
+            blend_mask(img, up(masks.get("edited")), MASK_COLOURS["edited"], op["edited"])
+        else:
+            blend_mask(img, up(masks.get("propagated")), MASK_COLOURS["propagated"],
+                       op.get("propagated", op["edited"]))
     if layers.plan and plan_heat is not None:
         heat = cv2.resize(plan_heat.astype(np.float32), (img.shape[1], img.shape[0]))
         blend_heat(img, heat, op["plan"])
     if layers.plan and plan_mask is not None:
-        blend_mask(img, up(plan_mask), MASK_COLOURS["predicted"], 0.0)
+        blend_mask(img, up(plan_mask), MASK_COLOURS["predicted"], 0.0)  # its outline
     if layers.tracks and crumbs is not None:
         pos, colours = crumbs
         if trails:
@@ -93,11 +98,14 @@ def compose(frame: np.ndarray, layers: Layers, *, masks: dict[str, np.ndarray | 
     if layers.waypoints and waypoints_px:
         for pts, colour in waypoints_px:
             if len(pts) >= 2:
-                cv2.polylines(img, [np.round(pts * scale).astype(np.int32)], False, colour,
-                              max(1, scale), cv2.LINE_AA)
+                line = [np.round(pts * scale).astype(np.int32)]
+                # a dark edge keeps light colours visible on a light road
+                cv2.polylines(img, line, False, (20, 20, 20), max(1, scale) + 2, cv2.LINE_AA)
+                cv2.polylines(img, line, False, colour, max(1, scale), cv2.LINE_AA)
                 for p in pts[1:]:
-                    cv2.circle(img, (int(p[0] * scale), int(p[1] * scale)), max(2, scale + 1),
-                               colour, -1, cv2.LINE_AA)
+                    c = (int(p[0] * scale), int(p[1] * scale))
+                    cv2.circle(img, c, max(2, scale + 1) + 1, (20, 20, 20), -1, cv2.LINE_AA)
+                    cv2.circle(img, c, max(2, scale + 1), colour, -1, cv2.LINE_AA)
     if polygon:
         pts = np.round(np.asarray(polygon) * scale).astype(np.int32)
         if len(pts) >= 2:

@@ -83,7 +83,16 @@ class LabelApp:
     def _connect(self, client) -> None:
         from ventura_viz.app.session import Session
 
-        self.sessions[client.client_id] = Session(self, client)
+        try:
+            self.sessions[client.client_id] = Session(self, client)
+        except Exception:  # a tab that cannot be built must say why, not stay blank
+            import traceback
+
+            text = traceback.format_exc()
+            print(f"ventura-viz app: could not set up a tab:\n{text}", file=sys.stderr,
+                  flush=True)
+            client.add_notification("The app could not set up this tab", text.splitlines()[-1],
+                                    color="red", with_close_button=True)
 
     def _disconnect(self, client) -> None:
         s = self.sessions.pop(client.client_id, None)

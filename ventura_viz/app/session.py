@@ -1,7 +1,8 @@
 """One browser tab: its own recording, frame and editing state; everything it edits goes to the
 shared store at once, and it redraws when another tab (or a CLI job) changes the store.
 
-The session holds the state and wires the parts: the image canvas (`canvas`), the 3D map
+The session holds the state and wires the parts: the image canvas with its status strip
+(`canvas`), the transport bar above the tabs and the keyboard (`hotkeys`), the map
 (`world_map`), the store watcher (`store_sync`) and the panels, which see it through the
 `SessionView` of `ventura_viz.app.panels`. `app` is the server's shared services (the store's
 workspace, jobs, the planner, the Rerun viewer): see `AppServices` there.
@@ -9,7 +10,10 @@ workspace, jobs, the planner, the Rerun viewer): see `AppServices` there.
 
 from __future__ import annotations
 
+import json
+import os
 import threading
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,9 +22,16 @@ from ventura_viz.app.canvas import Canvas
 from ventura_viz.app.panels import escape_markdown
 from ventura_viz.app.render import Layers, compose
 from ventura_viz.app.store_sync import StoreWatcher
-from ventura_viz.app.world_map import WorldMap
 from ventura_viz.errors import VenturaError
 from ventura_viz.geometry import CameraMount, project_robot_points
+from ventura_viz.rerun_log import crumbs_at
+from ventura_viz.vocab import (
+    GROUND_TRUTH_MASK_TOPIC,
+    GROUNDED_WAYPOINTS_COLOUR,
+    LABELLED_WAYPOINTS_COLOUR,
+    MASK_CLASSES,
+    PLANNER_HEAT_COLOUR,
+)
 
 
 def mount_of(row, rec) -> CameraMount:
@@ -29,12 +40,64 @@ def mount_of(row, rec) -> CameraMount:
     from ventura_viz.geometry.robot import stored_mount
 
     return stored_mount(row.geometry) or CameraMount.for_recording(rec)
-from ventura_viz.rerun_log import crumbs_at
-from ventura_viz.vocab import (
-    GROUND_TRUTH_MASK_TOPIC,
-    GROUNDED_WAYPOINTS_COLOUR,
-    LABELLED_WAYPOINTS_COLOUR,
-)
+
+
+# The status strip under the image: its top half is the frame's label, its bottom half the
+# review. Colours follow the legend.
+LABEL_STATES = {"no label": (215, 215, 215), "auto ok": (165, 165, 165),
+                "auto failed": (230, 60, 50), "edited": MASK_CLASSES["edited"].colour,
+                "propagated": MASK_CLASSES["propagated"].colour}
+REVIEW_STATES = {"unreviewed": (245, 245, 245), "accepted": (30, 150, 60),
+                 "rejected": (110, 20, 20)}
+
+
+def label_states(mask_table: dict, frames: int) -> list[str]:
+    """Per frame: edited, propagated, auto ok, auto failed or no label."""
+    auto, edited, prop = mask_table.get("auto", {}), mask_table.get("edited", {}), \
+        mask_table.get("propagated", {})
+    out = []
+    for f in range(frames):
+        if f in edited:
+            out.append("edited")
+        elif f in prop:
+            out.append("propagated")
+        elif f in auto:
+            out.append("auto ok" if auto[f]["success"] else "auto failed")
+        else:
+            out.append("no label")
+    return out
+
+
+def strip_colours(states: list[str], review: np.ndarray) -> np.ndarray:
+    """(2, N, 3): the strip's two rows."""
+    top = np.array([LABEL_STATES[s] for s in states], np.uint8).reshape(-1, 3)
+    bottom = np.array([REVIEW_STATES.get(str(r), (245, 245, 245)) for r in review],
+                      np.uint8).reshape(-1, 3)
+    return np.stack([top, bottom])
+
+
+def _swatch(colour, text: str) -> str:
+    r, g, b = colour
+    return (f'<span style="display:inline-block;width:0.9em;height:0.9em;border:1px solid #555;'
+            f'background:rgb({r},{g},{b});vertical-align:middle"></span>&nbsp;{text}')
+
+
+def legend_html() -> str:
+    """The colour of every layer and of the strip's states, as the app draws them."""
+    layers = [(MASK_CLASSES["auto"].colour, "auto mask"),
+              (MASK_CLASSES["edited"].colour, "edited mask"),
+              (MASK_CLASSES["propagated"].colour, "propagated mask"),
+              (MASK_CLASSES["ground_truth"].colour, "ground truth"),
+              (PLANNER_HEAT_COLOUR, "planner (heat, outline)"),
+              (LABELLED_WAYPOINTS_COLOUR, "labelled waypoints"),
+              (GROUNDED_WAYPOINTS_COLOUR, "grounded waypoints")]
+    strip = [(LABEL_STATES["auto ok"], "auto ok"), (LABEL_STATES["auto failed"], "failed"),
+             (REVIEW_STATES["accepted"], "accepted"), (REVIEW_STATES["rejected"], "rejected")]
+    return ("<div style='font-size:0.8em;line-height:1.5'>"
+            + " &nbsp; ".join(_swatch(c, t) for c, t in layers)
+            + "<br/>crumbs: blue (dropped early) to red (late)"
+            + "<br/>strip (top: label, bottom: review): "
+            + " &nbsp; ".join(_swatch(c, t) for c, t in strip) + "</div>")
 
 
 @dataclass
@@ -45,6 +108,7 @@ class EditState:
 
 class Session:
     def __init__(self, app, client):
+        from ventura_viz.app import hotkeys
         from ventura_viz.app.panels import (
             captions,
             export,
@@ -58,26 +122,33 @@ class Session:
 
         self.app, self.client = app, client
         self.ws, self.store = app.ws, app.ws.store
-        self.canvas = Canvas(client)
-        self.world = WorldMap(client)
+        self.canvas = Canvas(client, on_click=self._canvas_click, on_seek=self.show_frame,
+                             on_vertex_moved=self._vertex_moved)
         self.layers = Layers()
         self.edit = EditState()
         self.row = self.rec = self.crumbs = self.gt = None
         self.mount = CameraMount()
         self.frame = 0
         self.status = np.zeros(0, "<U10")
+        self.states: list[str] = []
         self.mask_table: dict = {}
         self._lock = threading.RLock()
         self.closed = False
         self.selected_run: dict[tuple[int, int], int] = {}   # (recording, frame) -> run id
         self._runs_cache: tuple[tuple[int, int], list] | None = None
         self.shown_frame = -1
+        self._saved_position = None
+        self._strip_key = None
+        self._labels_version = 0
+        self._help = None
 
         gui = client.gui
         gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
         self.frame_label = gui.add_text("Shown", "no recording", disabled=True,
-                                        hint="frame index, log time and label state")
-        # why the frame's auto label failed, in words (the quality gate's own reason)
+                                        hint="frame index and log time")
+        # Above the tabs, so it is there whatever the tab: the frame slider, step, play.
+        self.playback = playback.PlaybackPanel(self, gui)
+        # the frame's label state and, for a failed auto label, why (the quality gate's words)
         self.frame_why = gui.add_markdown("")
         self.jobs_text = gui.add_text("Jobs", "", disabled=True, visible=False,
                                       hint="auto-labelling of recordings given at start")
@@ -85,7 +156,7 @@ class Session:
         tabs = gui.add_tab_group()
         with tabs.add_tab("Browse", icon="list"):
             self.recordings = recordings.RecordingsPanel(self, gui)
-            self.playback = playback.PlaybackPanel(self, gui)
+            self.playback.add_options(gui)
             self.layers_panel = layers.LayersPanel(self, gui)
         with tabs.add_tab("Label", icon="pencil"):
             self.labels = labels.LabelsPanel(self, gui)
@@ -96,21 +167,29 @@ class Session:
         with tabs.add_tab("Export", icon="download"):
             self.export = export.ExportPanel(self, gui)
             self.rerun = rerun_panel.RerunPanel(self, gui)
+        with gui.add_folder("Colours", expand_by_default=False):
+            gui.add_html(legend_html())
+        self.help_button = gui.add_button("Keyboard and mouse (H)", icon="keyboard")
+        self.help_button.on_click(lambda _: self.show_help())
         self.panels = [self.recordings, self.playback, self.layers_panel, self.labels,
                        self.captions, self.planner, self.export, self.rerun]
+        self.commands = hotkeys.register(self)
         client.scene.set_up_direction("+z")
-        self.reset_view()
         rows = self.store.recordings()
         if rows:
-            self.open_recording(rows[0].id)
+            rid, frame = self._last_position(rows)
+            self.open_recording(rid, frame=frame)
+        self.reset_view()
         StoreWatcher(self.store, on_change=self._store_changed_elsewhere,
-                     on_tick=self._show_jobs, is_closed=lambda: self.closed,
+                     on_tick=self._tick, is_closed=lambda: self.closed,
                      name=f"watch-{client.client_id}")
 
     # -- helpers -----------------------------------------------------------------------------
     def notify(self, title: str, body: str, *, error: bool = False) -> None:
+        # errors stay longer, but close too: a pile of red boxes over the canvas helps nobody
         self.client.add_notification(title, body, color="red" if error else None,
-                                     auto_close_seconds=None if error else 4.0)
+                                     auto_close_seconds=12.0 if error else 4.0,
+                                     with_close_button=True)
 
     def guarded(self, fn):
         """Run a UI action; expected errors become a notification, not a dead callback."""
@@ -130,24 +209,120 @@ class Session:
 
     def reset_view(self) -> None:
         self.canvas.size = self.size
-        self.canvas.reset_view()
+        self.canvas.fit_view()
+
+    def show_help(self) -> None:
+        """The keyboard and mouse overlay (H again, Esc or Close shuts it)."""
+        from ventura_viz.app.hotkeys import help_html
+
+        if self._help is not None:
+            self.close_help()
+            return
+        gui = self.client.gui
+        with gui.add_modal("Keyboard and mouse") as modal:
+            gui.add_button("Close (H or Esc)").on_click(lambda _: self.close_help())
+            gui.add_html(help_html())
+        self._help = modal
+
+    def close_help(self) -> bool:
+        if self._help is None:
+            return False
+        self._help.close()
+        self._help = None
+        return True
+
+    def hotkey(self, action: str) -> None:
+        """A keyboard shortcut (see `hotkeys.HOTKEYS`)."""
+        if self.rec is None and action not in ("help",):
+            return
+        self.guarded(getattr(self, f"hotkey_{action}"))()
+
+    # frame keys
+    def hotkey_prev(self): self.show_frame(self.frame - 1)
+    def hotkey_next(self): self.show_frame(self.frame + 1)
+    def hotkey_back10(self): self.show_frame(self.frame - 10)
+    def hotkey_forward10(self): self.show_frame(self.frame + 10)
+    def hotkey_play(self): self.playback.toggle()
+    def hotkey_next_failed(self): self.playback.next_failed()
+    def hotkey_next_unreviewed(self): self.playback.next_unreviewed()
+    # review keys
+    def hotkey_accept(self): self.labels.review_and_advance(True)
+    def hotkey_reject(self): self.labels.review_and_advance(False)
+    def hotkey_accept_propagated(self): self.labels.accept_run()
+    def hotkey_undo(self): self.labels.undo_redo(True)
+    def hotkey_redo(self): self.labels.undo_redo(False)
+    # mask keys
+    def hotkey_add_polygon(self): self.labels.set_mode("add")
+    def hotkey_subtract_polygon(self): self.labels.set_mode("subtract")
+    def hotkey_apply_polygon(self): self.labels.apply_polygon()
+    def hotkey_cancel_tool(self): self.close_help() or self.labels.set_mode("none")
+    def hotkey_undo_vertex(self): self.labels.undo_vertex()
+    def hotkey_propagate(self): self.labels.propagate()
+    def hotkey_reset_mask(self): self.labels.reset_mask()
+    # view keys
+    def hotkey_toggle_tracks(self): self.layers_panel.toggle("tracks")
+    def hotkey_toggle_auto_mask(self): self.layers_panel.toggle("auto_mask")
+    def hotkey_toggle_edited_mask(self): self.layers_panel.toggle("edited_mask")
+    def hotkey_toggle_ground_truth(self): self.layers_panel.toggle("ground_truth")
+    def hotkey_toggle_waypoints(self): self.layers_panel.toggle("waypoints")
+    def hotkey_toggle_plan(self): self.layers_panel.toggle("plan")
+    def hotkey_fit_view(self): self.reset_view()
+    def hotkey_help(self): self.show_help()
+
+    # -- where the last tab left off -----------------------------------------------------------
+    @property
+    def _position_file(self):
+        return self.ws.root / "app_state.json"
+
+    def _last_position(self, rows) -> tuple[int, int]:
+        """The recording and frame the app was last at (any tab), else the first recording."""
+        try:
+            got = json.loads(self._position_file.read_text())
+            rid, frame = int(got["recording"]), int(got["frame"])
+            row = next(r for r in rows if r.id == rid)
+            return row.id, int(np.clip(frame, 0, row.frames - 1))
+        except (OSError, ValueError, KeyError, TypeError, StopIteration):
+            return rows[0].id, 0
+
+    def _save_position(self) -> None:
+        if self.row is None:
+            return
+        pos = (self.row.id, self.frame)
+        if pos == self._saved_position:
+            return
+        tmp = self._position_file.with_name(f".app_state.{os.getpid()}.{id(self)}.tmp")
+        try:
+            tmp.write_text(json.dumps({"recording": pos[0], "frame": pos[1],
+                                       "saved_at": time.time()}))
+            os.replace(tmp, self._position_file)   # never half a file
+            self._saved_position = pos
+        except OSError:
+            tmp.unlink(missing_ok=True)
+
+    def _tick(self) -> None:
+        self._show_jobs()
+        self._save_position()
 
     # -- recording / frame ---------------------------------------------------------------------
-    def open_recording(self, recording_id: int) -> None:
+    def open_recording(self, recording_id: int, frame: int = 0) -> None:
         with self._lock:
             row = self.store.recording(recording_id)
             rec = self.ws.open_recording(recording_id)
             self.row, self.rec = row, rec
             self.mount = mount_of(row, rec)
             self.gt = rec.channels.get(GROUND_TRUTH_MASK_TOPIC)
-            self.frame = 0
+            self.frame = int(np.clip(frame, 0, len(rec) - 1))
             self.edit = EditState()
+            self.canvas.draw_polygon([])
+            self.canvas.reset_strip()
+            self._strip_key = None
             self.reload_labels()
-            self.canvas.size = self.size
-            self.world.set_recording(rec, self.size)
+            if self.canvas.size != self.size:
+                self.canvas.size = self.size
+                self.canvas.fit_view()
             for p in self.panels:
                 p.on_recording()
-            self.show_frame(0)
+            self.show_frame(self.frame)
 
     def reload_labels(self) -> None:
         ts = self.store.latest_track_set(self.row.id)
@@ -155,7 +330,9 @@ class Session:
         self.crumbs = ts.crumbs if ts is not None else None
         self.mask_table = self.store.mask_table(self.row.id)
         self.status = self.store.review_status(self.row.id, self.row.frames)
+        self.states = label_states(self.mask_table, self.row.frames)
         self._runs_cache = None
+        self._labels_version += 1
 
     def runs_at(self, f: int) -> list[dict]:
         """Planner runs kept in the store for frame `f` of this recording, oldest first."""
@@ -177,6 +354,8 @@ class Session:
             return
         index = int(np.clip(index, 0, len(self.rec) - 1))
         with self._lock:
+            if index != self.frame and self.edit.polygon:
+                self.edit.polygon = []   # a polygon belongs to the frame it was drawn on
             self.frame = index
             self.redraw()
             for p in self.panels:
@@ -184,7 +363,7 @@ class Session:
 
     def masks_at(self, f: int) -> dict:
         out = {}
-        for kind in ("auto", "edited", "predicted", "ground_truth"):
+        for kind in ("auto", "edited", "propagated", "predicted", "ground_truth"):
             if f in self.mask_table.get(kind, {}):
                 out[kind] = self.store.get_mask(self.row.id, f, kind)[0]
         if "ground_truth" not in out and self.gt is not None and self.gt.has(f):
@@ -195,6 +374,10 @@ class Session:
         got = self.store.get_mask(self.row.id, f)
         w, h = self.size
         return got[0] if got is not None else np.zeros((h, w), bool)
+
+    def is_failed(self, f: int) -> bool:
+        """The frame's auto label failed and nobody has given it a mask since."""
+        return self.states[f] in ("auto failed", "no label") if f < len(self.states) else False
 
     def redraw(self) -> None:
         f = self.frame
@@ -218,43 +401,74 @@ class Session:
                 pts = np.vstack([[0, 0, 0], latest["waypoints"]])
                 uv, ok = project_robot_points(pts, self.mount, self.rec.intrinsics)
                 wps.append((uv[ok], GROUNDED_WAYPOINTS_COLOUR))
-        scale = 1
+        # Small frames are drawn at 2x so lines and crumbs stay crisp when the canvas is large.
+        scale = 2 if self.size[0] <= 480 else 1
         img = compose(frame, self.layers, masks=masks, crumbs=crumbs, trails=trails,
-                      waypoints_px=wps, polygon=self.edit.polygon or None,
-                      polygon_colour=(255, 255, 255) if self.edit.mode != "subtract"
-                      else (255, 60, 60), plan_heat=heat, plan_mask=plan_mask, scale=scale)
+                      waypoints_px=wps, plan_heat=heat, plan_mask=plan_mask, scale=scale)
         with self.client.atomic():
             self.canvas.draw(img)
-            self.world.update(
-                self.rec, self.mount, f, frame,
-                waypoints=wp[0] if wp is not None and self.layers.waypoints else None,
+            self.canvas.draw_polygon(self.edit.polygon, self.polygon_colour)
+            if self._strip_key != self._labels_version:
+                self.canvas.draw_strip(strip_colours(self.states, self.status), f)
+                self._strip_key = self._labels_version
+            else:
+                self.canvas.move_cursor(f)
+            self.recordings.update_map(
+                f, waypoints=wp[0] if wp is not None and self.layers.waypoints else None,
                 plan_waypoints=(latest["waypoints"] if latest is not None and self.layers.plan
                                 else None))
             self.frame_label.value = self.describe_frame()
-            self.frame_why.content = self.describe_failure()
+            self.frame_why.content = self.describe_label()
         self.shown_frame = f
+
+    @property
+    def polygon_colour(self) -> tuple[int, int, int]:
+        return (255, 60, 60) if self.edit.mode == "subtract" else (255, 255, 255)
 
     def describe_frame(self) -> str:
         f = self.frame
         t = (self.rec.timestamps_ns[f] - self.rec.timestamps_ns[0]) / 1e9
+        return f"frame {f} / {len(self.rec) - 1}  t={t:.2f} s"
+
+    def describe_label(self) -> str:
+        """The frame's label and review state in words, and why an auto label failed."""
+        f = self.frame
+        state = self.states[f] if f < len(self.states) else "no label"
+        review = str(self.status[f]) if f < len(self.status) else "unreviewed"
+        colour = LABEL_STATES.get(state, (200, 200, 200))
+        head = f"{_swatch(colour, '')} **{state}**, {review}"
+        lines = [head]
+        if state == "propagated":
+            q = self.mask_table["propagated"][f]["quality"]
+            src = " and ".join(str(k) for k in q.get("from", []))
+            lines.append(f"carried from keyframe {src} ({escape_markdown(q.get('method', ''))})")
         meta = self.mask_table.get("auto", {}).get(f)
-        auto = "no auto label" if meta is None else ("auto ok" if meta["success"]
-                                                      else "auto FAILED")
-        edited = " | edited keyframe" if f in self.mask_table.get("edited", {}) else ""
-        return (f"frame {f} / {len(self.rec) - 1}  t={t:.2f} s  | {self.status[f]} | "
-                f"{auto}{edited}")
+        if meta is not None and not meta["success"]:
+            q = meta.get("quality", {})
+            why = q.get("reason") or "failed the quality gate"
+            figures = []
+            if "visible_crumbs" in q:
+                figures.append(f"{q['visible_crumbs']} crumbs seen")
+            if "drops_left" in q:
+                figures.append(f"drops left {q['drops_left']} / right {q['drops_right']}")
+            if "inside_fraction" in q:
+                figures.append(f"inside {q['inside_fraction']:.0%}")
+            if "solidity" in q:
+                figures.append(f"solidity {q['solidity']:.2f}")
+            lines.append(f"**Auto label failed:** {escape_markdown(why)}"
+                         + (f" ({escape_markdown(', '.join(figures))})" if figures else ""))
+            if state == "auto failed":
+                lines.append("Fix it: **P**, click the path's outline, **Enter**; the fix is "
+                             "carried on to the failed frames after it.")
+        return "  \n".join(lines)
 
-    def describe_failure(self) -> str:
-        meta = self.mask_table.get("auto", {}).get(self.frame)
-        if meta is None or meta["success"]:
-            return ""
-        q = meta.get("quality", {})
-        why = q.get("reason") or "failed the quality gate"
-        extra = (f" (crumbs inside {q['inside_fraction']:.0%}, solidity {q['solidity']:.2f})"
-                 if why == "quality gate failed" and "inside_fraction" in q else "")
-        return f"**Auto label failed:** {escape_markdown(why)}{extra}"
+    # -- pointer ---------------------------------------------------------------------------------
+    def _canvas_click(self, px: tuple[float, float]) -> None:
+        self.labels.on_canvas_click(px)
 
-    # -- pointer mapping -------------------------------------------------------------------------
+    def _vertex_moved(self, i: int, px: tuple[float, float]) -> None:
+        self.labels.on_vertex_moved(i, px)
+
     def pixel_from_ray(self, origin, direction) -> tuple[float, float] | None:
         return self.canvas.pixel_from_ray(origin, direction)
 

@@ -1,74 +1,88 @@
-"""The top-down 3D map beside the canvas: the trajectory, the camera frustum with a thumbnail,
-the labelled and grounded waypoints, in the robot's world frame scaled to fit."""
+"""A top-down map of the recording for the side panel: metre grid with a scale bar, the driven
+trajectory, the robot now (an arrow), and the frame's labelled and grounded waypoints.
+
+The 3D scene beside the canvas that this replaces (a trajectory line and a frustum without grid
+or scale) cost the canvas half the window; a labeller needs the image large, and the map only
+for where the robot is and where the path goes. Rerun's 3D view has the rest (crumbs in 3D,
+the camera, the quality plot)."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
-from ventura_viz.app.canvas import CANVAS_HEIGHT
 from ventura_viz.vocab import GROUNDED_WAYPOINTS_COLOUR, LABELLED_WAYPOINTS_COLOUR
 
-WORLD_SIZE = 3.0      # scene units the 3D map spans
-NODES = ("/world/trajectory", "/world/frustum", "/world/waypoints", "/world/plan_waypoints",
-         "/world/robot")
+MAP_PX = 260
+NICE_STEPS = (0.5, 1, 2, 5, 10, 20, 50, 100, 200, 500)
 
 
-class WorldMap:
-    def __init__(self, client):
-        self.client = client
-        self._tf = None
+class MiniMap:
+    def __init__(self, gui):
+        self.image = gui.add_image(np.full((MAP_PX, MAP_PX, 3), 245, np.uint8), label="Map",
+                                   format="png")
+        self.legend = gui.add_markdown("")
+        self._base = None
+        self._fit = None
 
-    def set_recording(self, rec, canvas_size: tuple[int, int]) -> None:
-        """Fit the map to `rec`'s trajectory (none without odometry) and draw it."""
-        scene = self.client.scene
-        for name in NODES:
-            try:
-                scene.remove_by_name(name)
-            except Exception:  # absent already
-                pass
-        self._tf = None
+    def set_recording(self, rec) -> None:
+        self._base = None
         if rec.poses is None:
+            self.legend.content = "No odometry in this recording: no map."
+            self.image.image = np.full((MAP_PX // 4, MAP_PX, 3), 245, np.uint8)
             return
-        pts = rec.poses[:, :3, 3]
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-        s = WORLD_SIZE / max(float((hi - lo)[:2].max()), 1.0)
-        w = CANVAS_HEIGHT * canvas_size[0] / canvas_size[1]
+        xy = rec.poses[:, :2, 3]
+        lo, hi = xy.min(axis=0), xy.max(axis=0)
+        span = max(float((hi - lo).max()), 2.0) * 1.15
         centre = (lo + hi) / 2
-        offset = np.array([w / 2 + 0.4 + WORLD_SIZE / 2, 0.0, 0.0])
-        # The map lies flat beside the canvas as seen from the view above: world forward (+x)
-        # up the screen (-y), world left (+y) to the left (-x), height towards the viewer (-z).
-        rot = np.array([[0, -1, 0], [-1, 0, 0], [0, 0, -1.0]])
-        self._tf = (lambda p: offset + s * ((np.asarray(p) - centre) @ rot.T)), rot
-        p = self._tf[0](pts)
-        scene.add_line_segments("/world/trajectory", np.stack([p[:-1], p[1:]], axis=1),
-                                (150, 150, 150), thickness=3, thickness_units="screen")
+        px_per_m = MAP_PX / span
+        self._fit = (centre, px_per_m)
+        img = np.full((MAP_PX, MAP_PX, 3), 250, np.uint8)
+        step = next((s for s in NICE_STEPS if s * px_per_m >= 28), NICE_STEPS[-1])
+        for k in np.arange(np.floor((centre[0] - span) / step), np.ceil((centre[0] + span) / step)):
+            a = self._px(np.array([[k * step, centre[1] - span], [k * step, centre[1] + span]]))
+            cv2.line(img, tuple(a[0]), tuple(a[1]), (225, 225, 225), 1)
+        for k in np.arange(np.floor((centre[1] - span) / step), np.ceil((centre[1] + span) / step)):
+            a = self._px(np.array([[centre[0] - span, k * step], [centre[0] + span, k * step]]))
+            cv2.line(img, tuple(a[0]), tuple(a[1]), (225, 225, 225), 1)
+        cv2.polylines(img, [self._px(xy)], False, (150, 150, 150), 2, cv2.LINE_AA)
+        # scale bar, bottom left
+        bar = int(round(step * px_per_m))
+        y = MAP_PX - 12
+        cv2.line(img, (10, y), (10 + bar, y), (30, 30, 30), 2)
+        for x in (10, 10 + bar):
+            cv2.line(img, (x, y - 4), (x, y + 4), (30, 30, 30), 2)
+        cv2.putText(img, f"{step:g} m", (14 + bar, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                    (30, 30, 30), 1, cv2.LINE_AA)
+        self._base = img
+        self.legend.content = (f"Grid {step:g} m; up is the log's +x. Grey: the drive; "
+                               "black arrow: the robot now; red: labelled waypoints; "
+                               "white: grounded waypoints of the plan shown.")
 
-    def update(self, rec, mount, frame: int, image: np.ndarray, *,
-               waypoints: np.ndarray | None, plan_waypoints: np.ndarray | None) -> None:
-        """The frustum at `frame` and its waypoints (robot frame, (N, 3)) when given."""
-        if self._tf is None:
+    def _px(self, xy: np.ndarray) -> np.ndarray:
+        centre, s = self._fit
+        # world +x up the map, +y to the left
+        u = MAP_PX / 2 - (xy[:, 1] - centre[1]) * s
+        v = MAP_PX / 2 - (xy[:, 0] - centre[0]) * s
+        return np.round(np.c_[u, v]).astype(np.int32)
+
+    def update(self, rec, frame: int, *, waypoints: np.ndarray | None,
+               plan_waypoints: np.ndarray | None) -> None:
+        if self._base is None:
             return
-        from scipy.spatial.transform import Rotation
-
-        f, rot = self._tf
-        scene = self.client.scene
+        img = self._base.copy()
         pose = rec.poses[frame]
-        cam = pose @ mount.robot_from_camera()
-        q = Rotation.from_matrix(rot @ cam[:3, :3]).as_quat()
-        h, w = image.shape[:2]
-        fov = 2 * np.arctan(h / 2 / rec.intrinsics.fy) if rec.intrinsics is not None else 1.0
-        step = max(1, h // 90)  # a small thumbnail: it is a second texture upload
-        thumb = np.ascontiguousarray(image[::step, ::step])
-        scene.add_camera_frustum("/world/frustum", fov=float(fov), aspect=w / h, scale=0.25,
-                                 image=thumb, format="jpeg", jpeg_quality=70,
-                                 wxyz=(q[3], q[0], q[1], q[2]), position=f(cam[:3, 3]),
-                                 color=(40, 40, 200))
-        for name, pts, colour in (("/world/waypoints", waypoints, LABELLED_WAYPOINTS_COLOUR),
-                                  ("/world/plan_waypoints", plan_waypoints,
-                                   GROUNDED_WAYPOINTS_COLOUR)):
+        for pts, colour in ((waypoints, LABELLED_WAYPOINTS_COLOUR),
+                            (plan_waypoints, GROUNDED_WAYPOINTS_COLOUR)):
             if pts is None:
                 continue
-            world = np.c_[pts, np.ones(len(pts))] @ pose.T
-            p = f(np.vstack([pose[:3, 3], world[:, :3]]))
-            scene.add_line_segments(name, np.stack([p[:-1], p[1:]], 1), colour, thickness=4,
-                                    thickness_units="screen")
+            world = (np.c_[pts, np.ones(len(pts))] @ pose.T)[:, :2]
+            p = self._px(np.vstack([pose[:2, 3], world]))
+            cv2.polylines(img, [p], False, (20, 20, 20), 4, cv2.LINE_AA)
+            cv2.polylines(img, [p], False, colour, 2, cv2.LINE_AA)
+        here = self._px(pose[None, :2, 3])[0]
+        ahead = self._px((pose[:3, :3] @ np.array([1.0, 0, 0]))[None, :2] * 12 / self._fit[1]
+                         + pose[None, :2, 3])[0]
+        cv2.arrowedLine(img, tuple(here), tuple(ahead), (20, 20, 20), 2, cv2.LINE_AA,
+                        tipLength=0.4)
+        self.image.image = img

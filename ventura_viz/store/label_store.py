@@ -781,10 +781,39 @@ class LabelStore:
                                  "keyframe": 1, "updated_at": time.time()})
 
     def reset_mask(self, recording_id: int, frame: int) -> bool:
-        """Drop the edited mask so the auto mask is the label again. Returns False if none."""
+        """Drop the edited mask so the auto mask is the label again, with the masks propagated
+        from it (one undo entry). Returns False if there was no edited mask."""
         key = {"recording_id": recording_id, "frame": int(frame), "provenance": "edited"}
         with self._edit(recording_id, "reset to auto mask") as e:
-            return e.put("masks", key, None)
+            if not e.put("masks", key, None):
+                return False
+            for f in self.propagated_from(recording_id, frame, conn=e.conn):
+                e.put("masks", {**key, "frame": f, "provenance": "propagated"}, None)
+            return True
+
+    def put_propagated(self, recording_id: int, masks: dict[int, tuple[np.ndarray, dict]], *,
+                       clear: Sequence[int] = (), action: str = "propagate mask") -> int:
+        """Masks carried from edited keyframes ({frame: (mask, quality)}), replacing what was
+        propagated to the frames in `clear`; one undo entry. Returns the frames written."""
+        now = time.time()
+        with self._edit(recording_id, action) as e:
+            for f in sorted(set(int(x) for x in clear) - set(int(x) for x in masks)):
+                e.put("masks", {"recording_id": recording_id, "frame": f,
+                                "provenance": "propagated"}, None)
+            for f, (mask, quality) in sorted(masks.items()):
+                key = {"recording_id": recording_id, "frame": int(f), "provenance": "propagated"}
+                e.put("masks", key, {**key, "png": encode_mask(mask),
+                                     "quality_json": json.dumps(quality), "success": 1,
+                                     "keyframe": 0, "updated_at": now})
+        return len(masks)
+
+    def propagated_from(self, recording_id: int, keyframe: int, *, conn=None) -> list[int]:
+        """Frames whose propagated mask was carried from `keyframe`."""
+        rows = (conn or self._conn()).execute(
+            "SELECT frame, quality_json FROM masks WHERE recording_id = ? AND provenance = "
+            "'propagated'", (recording_id,)).fetchall()
+        return sorted(int(r["frame"]) for r in rows
+                      if int(keyframe) in json.loads(r["quality_json"]).get("from", []))
 
     def get_mask(self, recording_id: int, frame: int, provenance: str | None = None
                  ) -> tuple[np.ndarray, str, dict] | None:

@@ -194,6 +194,13 @@ class GroundHomographyTracker(Tracker):
         N = len(queries)
         tracks = np.zeros((T, N, 2), np.float32)
         vis = np.zeros((T, N), bool)
+        carried = np.zeros((T, N), bool)
+        self.carried = carried
+        # The ground's motion from the clip's first frame to each frame (image to image,
+        # full resolution): what carries a mask drawn on the ground.
+        chain = np.tile(np.eye(3), (T, 1, 1))
+        chain_s = np.eye(3)
+        self.ground_chain = chain
         if N == 0:
             return tracks, vis
         s = min(1.0, MAX_WIDTH / W)
@@ -259,6 +266,7 @@ class GroundHomographyTracker(Tracker):
                 idx = np.nonzero(alive)[0]
                 if Hg is not None:
                     pos[idx] = apply_h(Hg, pos[idx])
+                    chain_s = Hg @ chain_s
                 if self.refine and len(idx):
                     pos[idx] = self._refine(prev, g, pos_prev[idx], pos[idx])
             outside = (pos[:, 0] < 1) | (pos[:, 0] > w - 2) | (pos[:, 1] < 1) | (pos[:, 1] > h - 2)
@@ -283,9 +291,15 @@ class GroundHomographyTracker(Tracker):
                 templates[idx[follow]] = 0.5 * templates[idx[follow]] + 0.5 * patches[follow]
             tracks[t] = pos / s
             vis[t] = visible & alive
+            carried[t] = alive
+            S = np.diag([s, s, 1.0])
+            chain[t] = np.linalg.inv(S) @ chain_s @ S
             pos_prev = pos.copy()
             prev = g
         self.stats = {"homography": how_counts}
+        # Where each point was carried while it stayed in the image, seen or not: the ground's
+        # motion is known under a walker or on plain asphalt too (mask propagation uses it).
+        self.carried = carried
         return tracks, vis
 
     def _refine(self, g0, g1, p0: np.ndarray, guess: np.ndarray) -> np.ndarray:

@@ -1,5 +1,5 @@
 """Recordings: every recording in the workspace with frames, label quality and review
-progress; sortable; open one."""
+progress; sortable; choosing one opens it. Its robot geometry, and a map of the drive."""
 
 from __future__ import annotations
 
@@ -23,9 +23,13 @@ class RecordingsPanel(Panel):
         super().__init__(session, gui)
         with gui.add_folder("Recordings"):
             self.sort = gui.add_dropdown("Sort by", SORT_KEYS, initial_value="name")
-            self.choice = gui.add_dropdown("Recording", ["(none)"], initial_value="(none)")
-            self.open_btn = gui.add_button("Open recording", icon="folder-open")
+            self.choice = gui.add_dropdown("Recording", ["(none)"], initial_value="(none)",
+                                           hint="choosing one opens it")
             self.table = gui.add_markdown("")
+        with gui.add_folder("Map"):
+            from ventura_viz.app.world_map import MiniMap
+
+            self.map = MiniMap(gui)
         # The open recording's robot geometry: where each number came from, editable. An edit
         # is kept by the workspace and beats every other source at the next auto-label run.
         with gui.add_folder("Robot geometry", expand_by_default=False):
@@ -38,7 +42,8 @@ class RecordingsPanel(Panel):
         self.geo_save.on_click(session.guarded(lambda _: self._save_geometry()))
         self.geo_forget.on_click(session.guarded(lambda _: self._forget_edits()))
         self.sort.on_update(lambda _: self.refresh())
-        self.open_btn.on_click(session.guarded(lambda _: self._open()))
+        self._setting = False
+        self.choice.on_update(session.guarded(lambda _: self._open()))
         self._ids: dict[str, int] = {}
         self.refresh()
 
@@ -70,12 +75,19 @@ class RecordingsPanel(Panel):
         self._ids = {f"{r['id']}: {r['name']}": r["id"] for r in rows}
         options = list(self._ids) or ["(none)"]
         current = self.choice.value
-        self.choice.options = options
-        if self.s.row is not None:
-            label = f"{self.s.row.id}: {self.s.row.name}"
-            self.choice.value = label if label in self._ids else options[0]
-        elif current in options:
-            self.choice.value = current
+        self._setting = True   # showing the open recording is no request to open one
+        try:
+            if tuple(self.choice.options) != tuple(options):
+                self.choice.options = options
+            if self.s.row is not None:
+                label = f"{self.s.row.id}: {self.s.row.name}"
+                want = label if label in self._ids else options[0]
+            else:
+                want = current if current in options else options[0]
+            if self.choice.value != want:
+                self.choice.value = want
+        finally:
+            self._setting = False
         lines = ["| recording | frames | s | ok | reviewed |", "|---|---:|---:|---:|---:|"]
         for r in rows:
             name = r["name"].removesuffix(".mcap")
@@ -84,11 +96,18 @@ class RecordingsPanel(Panel):
         self.table.content = "\n".join(lines) if rows else "No recordings in this workspace."
 
     def _open(self) -> None:
-        if self.choice.value in self._ids:
-            self.s.open_recording(self._ids[self.choice.value])
+        if self._setting or self.choice.value not in self._ids:
+            return
+        rid = self._ids[self.choice.value]
+        if self.s.row is None or self.s.row.id != rid:
+            self.s.open_recording(rid)
+
+    def update_map(self, frame: int, *, waypoints, plan_waypoints) -> None:
+        self.map.update(self.s.rec, frame, waypoints=waypoints, plan_waypoints=plan_waypoints)
 
     def on_recording(self) -> None:
         self.refresh()
+        self.map.set_recording(self.s.rec)
         self.show_geometry()
 
     def show_geometry(self) -> None:
