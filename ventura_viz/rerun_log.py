@@ -185,8 +185,9 @@ def crumbs_at(crumbs, frame: int, n_frames: int, trail: int = 3
 
 def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: int | None = None,
                   mount: CameraMount | None = None, frames: Iterable[int] | None = None,
-                  progress: bool = False) -> Path:
-    """Write `rec` and (with a store) all its labels to the .rrd file `out`."""
+                  progress: bool = False, on_progress=None) -> Path:
+    """Write `rec` and (with a store) all its labels to the .rrd file `out`. `on_progress(done,
+    total)` is called after each frame."""
     from tqdm import tqdm
 
     if mount is None and store is not None and recording_id is not None:
@@ -204,15 +205,17 @@ def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: 
     with RerunFile(out, recording_id=rid) as rf:
         rf.log_static_geometry(rec, mount)
         last_caption = None
-        for i in tqdm(frames, desc=f"rerun {rid}", unit="frame",
-                      disable=not progress):
+        for n, i in enumerate(tqdm(frames, desc=f"rerun {rid}", unit="frame",
+                                   disable=not progress)):
+            if on_progress is not None:
+                on_progress(n, len(frames))
             rf.set_frame(i, int(rec.timestamps_ns[i]))
             rf.log_frame(rec, i)
             if gt is not None and gt.has(i):
                 rf.log_mask("ground_truth", gt.get(i)[:, :, 0] > 127)
             if store is None:
                 continue
-            for kind in ("auto", "edited", "predicted"):
+            for kind in ("auto", "edited", "propagated", "predicted"):
                 if i in table.get(kind, {}):
                     got = store.get_mask(recording_id, i, kind)
                     rf.log_mask(kind, got[0])
@@ -221,8 +224,8 @@ def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: 
                         for key in ("visible_crumbs", "inside_fraction", "solidity"):
                             if key in q:
                                 rf.log_scalar(f"quality/{key}", q[key])
-                elif kind == "edited" and i - 1 in table.get(kind, {}):
-                    rf.log_mask(kind, None)
+                elif kind in ("edited", "propagated") and i - 1 in table.get(kind, {}):
+                    rf.log_mask(kind, None)   # a run of them ended: clear the layer
             if tracks is not None:
                 rf.log_crumbs(*crumbs_at(tracks.crumbs, i, len(rec)))
             wp = store.get_waypoints(recording_id, i)

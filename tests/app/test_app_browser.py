@@ -17,20 +17,27 @@ VIEWPORT = {"width": 1400, "height": 850}
 
 
 def canvas_box(page) -> tuple[float, float, float, float]:
-    """Screen box of the image canvas, found from the rendered page: the app draws the canvas
-    centred vertically, left of the 3D map; the box is measured from a screenshot."""
+    """Screen box of the image canvas, found from the rendered page: the app fits the canvas
+    left of the control panel with the status strip under it; the box is the longest run of
+    non-white rows (the strip is a separate, thin run) measured from a screenshot."""
     import io
 
     from PIL import Image
 
     img = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(int)
     nonwhite = np.abs(img - 255).sum(axis=2) > 30
-    # rows from a central band (viser's notifications sit at the top left)
     band = nonwhite[:, int(VIEWPORT["width"] * 0.25): int(VIEWPORT["width"] * 0.45)]
-    rows = np.nonzero(band.mean(axis=1) > 0.9)[0]
-    cols = np.nonzero(nonwhite[rows.min():rows.max(), : int(VIEWPORT["width"] * 0.55)]
-                      .mean(axis=0) > 0.9)[0]
-    return cols.min(), rows.min(), cols.max(), rows.max()
+    full = band.mean(axis=1) > 0.9
+    runs, start = [], None
+    for y, on in enumerate(np.append(full, False)):
+        if on and start is None:
+            start = y
+        elif not on and start is not None:
+            runs.append((start, y - 1))
+            start = None
+    y0, y1 = max(runs, key=lambda r: r[1] - r[0])
+    cols = np.nonzero(nonwhite[y0:y1, : int(VIEWPORT["width"] * 0.7)].mean(axis=0) > 0.9)[0]
+    return cols.min(), y0, cols.max(), y1
 
 
 @pytest.fixture
@@ -47,7 +54,7 @@ def test_scrub_layers_polygon_undo_review_caption_export(app, browser, labelled_
     page = browser.new_page(viewport=VIEWPORT)
     ui = Page(page)
     ui.goto(app.url)
-    ui.wait_text_input("Shown", "frame 0 /")
+    ui.wait_text_input("Shown", "frame 0 /")   # a new workspace opens at the first frame
 
     # scrub
     ui.set_number("Frame", 40)
@@ -55,21 +62,21 @@ def test_scrub_layers_polygon_undo_review_caption_export(app, browser, labelled_
 
     # toggle a layer: the canvas changes
     before = page.screenshot()
-    ui.label("Ground-truth mask").click()
+    ui.label("Ground-truth mask (4)").click()
     time.sleep(1.0)
     assert page.screenshot() != before
 
     # add a polygon in the sky (certainly not path) and see the stored mask change
     auto = store.get_mask(row.id, 40, "auto")[0]
     ui.tab("Label")
-    ui.button("Add polygon")
+    ui.button("Add (P)")
     x0, y0, x1, y1 = canvas_box(page)
     w, h = x1 - x0, y1 - y0
     for fx, fy in ((0.35, 0.08), (0.65, 0.08), (0.65, 0.25), (0.35, 0.25)):
         page.mouse.click(x0 + fx * w, y0 + fy * h)
         time.sleep(0.4)
     ui.wait_text_input("Tool", "4 vertices")
-    ui.button("Apply polygon")
+    ui.button("Apply polygon (Enter)")
     deadline = time.time() + 10
     while time.time() < deadline and store.get_mask(row.id, 40)[1] != "edited":
         time.sleep(0.2)
@@ -106,9 +113,7 @@ def test_scrub_layers_polygon_undo_review_caption_export(app, browser, labelled_
     while time.time() < deadline and not any(c.text == text for c in store.captions(row.id, 40)):
         time.sleep(0.2)
     assert any(c.text == text for c in store.captions(row.id, 40))
-    page.reload()
-    ui.wait_text_input("Shown", "frame 0 /")
-    ui.set_number("Frame", 40)
+    page.reload()   # the app reopens where it was
     ui.wait_text_input("Shown", "frame 40 /")
     ui.tab("Captions")
     deadline = time.time() + 15

@@ -125,14 +125,9 @@ def test_the_rerun_viewer_ends_with_the_app(labelled_workspace, browser, sig):
         ui = Page(page)
         ui.goto(app.url)
         ui.tab("Export")
-        page.get_by_role("button", name="Write .rrd").click()
+        page.get_by_role("button", name="Write .rrd and open the viewer").click()
         ui.wait_text_input("File", ".rrd", timeout=120)
-        deadline = time.time() + 20
-        button = page.get_by_role("button", name="Open in Rerun web viewer")
-        while time.time() < deadline and button.is_disabled():
-            time.sleep(0.2)
-        button.click()
-        ui.wait_text_input("Viewer URL", "http://127.0.0.1:", timeout=30)
+        page.get_by_role("link", name="Open the Rerun viewer").wait_for(timeout=30_000)
         deadline = time.time() + 20
         while time.time() < deadline and not _descendants(app.proc.pid):
             time.sleep(0.2)
@@ -189,5 +184,45 @@ def test_the_app_works_without_the_model_extra(labelled_workspace, browser, tmp_
         assert page.get_by_text("ventura-viz[model]", exact=False).count() >= 1
         assert app.proc.poll() is None
         page.close()
+    finally:
+        app.stop()
+
+
+def test_the_rerun_viewer_shows_the_recording(labelled_workspace, browser):
+    """The viewer the app opens shows the recording's data, not Rerun's empty welcome page: the
+    link carries the data source, and the page draws the camera image (its sky colour covers a
+    good part of the page once loaded)."""
+    from urllib.parse import parse_qs, urlparse
+
+    row = sorted(labelled_workspace.store.recordings(), key=lambda r: r.name)[0]
+    rec = labelled_workspace.open_recording(row.id)
+    sky = rec.frame(0)[:3].reshape(-1, 3).mean(axis=0)
+    app = AppProcess(labelled_workspace.root).start()
+    try:
+        page = browser.new_page(viewport=VIEWPORT)
+        ui = Page(page)
+        ui.goto(app.url)
+        ui.tab("Export")
+        page.get_by_role("button", name="Write .rrd and open the viewer").click()
+        link = page.get_by_role("link", name="Open the Rerun viewer")
+        link.wait_for(timeout=120_000)
+        url = link.get_attribute("href")
+        parsed = urlparse(url)
+        assert parsed.hostname == "127.0.0.1"
+        source = parse_qs(parsed.query)["url"][0]
+        assert source.startswith("rerun+http://127.0.0.1:") and source.endswith("/proxy")
+        viewer = browser.new_page(viewport=VIEWPORT)
+        viewer.goto(url)
+        import io
+
+        import numpy as np
+        from PIL import Image
+
+        deadline, share = time.time() + 90, 0.0
+        while time.time() < deadline and share < 0.01:
+            time.sleep(3)
+            shot = np.asarray(Image.open(io.BytesIO(viewer.screenshot())).convert("RGB"))
+            share = float((np.abs(shot.astype(float) - sky).sum(axis=2) < 25).mean())
+        assert share >= 0.01, "the viewer should show the recording's camera image"
     finally:
         app.stop()

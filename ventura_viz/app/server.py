@@ -8,11 +8,13 @@ labels yet, auto-labelled in the background with progress shown in every tab. St
 
 from __future__ import annotations
 
+import queue
 import socket
 import subprocess
 import sys
 import threading
 import time
+import urllib.parse
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -181,12 +183,23 @@ class LabelApp:
         def stop(signum, _frame):
             raise SystemExit(128 + signum)
 
+        global _main_calls
+
         for sig in (signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, stop)
+        _main_calls = queue.Queue()
         try:
             while True:
-                time.sleep(1.0)
+                try:
+                    fn, done = _main_calls.get(timeout=1.0)
+                except queue.Empty:
+                    continue
+                try:
+                    done.put((True, fn()))
+                except Exception as exc:  # handed back to the caller
+                    done.put((False, exc))
         finally:
+            _main_calls = None
             self.stop()
 
     def stop(self) -> None:
@@ -225,6 +238,33 @@ def check_port_free(host: str, port: int) -> None:
                                "program (another app?) uses it: choose another --port") from None
 
 
+_main_calls: "queue.Queue" = None   # set while serve_forever runs
+
+
+def on_main_thread(fn):
+    """Run `fn` on the thread that runs `serve_forever` (the process's main thread) and return
+    its result; directly when nothing serves (tests, scripts)."""
+    if _main_calls is None or threading.current_thread() is threading.main_thread():
+        return fn()
+    done: "queue.Queue" = queue.Queue(maxsize=1)
+    _main_calls.put((fn, done))
+    ok, value = done.get(timeout=60)
+    if not ok:
+        raise value
+    return value
+
+
+def wait_for_port(port: int, proc: subprocess.Popen, timeout_s: float = 20.0) -> None:
+    """Until something accepts connections on 127.0.0.1:`port` (or `proc` ends)."""
+    deadline = time.time() + timeout_s
+    while time.time() < deadline and proc.poll() is None:
+        with socket.socket() as s:
+            s.settimeout(0.5)
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.1)
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -244,13 +284,19 @@ class RerunViewer:
     def url_for(self, rrd: Path) -> str:
         if self.proc is None or self.proc.poll() is not None or self.file != rrd:
             self.stop()
-            self.proc = subprocess.Popen(
+            # Started from the main thread: the child's parent-death signal fires when the
+            # *thread* that started it ends, and a UI callback's thread may end any time.
+            self.proc = on_main_thread(lambda: subprocess.Popen(
                 [rerun_binary(), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
                  str(self.web_port), "--port", str(self.grpc_port), str(rrd)],
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                preexec_fn=die_with_parent)
+                preexec_fn=die_with_parent))
             self.file = rrd
-        return f"http://127.0.0.1:{self.web_port}"
+            wait_for_port(self.web_port, self.proc)   # the link works when it is shown
+        # The viewer page opens what its `url` parameter names; without it, Rerun's welcome
+        # page with no data.
+        source = urllib.parse.quote(f"rerun+http://127.0.0.1:{self.grpc_port}/proxy", safe="")
+        return f"http://127.0.0.1:{self.web_port}/?url={source}"
 
     def stop(self) -> None:
         if self.proc is not None and self.proc.poll() is None:

@@ -1,8 +1,11 @@
-"""Rerun: write the current recording with all labels to an .rrd in the workspace, and serve
-the Rerun web viewer bundled with rerun-sdk on loopback to open it."""
+"""Rerun: write the open recording with all its labels to an .rrd, serve it with rerun-sdk's
+own web viewer on 127.0.0.1, and open it: as a link, or embedded in a floating window of the
+app. The viewer is opened on the recording's data (its `?url=rerun+http://.../proxy`), never
+on Rerun's empty welcome page."""
 
 from __future__ import annotations
 
+import html
 import threading
 from pathlib import Path
 
@@ -13,20 +16,24 @@ class RerunPanel(Panel):
     def __init__(self, session, gui):
         super().__init__(session, gui)
         with gui.add_folder("Rerun"):
-            self.write = gui.add_button("Write .rrd", icon="file-export")
+            self.write = gui.add_button("Write .rrd and open the viewer", icon="file-export",
+                                        hint="frames, crumbs, masks (auto, edited, "
+                                             "propagated, ground truth), waypoints, quality")
             self.progress = gui.add_progress_bar(0.0, visible=False)
-            self.open = gui.add_button("Open in Rerun web viewer", icon="external-link",
-                                       disabled=True)
+            self.embed = gui.add_checkbox("Show the viewer in the app", False,
+                                          hint="a floating window you can move and dock")
             self.path = gui.add_text("File", "", disabled=True)
-            self.url = gui.add_text("Viewer URL", "", disabled=True,
-                                    hint="served on 127.0.0.1 only")
+            self.link = gui.add_markdown("")
         self.write.on_click(lambda _: self.start())
-        self.open.on_click(session.guarded(lambda _: self.serve()))
+        self.embed.on_update(session.guarded(lambda _: self._embed()))
         self._last: Path | None = None
+        self._url: str | None = None
+        self._window = None
 
     def start(self) -> None:
         self.write.disabled = True
         self.progress.visible = True
+        self.progress.value = 0.0
         threading.Thread(target=self._write, daemon=True).start()
 
     def _write(self) -> None:
@@ -35,12 +42,16 @@ class RerunPanel(Panel):
         s = self.s
         try:
             out = s.ws.rerun_dir / f"{s.row.file_stem}.rrd"
-            self.progress.value = 10.0
-            log_recording(s.rec, out, store=s.store, recording_id=s.row.id)
+
+            def progress(done: int, total: int) -> None:
+                self.progress.value = 100.0 * done / max(total, 1)
+
+            log_recording(s.rec, out, store=s.store, recording_id=s.row.id,
+                          on_progress=progress)
             self._last = out
             self.path.value = str(out)
-            self.open.disabled = False
-            s.notify("Rerun", f"wrote {out.name}")
+            self.serve()
+            s.notify("Rerun", f"wrote {out.name}; the viewer is at {self._url}")
         except Exception as exc:  # report, keep the app alive
             s.notify("Rerun failed", str(exc), error=True)
         finally:
@@ -51,5 +62,25 @@ class RerunPanel(Panel):
         if self._last is None:
             return
         viewer = self.s.app.rerun_viewer()
-        self.url.value = viewer.url_for(self._last)
-        self.s.notify("Rerun viewer", f"open {self.url.value}")
+        self._url = viewer.url_for(self._last)
+        self.link.content = (f"[Open the Rerun viewer]({self._url}) (served on 127.0.0.1; "
+                             "the camera with every label, crumbs in 3D, the quality plot)")
+        if self.embed.value:
+            self._embed()
+
+    def _embed(self) -> None:
+        gui = self.s.client.gui
+        if self._window is not None:
+            self._window.remove()
+            self._window = None
+        if not self.embed.value:
+            return
+        if self._url is None:
+            self.s.notify("Rerun", "Write the .rrd first.")
+            return
+        self._window = gui.add_panel()
+        with self._window.add_tab("Rerun", icon="eye"):
+            gui.add_html(f"<iframe src='{html.escape(self._url, quote=True)}' "
+                         "style='width:100%;height:560px;border:0'></iframe>")
+        self._window.float()
+        self._window.set_width(820)
