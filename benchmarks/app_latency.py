@@ -10,12 +10,15 @@ rss_mb_after_long_scrub, long_frames.
 
 Baseline measured in the same run: a bare viser app whose slider only swaps an image of the same
 size and a label (`floor_p50_ms_*`). Headless Chromium renders WebGL in software here, so that
-floor grows with the viewport; `ratio_to_floor_*` is the app's own cost relative to it.
+floor grows with the viewport; `ratio_to_floor_*` is the app's own cost relative to it (target
+<= 1.1). The app and the floor are measured in alternating rounds of `--round` steps, both pages
+open, so a slow spell of the machine hits both alike.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import tempfile
 import time
@@ -37,11 +40,11 @@ def rss_mb(pid: int) -> float:
     return 0.0
 
 
-def scrub_latency(page, steps: int) -> list[float]:
+def scrub_latency(page, steps: int, start: int = 0) -> list[float]:
     slider = page.get_by_role("slider").first
     slider.focus()
     lat = []
-    for k in range(1, steps + 1):
+    for k in range(start + 1, start + steps + 1):
         t0 = time.perf_counter()
         page.keyboard.press("ArrowRight")
         wait_shown(page, f"frame {k} /")
@@ -49,13 +52,12 @@ def scrub_latency(page, steps: int) -> list[float]:
     return lat
 
 
-def floor_latency(browser, width: int, height: int, steps: int, viewport: dict) -> list[float]:
-    """The same measurement against a bare viser app: slider -> new image + label."""
+@contextlib.contextmanager
+def floor_app(width: int, height: int, frames: int):
+    """A bare viser app: slider -> new image + label. Yields its URL."""
     import viser
 
     from browser import free_port
-
-    import contextlib
 
     port = free_port()
     with contextlib.redirect_stdout(sys.stderr):  # viser prints a banner: keep stdout JSON-only
@@ -64,7 +66,7 @@ def floor_latency(browser, width: int, height: int, steps: int, viewport: dict) 
     img = (rng.random((height, width, 3)) * 255).astype(np.uint8)
 
     def connect(client) -> None:
-        slider = client.gui.add_slider("Frame", 0, steps + 5, 1, 0)
+        slider = client.gui.add_slider("Frame", 0, frames, 1, 0)
         label = client.gui.add_text("Shown", "frame 0 /", disabled=True)
 
         @slider.on_update
@@ -76,22 +78,29 @@ def floor_latency(browser, width: int, height: int, steps: int, viewport: dict) 
 
     server.on_client_connect(connect)
     try:
-        page = browser.new_page(viewport=viewport)
-        page.goto(f"http://127.0.0.1:{port}")
-        wait_shown(page, "frame 0 /")
-        time.sleep(1.0)
-        lat = scrub_latency(page, steps)
-        page.close()
-        return lat
+        yield f"http://127.0.0.1:{port}"
     finally:
         with contextlib.redirect_stdout(sys.stderr):
             server.stop()
+
+
+def interleaved(app_page, floor_page, steps: int, round_steps: int) -> tuple[list, list]:
+    """Latencies of the app and the floor, measured in alternating rounds."""
+    app, floor = [], []
+    done = 0
+    while done < steps:
+        n = min(round_steps, steps - done)
+        app += scrub_latency(app_page, n, start=done)
+        floor += scrub_latency(floor_page, n, start=done)
+        done += n
+    return app, floor
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--steps", type=int, default=40)
+    ap.add_argument("--round", type=int, default=10, help="steps per alternating round")
     ap.add_argument("--long-frames", type=int, default=10_000)
     ap.add_argument("--viewport", default="1280x720", help="browser viewport WxH")
     args = ap.parse_args()
@@ -111,16 +120,20 @@ def main() -> None:
             generate_episode(EpisodeConfig(seed=3, task_type="object_goal", width=w, height=h),
                              ep)
             autolabel_recording(ws, ep, AutolabelConfig())
-            with running_app(ws.root) as (url, _):
+            with running_app(ws.root) as (url, _), floor_app(w, h, args.steps + 5) as furl:
                 page = browser.new_page(viewport=viewport)
                 page.goto(url)
                 wait_shown(page, "frame 0 /")
+                fpage = browser.new_page(viewport=viewport)
+                fpage.goto(furl)
+                wait_shown(fpage, "frame 0 /")
                 time.sleep(1.0)
-                lat = scrub_latency(page, args.steps)
-                result[f"scrub_p50_ms_{w}"] = round(float(np.median(lat)), 1)
-                result[f"scrub_p90_ms_{w}"] = round(float(np.percentile(lat, 90)), 1)
+                lat, flat = interleaved(page, fpage, args.steps, args.round)
                 page.close()
-            floor = float(np.median(floor_latency(browser, w, h, args.steps, viewport)))
+                fpage.close()
+            result[f"scrub_p50_ms_{w}"] = round(float(np.median(lat)), 1)
+            result[f"scrub_p90_ms_{w}"] = round(float(np.percentile(lat, 90)), 1)
+            floor = float(np.median(flat))
             result[f"floor_p50_ms_{w}"] = round(floor, 1)
             result[f"ratio_to_floor_{w}"] = round(result[f"scrub_p50_ms_{w}"] / floor, 3)
         long = Path(tmp) / "long.mcap"
@@ -139,7 +152,8 @@ def main() -> None:
                 wait_shown(page, f"frame {f} /")
             result["rss_mb_after_long_scrub"] = round(rss_mb(proc.pid), 1)
             result["long_frames"] = args.long_frames
-    result.update(target_scrub_p50_ms_320=100, target_scrub_p50_ms_1280=200)
+    result.update(target_scrub_p50_ms_320=100, target_scrub_p50_ms_1280=200,
+                  target_ratio_to_floor=1.1)
     emit(result, args)
 
 

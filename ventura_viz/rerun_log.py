@@ -179,8 +179,7 @@ def crumbs_at(crumbs, frame: int, n_frames: int, trail: int = 3
     drop-time colours, and trails towards their drop frames."""
     idx, pos = crumbs.at_frame(frame)
     colours = drop_time_colours(crumbs.seed_frame[idx], n_frames)
-    trails = [crumbs.trail(int(n), frame, trail) for n in idx]
-    return pos, colours, trails
+    return pos, colours, crumbs.trails(idx, frame, trail)
 
 
 def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: int | None = None,

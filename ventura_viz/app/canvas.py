@@ -27,6 +27,7 @@ STRIP_HEIGHT = 0.12   # the status strip under the image
 STRIP_GAP = 0.05
 PANEL_PX = 440        # screen pixels the control panel covers on the right
 VERTEX_RADIUS = 0.035
+FLAT_AFTER_S = 0.5    # a tilted view is put back once it has been still this long
 
 
 class Canvas:
@@ -45,7 +46,8 @@ class Canvas:
         self._edges = None
         self._lock = threading.Lock()
         self._snapping = False
-        client.camera.on_update(lambda _cam: self.keep_flat())
+        self._flat_timer: threading.Timer | None = None
+        client.camera.on_update(lambda _cam: self._camera_moved())
 
     # -- geometry --------------------------------------------------------------------------------
     @property
@@ -221,6 +223,19 @@ class Canvas:
                 cam.up_direction = (0.0, -1.0, 0.0)
         finally:
             self._snapping = False
+
+    def _camera_moved(self) -> None:
+        """Put a tilted view back once the tilting stops (FLAT_AFTER_S): snapping back on every
+        camera message while an arrow key orbits would fight the viewer and cost the browser
+        a software-rendered frame each time."""
+        if not self.flat or self._snapping:
+            return
+        with self._lock:
+            if self._flat_timer is not None:
+                self._flat_timer.cancel()
+            self._flat_timer = threading.Timer(FLAT_AFTER_S, self.keep_flat)
+            self._flat_timer.daemon = True
+            self._flat_timer.start()
 
     def keep_flat(self) -> None:
         """Undo any tilt of the view (the look-at point and the distance stay)."""

@@ -31,13 +31,26 @@ class Layers:
 
 
 def blend_mask(img: np.ndarray, mask: np.ndarray, colour, alpha: float,
-               outline: bool = True) -> None:
+               outline: bool = True, scale: int = 1) -> None:
+    """Tint `mask` (at the frame's resolution) into `img` (the frame at `scale` times that),
+    with its outline drawn at `scale`: the fill is cheap at 1x, the line stays crisp."""
     if mask is None or not mask.any() or alpha <= 0:
         return
     m = mask.astype(bool)
-    img[m] = (img[m] * (1 - alpha) + np.asarray(colour) * alpha).astype(np.uint8)
+    if scale > 1:
+        big = cv2.resize(m.view(np.uint8), (img.shape[1], img.shape[0]),
+                         interpolation=cv2.INTER_NEAREST).view(bool)
+    else:
+        big = m
+    x, y, w, h = cv2.boundingRect(big.view(np.uint8))
+    sub, msub = img[y:y + h, x:x + w], big[y:y + h, x:x + w]
+    tint = np.empty_like(sub)
+    tint[:] = np.asarray(colour, np.uint8)
+    np.copyto(sub, cv2.addWeighted(sub, 1 - alpha, tint, alpha, 0), where=msub[..., None])
     if outline:
-        cnts, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        cnts, _ = cv2.findContours(m.view(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        if scale > 1:
+            cnts = [((c.astype(np.float32) + 0.5) * scale).astype(np.int32) for c in cnts]
         cv2.drawContours(img, cnts, -1, tuple(int(c) for c in colour), 1, cv2.LINE_AA)
 
 
@@ -61,40 +74,41 @@ def compose(frame: np.ndarray, layers: Layers, *, masks: dict[str, np.ndarray | 
     if scale > 1:
         img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
 
-    def up(m):
-        if m is None or scale == 1:
-            return m
-        return cv2.resize(m.astype(np.uint8), (img.shape[1], img.shape[0]),
-                          interpolation=cv2.INTER_NEAREST).astype(bool)
-
     op = layers.opacity
     if layers.ground_truth:
-        blend_mask(img, up(masks.get("ground_truth")), MASK_COLOURS["ground_truth"],
-                   op["ground_truth"])
+        blend_mask(img, masks.get("ground_truth"), MASK_COLOURS["ground_truth"],
+                   op["ground_truth"], scale=scale)
     if layers.auto_mask:
-        blend_mask(img, up(masks.get("auto")), MASK_COLOURS["auto"], op["auto"])
+        blend_mask(img, masks.get("auto"), MASK_COLOURS["auto"], op["auto"], scale=scale)
     if layers.edited_mask:
         if masks.get("edited") is not None:
-            blend_mask(img, up(masks.get("edited")), MASK_COLOURS["edited"], op["edited"])
+            blend_mask(img, masks.get("edited"), MASK_COLOURS["edited"], op["edited"],
+                       scale=scale)
         else:
-            blend_mask(img, up(masks.get("propagated")), MASK_COLOURS["propagated"],
-                       op.get("propagated", op["edited"]))
+            blend_mask(img, masks.get("propagated"), MASK_COLOURS["propagated"],
+                       op.get("propagated", op["edited"]), scale=scale)
     if layers.plan and plan_heat is not None:
         heat = cv2.resize(plan_heat.astype(np.float32), (img.shape[1], img.shape[0]))
         blend_heat(img, heat, op["plan"])
     if layers.plan and plan_mask is not None:
-        blend_mask(img, up(plan_mask), MASK_COLOURS["predicted"], 0.0)  # its outline
+        blend_mask(img, plan_mask, MASK_COLOURS["predicted"], 0.0, scale=scale)  # outline
     if layers.tracks and crumbs is not None:
         pos, colours = crumbs
+        colours = np.asarray(colours).reshape(-1, 3)
+        keys, group = np.unique(colours, axis=0, return_inverse=True)
+        group = group.reshape(-1)
+        tuples = [tuple(int(x) for x in k) for k in keys]
         if trails:
-            for tr, c in zip(trails, colours):
+            lines: dict[int, list] = {}
+            for tr, g in zip(trails, group):
                 if len(tr) >= 2:
-                    cv2.polylines(img, [np.round(tr * scale).astype(np.int32)], False,
-                                  tuple(int(x) for x in c), 1, cv2.LINE_AA)
+                    lines.setdefault(int(g), []).append(np.round(tr * scale).astype(np.int32))
+            for g, ls in lines.items():   # one call per colour
+                cv2.polylines(img, ls, False, tuples[g], 1, cv2.LINE_AA)
         r = max(2, scale + 1)
-        for p, c in zip(pos, colours):
-            cv2.circle(img, (int(round(p[0] * scale)), int(round(p[1] * scale))), r,
-                       tuple(int(x) for x in c), -1, cv2.LINE_AA)
+        centres = np.round(np.asarray(pos).reshape(-1, 2) * scale).astype(int).tolist()
+        for (x, y), g in zip(centres, group.tolist()):
+            cv2.circle(img, (x, y), r, tuples[g], -1, cv2.LINE_AA)
     if layers.waypoints and waypoints_px:
         for pts, colour in waypoints_px:
             if len(pts) >= 2:

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ventura_viz.app.canvas import Canvas
-from ventura_viz.app.panels import escape_markdown
+from ventura_viz.app.panels import escape_markdown, set_if_changed
 from ventura_viz.app.render import Layers, compose
 from ventura_viz.app.store_sync import StoreWatcher
 from ventura_viz.errors import VenturaError
@@ -140,6 +140,7 @@ class Session:
         self._saved_position = None
         self._strip_key = None
         self._labels_version = 0
+        self._redraws = 0
         self._help = None
 
         gui = client.gui
@@ -238,10 +239,10 @@ class Session:
         self.guarded(getattr(self, f"hotkey_{action}"))()
 
     # frame keys
-    def hotkey_prev(self): self.show_frame(self.frame - 1)
-    def hotkey_next(self): self.show_frame(self.frame + 1)
-    def hotkey_back10(self): self.show_frame(self.frame - 10)
-    def hotkey_forward10(self): self.show_frame(self.frame + 10)
+    def hotkey_prev(self): self.playback.key_step(-1)
+    def hotkey_next(self): self.playback.key_step(1)
+    def hotkey_back10(self): self.playback.key_step(-10)
+    def hotkey_forward10(self): self.playback.key_step(10)
     def hotkey_play(self): self.playback.toggle()
     def hotkey_next_failed(self): self.playback.next_failed()
     def hotkey_next_unreviewed(self): self.playback.next_unreviewed()
@@ -401,10 +402,16 @@ class Session:
                 pts = np.vstack([[0, 0, 0], latest["waypoints"]])
                 uv, ok = project_robot_points(pts, self.mount, self.rec.intrinsics)
                 wps.append((uv[ok], GROUNDED_WAYPOINTS_COLOUR))
-        # Small frames are drawn at 2x so lines and crumbs stay crisp when the canvas is large.
-        scale = 2 if self.size[0] <= 480 else 1
-        img = compose(frame, self.layers, masks=masks, crumbs=crumbs, trails=trails,
-                      waypoints_px=wps, plan_heat=heat, plan_mask=plan_mask, scale=scale)
+        def draw(scale: int) -> np.ndarray:
+            return compose(frame, self.layers, masks=masks, crumbs=crumbs, trails=trails,
+                           waypoints_px=wps, plan_heat=heat, plan_mask=plan_mask, scale=scale)
+
+        img = draw(1)
+        self._redraws += 1
+        if self.size[0] <= 480:
+            # A small frame is stretched to fill the canvas: once the frame stays put, send it
+            # again drawn at 2x so lines and crumbs are crisp (scrubbing stays at 1x speed).
+            self._sharpen_later(self._redraws, lambda: draw(2))
         with self.client.atomic():
             self.canvas.draw(img)
             self.canvas.draw_polygon(self.edit.polygon, self.polygon_colour)
@@ -417,9 +424,20 @@ class Session:
                 f, waypoints=wp[0] if wp is not None and self.layers.waypoints else None,
                 plan_waypoints=(latest["waypoints"] if latest is not None and self.layers.plan
                                 else None))
-            self.frame_label.value = self.describe_frame()
-            self.frame_why.content = self.describe_label()
+            set_if_changed(self.frame_label, self.describe_frame())
+            set_if_changed(self.frame_why, self.describe_label(), "content")
         self.shown_frame = f
+
+    def _sharpen_later(self, token: int, make, delay_s: float = 0.35) -> None:
+        def run() -> None:
+            time.sleep(delay_s)
+            if token != self._redraws or self.closed:
+                return
+            img = make()
+            with self._lock:
+                if token == self._redraws:
+                    self.canvas.draw(img)
+        threading.Thread(target=run, daemon=True).start()
 
     @property
     def polygon_colour(self) -> tuple[int, int, int]:

@@ -8,12 +8,16 @@ the camera, the quality plot)."""
 
 from __future__ import annotations
 
+import threading
+import time
+
 import cv2
 import numpy as np
 
 from ventura_viz.vocab import GROUNDED_WAYPOINTS_COLOUR, LABELLED_WAYPOINTS_COLOUR
 
 MAP_PX = 260
+MAP_PERIOD_S = 0.25   # redraw the map at most this often: it must not slow scrubbing
 NICE_STEPS = (0.5, 1, 2, 5, 10, 20, 50, 100, 200, 500)
 
 
@@ -24,9 +28,14 @@ class MiniMap:
         self.legend = gui.add_markdown("")
         self._base = None
         self._fit = None
+        self._pending = None
+        self._lock = threading.Lock()
+        self._last = 0.0
+        self._timer: threading.Timer | None = None
 
     def set_recording(self, rec) -> None:
         self._base = None
+        self._pending = None
         if rec.poses is None:
             self.legend.content = "No odometry in this recording: no map."
             self.image.image = np.full((MAP_PX // 4, MAP_PX, 3), 245, np.uint8)
@@ -68,6 +77,28 @@ class MiniMap:
 
     def update(self, rec, frame: int, *, waypoints: np.ndarray | None,
                plan_waypoints: np.ndarray | None) -> None:
+        """Show `frame` on the map, soon: while scrubbing only the latest frame is drawn, at
+        most every MAP_PERIOD_S, off the scrubbing path."""
+        with self._lock:
+            self._pending = (rec, frame, waypoints, plan_waypoints)
+            if self._timer is not None:
+                return
+            wait = max(0.0, self._last + MAP_PERIOD_S - time.monotonic())
+            self._timer = threading.Timer(wait, self._flush)
+            self._timer.daemon = True
+            self._timer.start()
+
+    def _flush(self) -> None:
+        with self._lock:
+            args, self._pending, self._timer = self._pending, None, None
+            self._last = time.monotonic()
+        if args is not None:
+            try:
+                self._draw(*args)
+            except Exception:  # a tab that closed meanwhile
+                pass
+
+    def _draw(self, rec, frame: int, waypoints, plan_waypoints) -> None:
         if self._base is None:
             return
         img = self._base.copy()

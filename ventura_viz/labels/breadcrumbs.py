@@ -231,6 +231,16 @@ class BandedTracks:
         idx = idx[vis]
         return idx, self.tracks[idx, h[idx]]
 
+    def trails(self, idx: np.ndarray, frame: int, length: int) -> list[np.ndarray]:
+        """`trail` for many crumbs at once (the app draws a few hundred per frame)."""
+        idx = np.asarray(idx, int)
+        hs = (self.seed_frame[idx] - frame)[:, None] - np.arange(length)[None, :]
+        ok = (hs >= 0) & (hs < self.horizon)
+        hc = np.clip(hs, 0, self.horizon - 1)
+        ok &= self.visibility[idx[:, None], hc]
+        pts = self.tracks[idx[:, None], hc]
+        return [pts[i][ok[i]] for i in range(len(idx))]
+
     def trail(self, n: int, frame: int, length: int) -> np.ndarray:
         """Crumb n's visible positions from `frame` towards its drop frame (at most `length`)."""
         h0 = int(self.seed_frame[n] - frame)

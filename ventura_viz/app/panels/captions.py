@@ -58,7 +58,7 @@ class CaptionsPanel(Panel):
         set_if_changed(self.choice, tuple(options), "options")
         set_if_changed(self.choice, keep)
         self._setting = False
-        set_if_changed(self.count, f"{len(caps)} caption(s) cover frame {self.s.frame}")
+        set_if_changed(self.count, f"{len(caps)} caption(s) cover this frame")
         self._load()
 
     def _load(self) -> None:

@@ -23,6 +23,7 @@ class PlaybackPanel(Panel):
                                             hint="Space plays and pauses")
         self._setting = False
         self._playing = False
+        self._slider_step = (0.0, 0)   # (time, frames moved) of the last slider-driven step
         self.speed = None
         self.slider.on_update(lambda _: self._from_slider())
         self.buttons.on_click(lambda e: self._button(e.target.value))
@@ -44,11 +45,22 @@ class PlaybackPanel(Panel):
             self.toggle()
 
     def _from_slider(self) -> None:
-        if not self._setting:
+        if not self._setting and int(self.slider.value) != self.s.frame:
+            self._slider_step = (time.monotonic(), int(self.slider.value) - self.s.frame)
             self.s.show_frame(int(self.slider.value))
 
     def step(self, d: int) -> None:
         self.s.show_frame(self.s.frame + d)
+
+    def key_step(self, d: int) -> None:
+        """A step from the keyboard. With the slider focused the same arrow key also moves
+        the slider (viser's hotkeys and the slider's own keys both see it): one press, one
+        step."""
+        at, moved = self._slider_step
+        if moved == d and time.monotonic() - at < 0.35:
+            self._slider_step = (0.0, 0)
+            return
+        self.step(d)
 
     def next_unreviewed(self) -> None:
         self.jump(lambda f: self.s.status[f] == "unreviewed", "unreviewed")
