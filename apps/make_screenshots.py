@@ -1,6 +1,8 @@
-"""Make the README's pictures with the project's own code: the app in headless Chromium,
-example masks (auto label vs ground truth, breadcrumbs coloured by drop time), and the bundled
-planner on held-out two-object scenes, each object named in turn.
+"""Make the README's pictures with the project's own code: the app in headless Chromium
+(browsing, labelling, fixing a failed run with a polygon carried on to the frames after it,
+the keyboard help, planning), example masks (auto label vs ground truth, breadcrumbs coloured
+by drop time), and the bundled planner on held-out two-object scenes, each object named in
+turn.
 
     python apps/make_screenshots.py --out docs/images
 """
@@ -17,7 +19,7 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from browser import chromium, running_app, wait_shown  # noqa: E402
+from browser import canvas_box, chromium, running_app, wait_shown  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -78,12 +80,77 @@ def instruction_following(out: Path, seeds=(0, 3, 7)) -> None:
                 cv2.cvtColor(np.vstack(rows), cv2.COLOR_RGB2BGR))
 
 
+def fix_a_failed_run(page, ws) -> None:
+    """The labeller's how-to in pictures: the first failed frame of the second recording, its
+    path outlined (P, clicks), the fix carried on (Enter), a carried frame, the help (H)."""
+    import json
+
+    from ventura_viz.vocab import GROUND_TRUTH_MASK_TOPIC
+
+    viewport = {"width": 1500, "height": 900}
+    row = ws.store.recordings()[1]
+    table = ws.store.mask_table(row.id)["auto"]
+    failed = sorted(f for f, m in table.items() if not m["success"])
+    if not failed:
+        return
+    f = failed[0]
+    page.get_by_role("tab", name="Browse").click()
+    page.locator("label:visible", has_text="Recording").first.locator(
+        "xpath=following::input[not(@type='hidden')][1]").click()
+    page.get_by_role("option", name=f"{row.id}: {row.name}").click()
+    wait_shown(page, "frame ")
+    box = page.locator("label:visible", has_text="Frame").first.locator(
+        "xpath=following::input[not(@type='hidden')][1]")
+    box.fill(str(f))
+    box.press("Enter")
+    wait_shown(page, f"frame {f} ")
+    page.get_by_role("tab", name="Label").click()
+    time.sleep(1.0)
+    x0, y0, x1, y1 = canvas_box(page, viewport)
+    gt = ws.open_recording(row.id).channels[GROUND_TRUTH_MASK_TOPIC].get(f)[:, :, 0] > 127
+    cnts, _ = cv2.findContours(gt.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    poly = cv2.approxPolyDP(max(cnts, key=cv2.contourArea), 2.0, True)[:, 0][:8]
+    page.mouse.click(12, viewport["height"] - 12)
+    page.keyboard.press("p")
+    time.sleep(0.5)
+    sx, sy = (x1 - x0) / row.width, (y1 - y0) / row.height
+    for u, v in poly:
+        u, v = min(max(u, 0.5), row.width - 1.5), min(max(v, 0.5), row.height - 1.5)
+        page.mouse.click(x0 + (u + 0.5) * sx, y0 + (v + 0.5) * sy)
+        time.sleep(0.5)
+    time.sleep(0.8)
+    page.screenshot(path=str(Path(OUT) / "app_polygon.png"))
+    page.keyboard.press("Enter")
+    deadline = time.time() + 60
+    while time.time() < deadline and not ws.store.mask_table(row.id)["propagated"]:
+        time.sleep(0.3)
+    time.sleep(1.0)
+    page.mouse.click(12, viewport["height"] - 12)
+    page.keyboard.press("ArrowRight")
+    page.keyboard.press("ArrowRight")
+    page.keyboard.press("ArrowRight")
+    wait_shown(page, f"frame {f + 3} ")
+    time.sleep(1.5)
+    page.screenshot(path=str(Path(OUT) / "app_propagated.png"))
+    page.keyboard.press("h")
+    time.sleep(1.2)
+    page.screenshot(path=str(Path(OUT) / "app_help.png"))
+    page.keyboard.press("h")
+    time.sleep(0.5)
+    del json
+
+
+OUT = ROOT / "docs" / "images"
+
+
 def main() -> None:
+    global OUT
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "images")
     ap.add_argument("--data", type=Path, default=ROOT / "sample_data")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
+    OUT = args.out
     instruction_following(args.out)
     from ventura_viz.jobs.autolabel import AutolabelConfig, autolabel_recording
     from ventura_viz.store import Workspace
@@ -108,11 +175,12 @@ def main() -> None:
             page.get_by_role("tab", name="Label").click()
             time.sleep(0.8)
             page.screenshot(path=str(args.out / "app_label.png"))
+            fix_a_failed_run(page, ws)
             page.get_by_role("tab", name="Plan").click()
             time.sleep(0.5)
             page.get_by_role("button", name="Plan", exact=True).click()
             page.wait_for_function("""() => [...document.querySelectorAll('input')].some(
-                i => i.value && i.value.startsWith('planned in'))""", timeout=120000)
+                i => i.value && i.value.startsWith('planned frame'))""", timeout=120000)
             time.sleep(1.5)
             page.screenshot(path=str(args.out / "app_plan.png"))
     print(f"wrote screenshots to {args.out}")

@@ -54,7 +54,7 @@ MASK_CLASSES = {
     "edited": MaskClass(2, "edited mask", (40, 220, 90)),
     "ground_truth": MaskClass(3, "ground-truth mask", (255, 225, 0)),
     "predicted": MaskClass(4, "planner mask", (0, 210, 255)),
-    "propagated": MaskClass(5, "propagated mask", (255, 150, 30)),
+    "propagated": MaskClass(5, "propagated mask", (255, 110, 190)),
 }
 """One colour per mask kind, the same in the app and in Rerun, each told apart from the others
 and from the waypoints' (the app's legend lists them)."""

@@ -17,27 +17,10 @@ VIEWPORT = {"width": 1400, "height": 850}
 
 
 def canvas_box(page) -> tuple[float, float, float, float]:
-    """Screen box of the image canvas, found from the rendered page: the app fits the canvas
-    left of the control panel with the status strip under it; the box is the longest run of
-    non-white rows (the strip is a separate, thin run) measured from a screenshot."""
-    import io
+    """Screen box of the image canvas (measured from a screenshot, see apps/browser.py)."""
+    from browser import canvas_box as measure
 
-    from PIL import Image
-
-    img = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(int)
-    nonwhite = np.abs(img - 255).sum(axis=2) > 30
-    band = nonwhite[:, int(VIEWPORT["width"] * 0.25): int(VIEWPORT["width"] * 0.45)]
-    full = band.mean(axis=1) > 0.9
-    runs, start = [], None
-    for y, on in enumerate(np.append(full, False)):
-        if on and start is None:
-            start = y
-        elif not on and start is not None:
-            runs.append((start, y - 1))
-            start = None
-    y0, y1 = max(runs, key=lambda r: r[1] - r[0])
-    cols = np.nonzero(nonwhite[y0:y1, : int(VIEWPORT["width"] * 0.7)].mean(axis=0) > 0.9)[0]
-    return cols.min(), y0, cols.max(), y1
+    return measure(page, VIEWPORT)
 
 
 @pytest.fixture

@@ -139,7 +139,7 @@ def test_every_hotkey(app, browser, labelled_workspace):
     ui.wait_text_input("Tool", "Add polygon")
     for fx, fy in ((0.4, 0.6), (0.6, 0.6), (0.75, 0.98), (0.25, 0.98), (0.5, 0.8)):
         page.mouse.click(x0 + fx * w, y0 + fy * h)
-        time.sleep(0.3)
+        time.sleep(0.5)   # viser's client drops a click that follows another too closely
     ui.wait_text_input("Tool", "5 vertices")
     k.press("undo_vertex")
     ui.wait_text_input("Tool", "4 vertices")
@@ -150,7 +150,7 @@ def test_every_hotkey(app, browser, labelled_workspace):
     k.press("add_polygon")
     for fx, fy in ((0.4, 0.6), (0.6, 0.6), (0.75, 0.98), (0.25, 0.98)):
         page.mouse.click(x0 + fx * w, y0 + fy * h)
-        time.sleep(0.3)
+        time.sleep(0.5)   # viser's client drops a click that follows another too closely
     ui.wait_text_input("Tool", "4 vertices")
     k.press("apply_polygon")
     wait_until(lambda: failed[0] in store.mask_table(row.id)["edited"], what="the fix")
@@ -249,7 +249,7 @@ def test_propagation_then_undo_and_the_strip_seeks(app, browser, labelled_worksp
     w, h = x1 - x0, y1 - y0
     for fx, fy in ((0.45, 0.55), (0.55, 0.55), (0.7, 0.98), (0.3, 0.98)):
         page.mouse.click(x0 + fx * w, y0 + fy * h)
-        time.sleep(0.3)
+        time.sleep(0.5)   # viser's client drops a click that follows another too closely
     ui.wait_text_input("Tool", "4 vertices")
     ui.button("Apply polygon (Enter)")
     wait_until(lambda: set(failed[1:]) <= set(store.mask_table(row.id)["propagated"]),

@@ -47,8 +47,8 @@ def mount_of(row, rec) -> CameraMount:
 LABEL_STATES = {"no label": (215, 215, 215), "auto ok": (165, 165, 165),
                 "auto failed": (230, 60, 50), "edited": MASK_CLASSES["edited"].colour,
                 "propagated": MASK_CLASSES["propagated"].colour}
-REVIEW_STATES = {"unreviewed": (245, 245, 245), "accepted": (30, 150, 60),
-                 "rejected": (110, 20, 20)}
+REVIEW_STATES = {"unreviewed": (235, 235, 235), "accepted": (40, 90, 210),
+                 "rejected": (40, 40, 40)}
 
 
 def label_states(mask_table: dict, frames: int) -> list[str]:
@@ -151,6 +151,7 @@ class Session:
         self.playback = playback.PlaybackPanel(self, gui)
         # the frame's label state and, for a failed auto label, why (the quality gate's words)
         self.frame_why = gui.add_markdown("")
+        self.legend = gui.add_html(legend_html())
         self.jobs_text = gui.add_text("Jobs", "", disabled=True, visible=False,
                                       hint="auto-labelling of recordings given at start")
         self.jobs_bar = gui.add_progress_bar(0.0, visible=False, animated=True)
@@ -168,8 +169,6 @@ class Session:
         with tabs.add_tab("Export", icon="download"):
             self.export = export.ExportPanel(self, gui)
             self.rerun = rerun_panel.RerunPanel(self, gui)
-        with gui.add_folder("Colours", expand_by_default=False):
-            gui.add_html(legend_html())
         self.help_button = gui.add_button("Keyboard and mouse (H)", icon="keyboard")
         self.help_button.on_click(lambda _: self.show_help())
         self.panels = [self.recordings, self.playback, self.layers_panel, self.labels,
@@ -256,7 +255,8 @@ class Session:
     def hotkey_add_polygon(self): self.labels.set_mode("add")
     def hotkey_subtract_polygon(self): self.labels.set_mode("subtract")
     def hotkey_apply_polygon(self): self.labels.apply_polygon()
-    def hotkey_cancel_tool(self): self.close_help() or self.labels.set_mode("none")
+    def hotkey_cancel_tool(self):
+        self.close_help() or self.labels.close_confirm() or self.labels.set_mode("none")
     def hotkey_undo_vertex(self): self.labels.undo_vertex()
     def hotkey_propagate(self): self.labels.propagate()
     def hotkey_reset_mask(self): self.labels.reset_mask()
@@ -282,7 +282,12 @@ class Session:
             rid, frame = int(got["recording"]), int(got["frame"])
             row = next(r for r in rows if r.id == rid)
             return row.id, int(np.clip(frame, 0, row.frames - 1))
-        except (OSError, ValueError, KeyError, TypeError, StopIteration):
+        except FileNotFoundError:
+            return rows[0].id, 0
+        except (OSError, ValueError, KeyError, TypeError, AttributeError, StopIteration):
+            self.notify("Where you left off is unknown",
+                        f"{self._position_file.name} could not be read (or names a recording "
+                        "no longer here): opening the first recording.")
             return rows[0].id, 0
 
     def _save_position(self) -> None:
@@ -464,28 +469,32 @@ class Session:
         if meta is not None and not meta["success"]:
             q = meta.get("quality", {})
             why = q.get("reason") or "failed the quality gate"
+            if state != "auto failed":   # fixed since: say so, briefly
+                lines.append("(its auto label had failed; this mask replaces it)")
+                return "  \n".join(lines)
             figures = []
             if "visible_crumbs" in q:
                 figures.append(f"{q['visible_crumbs']} crumbs seen")
-            if "drops_left" in q:
+            if "drops_left" in q and "drops" not in why:
                 figures.append(f"drops left {q['drops_left']} / right {q['drops_right']}")
-            if "inside_fraction" in q:
-                figures.append(f"inside {q['inside_fraction']:.0%}")
-            if "solidity" in q:
-                figures.append(f"solidity {q['solidity']:.2f}")
+            fitted = q.get("inside_fraction", 0) > 0 or q.get("solidity", 0) > 0
+            if fitted:   # only a fitted ribbon has these
+                figures.append(f"inside {q['inside_fraction']:.0%}, "
+                               f"solidity {q['solidity']:.2f}")
             lines.append(f"**Auto label failed:** {escape_markdown(why)}"
                          + (f" ({escape_markdown(', '.join(figures))})" if figures else ""))
-            if state == "auto failed":
-                lines.append("Fix it: **P**, click the path's outline, **Enter**; the fix is "
-                             "carried on to the failed frames after it.")
+            lines.append("Fix it: **P**, click the path's outline, **Enter**; the fix is "
+                         "carried on to the failed frames after it.")
         return "  \n".join(lines)
 
     # -- pointer ---------------------------------------------------------------------------------
     def _canvas_click(self, px: tuple[float, float]) -> None:
-        self.labels.on_canvas_click(px)
+        with self._lock:   # viser runs callbacks on a thread pool: one click at a time
+            self.labels.on_canvas_click(px)
 
     def _vertex_moved(self, i: int, px: tuple[float, float]) -> None:
-        self.labels.on_vertex_moved(i, px)
+        with self._lock:
+            self.labels.on_vertex_moved(i, px)
 
     def pixel_from_ray(self, origin, direction) -> tuple[float, float] | None:
         return self.canvas.pixel_from_ray(origin, direction)

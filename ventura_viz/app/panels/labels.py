@@ -72,15 +72,19 @@ class LabelsPanel(Panel):
         undo.on_click(g(lambda e: self.undo_redo(e.target.value == "Undo")))
         session.client.scene.on_rect_select(modifier="shift")(g(self.on_rect))
         self._busy = False
+        self._confirm = None   # the open "accept a failed frame?" question, if any
 
     # -- review --------------------------------------------------------------------------------
-    def review_and_advance(self, accept: bool, confirmed: bool = False) -> None:
-        """Mark this frame and move on. Accepting a failed auto label nobody fixed asks first:
-        such a frame has no usable mask, and the export leaves it out."""
+    def review_and_advance(self, accept: bool, frame: int | None = None,
+                           confirmed: bool = False) -> None:
+        """Mark this frame (or `frame`) and move on. Accepting a failed auto label nobody fixed
+        asks first: such a frame has no usable mask, and the export leaves it out."""
         s = self.s
         if s.row is None:
             return
-        f = s.frame
+        if self._confirm is not None and not confirmed:
+            return   # a question is open: answer it first
+        f = s.frame if frame is None else frame
         if accept and s.is_failed(f) and not confirmed:
             self._confirm_failed(f)
             return
@@ -88,25 +92,39 @@ class LabelsPanel(Panel):
         s.store.set_review(s.row.id, f, f, status, note=self.note.value)
         self.last.value = f"frame {f} {status}"
         s.store_changed()
-        if f < s.row.frames - 1:
+        if f < s.row.frames - 1 and s.frame == f:
             s.show_frame(f + 1)
 
     def _confirm_failed(self, f: int) -> None:
         s = self.s
         gui = s.client.gui
+        row_id = s.row.id
         with gui.add_modal(f"Frame {f}: the auto label failed") as modal:
             gui.add_markdown("This frame has no usable mask. Fix it (**P**, click the path's "
                              "outline, **Enter**) and accept it then, or accept it as it is: "
-                             "the export then **leaves it out** and counts it.")
+                             "the export then **leaves it out** and counts it. (Esc closes.)")
             buttons = gui.add_button_group("", ("Fix it", "Accept anyway", "Cancel"))
+        self._confirm = modal
 
         def chosen(e) -> None:
-            modal.close()
+            self.close_confirm()
+            if s.row is None or s.row.id != row_id:
+                return
             if e.target.value == "Accept anyway":
-                s.guarded(lambda: self.review_and_advance(True, confirmed=True))()
+                # the frame the question was about, wherever the view is now
+                s.guarded(lambda: self.review_and_advance(True, frame=f, confirmed=True))()
             elif e.target.value == "Fix it":
+                if s.frame != f:
+                    s.show_frame(f)
                 self.set_mode("add")
         buttons.on_click(chosen)
+
+    def close_confirm(self) -> bool:
+        if self._confirm is None:
+            return False
+        self._confirm.close()
+        self._confirm = None
+        return True
 
     def _range(self) -> tuple[int, int]:
         a, b = int(self.start.value), int(self.end.value)
@@ -124,8 +142,12 @@ class LabelsPanel(Panel):
             s.notify("Rejected without a reason", "Type why in 'Reason / note' to keep it "
                      "with the review; the range is rejected anyway.")
         s.store.set_review(s.row.id, a, b, status, note=self.note.value)
+        note = self.note.value.strip()
+        self.note.value = ""   # a reason belongs to one review
         failed = sum(s.is_failed(f) for f in range(a, b + 1)) if accept else 0
         self.last.value = (f"frames {a}..{b} {status}"
+                           + (f" ({note})" if note else (" (no reason given)" if not accept
+                                                         else ""))
                            + (f"; {failed} of them have a failed auto label and no fix: the "
                               "export leaves them out" if failed else ""))
         s.store_changed()
