@@ -211,17 +211,21 @@ def test_the_rerun_viewer_shows_the_recording(labelled_workspace, browser):
         assert parsed.hostname == "127.0.0.1"
         source = parse_qs(parsed.query)["url"][0]
         assert source.startswith("rerun+http://127.0.0.1:") and source.endswith("/proxy")
-        viewer = browser.new_page(viewport=VIEWPORT)
+        viewer = browser.new_page(viewport={"width": 900, "height": 600})   # cheaper to render
         viewer.goto(url)
         import io
 
         import numpy as np
         from PIL import Image
 
-        deadline, share = time.time() + 90, 0.0
+        deadline, share = time.time() + 180, 0.0
         while time.time() < deadline and share < 0.01:
             time.sleep(3)
-            shot = np.asarray(Image.open(io.BytesIO(viewer.screenshot())).convert("RGB"))
+            try:   # a software-rendered WebGL page can be too busy to screenshot at once
+                data = viewer.screenshot(timeout=60_000)
+            except Exception:
+                continue
+            shot = np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
             share = float((np.abs(shot.astype(float) - sky).sum(axis=2) < 25).mean())
         assert share >= 0.01, "the viewer should show the recording's camera image"
     finally:

@@ -352,7 +352,7 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
                 + (f" and task type {'/'.join(opts.task_types)}" if opts.task_types else "")
                 + " has a usable mask"
                 + (f" ({_left_out_text(left_out)})" if left_out else "")
-                + ". Review frames in the app or pass --status.")
+                + ". Review frames first, or export other review statuses.")
         counts = _counts(samples)
         meta = {"format": opts.format, "format_version": FORMAT_VERSION,
                 "tool_version": f"ventura-viz {__version__}", "created_at": time.time(),
