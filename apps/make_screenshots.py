@@ -80,11 +80,9 @@ def instruction_following(out: Path, seeds=(0, 3, 7)) -> None:
                 cv2.cvtColor(np.vstack(rows), cv2.COLOR_RGB2BGR))
 
 
-def fix_a_failed_run(page, ws) -> None:
+def fix_a_failed_run(page, ws, out: Path) -> None:
     """The labeller's how-to in pictures: the first failed frame of the second recording, its
     path outlined (P, clicks), the fix carried on (Enter), a carried frame, the help (H)."""
-    import json
-
     from ventura_viz.vocab import GROUND_TRUTH_MASK_TOPIC
 
     viewport = {"width": 1500, "height": 900}
@@ -119,7 +117,7 @@ def fix_a_failed_run(page, ws) -> None:
         page.mouse.click(x0 + (u + 0.5) * sx, y0 + (v + 0.5) * sy)
         time.sleep(0.5)
     time.sleep(0.8)
-    page.screenshot(path=str(Path(OUT) / "app_polygon.png"))
+    page.screenshot(path=str(out / "app_polygon.png"))
     page.keyboard.press("Enter")
     deadline = time.time() + 60
     while time.time() < deadline and not ws.store.mask_table(row.id)["propagated"]:
@@ -131,26 +129,20 @@ def fix_a_failed_run(page, ws) -> None:
     page.keyboard.press("ArrowRight")
     wait_shown(page, f"frame {f + 3} ")
     time.sleep(1.5)
-    page.screenshot(path=str(Path(OUT) / "app_propagated.png"))
+    page.screenshot(path=str(out / "app_propagated.png"))
     page.keyboard.press("h")
     time.sleep(1.2)
-    page.screenshot(path=str(Path(OUT) / "app_help.png"))
+    page.screenshot(path=str(out / "app_help.png"))
     page.keyboard.press("h")
     time.sleep(0.5)
-    del json
-
-
-OUT = ROOT / "docs" / "images"
 
 
 def main() -> None:
-    global OUT
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "images")
     ap.add_argument("--data", type=Path, default=ROOT / "sample_data")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    OUT = args.out
     instruction_following(args.out)
     from ventura_viz.jobs.autolabel import AutolabelConfig, autolabel_recording
     from ventura_viz.store import Workspace
@@ -175,7 +167,7 @@ def main() -> None:
             page.get_by_role("tab", name="Label").click()
             time.sleep(0.8)
             page.screenshot(path=str(args.out / "app_label.png"))
-            fix_a_failed_run(page, ws)
+            fix_a_failed_run(page, ws, args.out)
             page.get_by_role("tab", name="Plan").click()
             time.sleep(0.5)
             page.get_by_role("button", name="Plan", exact=True).click()

@@ -149,7 +149,8 @@ class Labeller:
 def watch(lab: Labeller, start: int, last: int) -> None:
     """Play from `start` to the end, looking at every frame as it passes (the eye reads each
     shown frame's label; playback stops by itself at the last frame)."""
-    lab.wait_frame(last) if start < last else None
+    if start < last:
+        lab.wait_frame(last)
 
 
 def workbench_session(lab: Labeller, last: int, failed: set[int]) -> int:
@@ -283,11 +284,9 @@ def click_only_session(lab: Labeller, last: int, failed: list[int]) -> None:
 def export_counts(ws) -> dict:
     from ventura_viz.datasets.export import ExportOptions, export_dataset
 
-    with tempfile.TemporaryDirectory() as tmp:
-        out = ws.inside("bench-export", ws.exports_dir)
-        res = export_dataset(ws, out, ExportOptions(statuses=("accepted",)), overwrite=True)
-        shutil.rmtree(out, ignore_errors=True)
-        del tmp
+    out = ws.inside("bench-export", ws.exports_dir)
+    res = export_dataset(ws, out, ExportOptions(statuses=("accepted",)), overwrite=True)
+    shutil.rmtree(out, ignore_errors=True)
     return {"exported": res.samples, "left_out": sum(res.left_out.values())}
 
 

@@ -117,17 +117,24 @@ def test_a_taken_port_is_an_error(labelled_workspace):
     assert proc.returncode == 2 and "choose another --port" in proc.stderr
 
 
+def open_rerun_viewer_link(page, app_url: str) -> str:
+    """In the app: Export tab, write the .rrd and wait for the viewer's link; returns it."""
+    ui = Page(page)
+    ui.goto(app_url)
+    ui.tab("Export")
+    page.get_by_role("button", name="Write .rrd and open the viewer").click()
+    ui.wait_text_input("File", ".rrd", timeout=120)
+    link = page.get_by_role("link", name="Open the Rerun viewer")
+    link.wait_for(timeout=30_000)
+    return link.get_attribute("href")
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
 def test_the_rerun_viewer_ends_with_the_app(labelled_workspace, browser, sig):
     app = AppProcess(labelled_workspace.root).start()
     try:
         page = browser.new_page(viewport=VIEWPORT)
-        ui = Page(page)
-        ui.goto(app.url)
-        ui.tab("Export")
-        page.get_by_role("button", name="Write .rrd and open the viewer").click()
-        ui.wait_text_input("File", ".rrd", timeout=120)
-        page.get_by_role("link", name="Open the Rerun viewer").wait_for(timeout=30_000)
+        open_rerun_viewer_link(page, app.url)
         deadline = time.time() + 20
         while time.time() < deadline and not _descendants(app.proc.pid):
             time.sleep(0.2)
@@ -200,13 +207,7 @@ def test_the_rerun_viewer_shows_the_recording(labelled_workspace, browser):
     app = AppProcess(labelled_workspace.root).start()
     try:
         page = browser.new_page(viewport=VIEWPORT)
-        ui = Page(page)
-        ui.goto(app.url)
-        ui.tab("Export")
-        page.get_by_role("button", name="Write .rrd and open the viewer").click()
-        link = page.get_by_role("link", name="Open the Rerun viewer")
-        link.wait_for(timeout=120_000)
-        url = link.get_attribute("href")
+        url = open_rerun_viewer_link(page, app.url)
         parsed = urlparse(url)
         assert parsed.hostname == "127.0.0.1"
         source = parse_qs(parsed.query)["url"][0]

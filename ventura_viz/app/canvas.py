@@ -253,9 +253,6 @@ class Canvas:
             return
         self._place(np.array([look[0], look[1], 0.0]), dist)
 
-    def reset_view(self) -> None:
-        self.fit_view()
-
     def pixel_from_ray(self, origin, direction) -> tuple[float, float] | None:
         """The image pixel (u, v) a scene ray hits, or None off the canvas."""
         o, d = np.asarray(origin, float), np.asarray(direction, float)
