@@ -23,7 +23,13 @@ import numpy as np
 from ventura_viz.geometry import CameraMount, project_robot_points
 from ventura_viz.io.recording import Recording
 from ventura_viz.procs import pid_alive
-from ventura_viz.vocab import GROUND_TRUTH_MASK_TOPIC, MASK_CLASSES
+from ventura_viz.vocab import (
+    GROUNDED_WAYPOINTS_COLOUR,
+    GROUND_TRUTH_MASK_TOPIC,
+    MASK_CLASSES,
+    PLAN_MASK_TOPIC,
+    PLAN_TOPIC,
+)
 
 CAMERA = "world/robot/camera"
 
@@ -199,6 +205,7 @@ def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: 
     tracks = store.latest_track_set(recording_id) if store is not None else None
     table = store.mask_table(recording_id) if store is not None else {}
     gt = rec.channels.get(GROUND_TRUTH_MASK_TOPIC)
+    recorded_plan = rec.channels.get(PLAN_MASK_TOPIC)   # a closed-loop rollout's plans
     # Any file name, even one that is not UTF-8, as a valid recording id.
     rid = os.fsencode(rec.source.name).decode("utf-8", "backslashreplace")
     with RerunFile(out, recording_id=rid) as rf:
@@ -212,6 +219,12 @@ def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: 
             rf.log_frame(rec, i)
             if gt is not None and gt.has(i):
                 rf.log_mask("ground_truth", gt.get(i)[:, :, 0] > 127)
+            if recorded_plan is not None and recorded_plan.has(i):
+                rf.log_mask("predicted", recorded_plan.get(i)[:, :, 0] > 127)
+                plan = _recorded_plan_waypoints(rec, i)
+                if plan is not None:
+                    rf.log_waypoints(plan, rec, mount, name="grounded_waypoints",
+                                     colour=GROUNDED_WAYPOINTS_COLOUR)
             if store is None:
                 continue
             for kind in ("auto", "edited", "propagated", "predicted"):
@@ -235,6 +248,17 @@ def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: 
                 rf.log_caption(caps)
                 last_caption = caps
     return Path(out)
+
+
+def _recorded_plan_waypoints(rec: Recording, i: int) -> np.ndarray | None:
+    import json
+
+    text = rec.text_at(PLAN_TOPIC, i)
+    try:
+        wp = json.loads(text).get("waypoints") if text else None
+    except (ValueError, AttributeError):
+        return None
+    return np.asarray(wp, np.float64) if wp else None
 
 
 def append_planner_run(folder: str | Path, run: dict, *, index: int, title: str,

@@ -39,6 +39,12 @@ GROUND_TRUTH_TASK_TOPIC = "/ground_truth/task"
 SCENE_METADATA = "scene"
 """The MCAP metadata record describing a recorded scene; its `robot` entry (JSON) gives the
 camera mount: camera_height_m, camera_pitch_deg, camera_forward_m."""
+# what a closed-loop rollout recording adds to a log (`ventura-viz eval closed-loop`)
+PLAN_MASK_TOPIC = "/planner/path_mask"
+PLAN_TOPIC = "/planner/plan"
+"""Each plan as JSON: instruction, waypoints (N x 3, robot frame, m), condition, ms."""
+INSTRUCTION_TOPIC = "/instruction"
+ROLLOUT_OUTCOME_TOPIC = "/rollout/outcome"
 
 
 # -- colours ----------------------------------------------------------------------------------
@@ -62,6 +68,10 @@ and from the waypoints' (the app's legend lists them)."""
 LABELLED_WAYPOINTS_COLOUR = (255, 60, 60)
 GROUNDED_WAYPOINTS_COLOUR = (255, 255, 255)
 PLANNER_HEAT_COLOUR = (0, 210, 255)   # the likelihood fades from clear to the planner's cyan
+# closed-loop conditions on the overview map: the system in the planner's cyan
+CONDITION_COLOURS = {"system": PLANNER_HEAT_COLOUR, "empty_prompt": (170, 120, 255),
+                     "gt_mask": (90, 220, 110), "oracle": (250, 220, 60),
+                     "straight": (240, 90, 60)}
 
 
 # -- waypoints --------------------------------------------------------------------------------

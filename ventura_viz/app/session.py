@@ -27,6 +27,8 @@ from ventura_viz.geometry import CameraMount, project_robot_points
 from ventura_viz.rerun_log import crumbs_at
 from ventura_viz.vocab import (
     GROUND_TRUTH_MASK_TOPIC,
+    PLAN_MASK_TOPIC,
+    PLAN_TOPIC,
     GROUNDED_WAYPOINTS_COLOUR,
     LABELLED_WAYPOINTS_COLOUR,
     MASK_CLASSES,
@@ -355,6 +357,24 @@ class Session:
         picked = self.selected_run.get((self.row.id, int(f)))
         return next((r for r in runs if r["id"] == picked), runs[-1])
 
+    def recorded_plan(self, f: int) -> dict | None:
+        """The plan a closed-loop rollout recorded at frame `f` (its mask channel and plan
+        message), drawn like a planner run when no run of the app's own is kept there."""
+        ch = self.rec.channels.get(PLAN_MASK_TOPIC) if self.rec is not None else None
+        if ch is None or not ch.has(f):
+            return None
+        heat = ch.get(f)[:, :, 0].astype(np.float32) / 255
+        plan = {"likelihood": heat, "mask": heat >= 0.5, "waypoints": None}
+        text = self.rec.text_at(PLAN_TOPIC, f)
+        if text:
+            try:
+                wp = json.loads(text).get("waypoints")
+            except ValueError:
+                wp = None
+            if wp:
+                plan["waypoints"] = np.asarray(wp, np.float32)
+        return plan
+
     def show_frame(self, index: int) -> None:
         if self.rec is None:
             return
@@ -400,7 +420,7 @@ class Session:
             uv, ok = project_robot_points(pts, self.mount, self.rec.intrinsics)
             wps.append((uv[ok], LABELLED_WAYPOINTS_COLOUR))
         heat = plan_mask = None
-        latest = self.shown_run(f)
+        latest = self.shown_run(f) or self.recorded_plan(f)
         if latest is not None:
             heat, plan_mask = latest["likelihood"], latest["mask"]
             if latest.get("waypoints") is not None and self.rec.intrinsics is not None:

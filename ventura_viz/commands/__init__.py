@@ -44,7 +44,9 @@ def main(argv: list[str] | None = None) -> int:
         if hasattr(stream, "reconfigure"):
             stream.reconfigure(errors="backslashreplace")
     parser = build_parser()
-    args = parser.parse_args(argv)
+    from ventura_viz.commands.eval import normalise_argv
+
+    args = parser.parse_args(normalise_argv(list(sys.argv[1:] if argv is None else argv)))
     try:
         return int(args._run(args) or 0)
     except VenturaError as exc:

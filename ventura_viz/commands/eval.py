@@ -1,4 +1,5 @@
-"""`ventura-viz eval`: the planning system on an export, open loop, with baselines."""
+"""`ventura-viz eval`: the planning system open loop on an export, or closed loop in the sample
+world, with baselines in the same run."""
 
 from __future__ import annotations
 
@@ -7,28 +8,92 @@ import json
 from pathlib import Path
 
 from ventura_viz.datasets.schema import SPLITS
-from ventura_viz.commands._args import nonnegative_float, nonnegative_int, positive_int
+from ventura_viz.commands._args import (
+    nonnegative_float,
+    nonnegative_int,
+    positive_float,
+    positive_int,
+)
 
 NAME = "eval"
-HELP = "evaluate planner + grounding on an export (mask IoU, L2, Hausdorff, baselines)"
+HELP = ("evaluate planner + grounding: open loop on an export (mask IoU, L2) or closed loop in "
+        "the sample world (success rates), with baselines")
+SUB_VERBS = ("open-loop", "closed-loop")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", type=Path, required=True, help="a `ventura` export folder")
+    sub = p.add_subparsers(dest="mode", metavar="MODE", required=True)
+    ol = sub.add_parser("open-loop", help="mask IoU, waypoint L2 and Hausdorff on an export "
+                        "(`eval --data DS` means this)",
+                        description="Open loop on an export: mask IoU against the labels, mean "
+                        "L2 / Hausdorff of grounded waypoints, per task and seen/unseen, with "
+                        "straight-ahead, empty-prompt and ground-truth-mask baselines.")
+    _model_args(ol)
+    ol.add_argument("--data", type=Path, required=True, help="a `ventura` export folder")
+    ol.add_argument("--split", choices=SPLITS + ("all",), default="test",
+                    help="which split of the export to evaluate (default test)")
+    ol.add_argument("--max-samples", type=positive_int, help="evaluate a random subset")
+    ol.add_argument("--seed", type=nonnegative_int, default=0,
+                    help="seed of the subset and the noise")
+    ol.set_defaults(_mode=_open_loop)
+
+    from ventura_viz.evaluation.closed_loop import (
+        CLOSED_LOOP_TASKS,
+        CONDITIONS,
+        ClosedLoopConfig,
+    )
+
+    d = ClosedLoopConfig()
+    cl = sub.add_parser(
+        "closed-loop", help="the planner drives the robot in seeded sample-world scenes",
+        description="Closed loop in the sample world: the robot starts at rest, re-plans from "
+        "its rendered camera image at --plan-hz, follows the grounded waypoints (pure "
+        "pursuit) and stops on arrival, contact, or the time limit. Every scene is driven by "
+        "the system and by each baseline (empty prompt, ground-truth mask through the "
+        "grounding policy, the oracle route, straight ahead). Writes OUT/results.json, "
+        "OUT/table.md, OUT/overview.rrd and a ROS 2 MCAP per rollout in OUT/rollouts/.")
+    _model_args(cl)
+    cl.add_argument("--episodes", type=positive_int, default=d.episodes,
+                    help=f"scenes per task type; object goal gets this many with seen and as "
+                         f"many with unseen targets (default {d.episodes})")
+    cl.add_argument("--tasks", nargs="+", default=list(d.tasks), metavar="TASK",
+                    help=f"task types (default: {' '.join(CLOSED_LOOP_TASKS)}; task_agnostic "
+                         "too if asked)")
+    cl.add_argument("--conditions", nargs="+", default=list(d.conditions), metavar="NAME",
+                    help=f"system and baselines to run (default: {' '.join(CONDITIONS)})")
+    cl.add_argument("--seed", type=nonnegative_int, default=d.seed,
+                    help="which scenes; the same seed gives the same scenes and outcomes")
+    cl.add_argument("--plan-hz", type=positive_float, default=d.plan_hz,
+                    help=f"re-planning rate in simulated time (default {d.plan_hz})")
+    cl.add_argument("--time-limit", type=positive_float, default=d.time_limit_s,
+                    help=f"seconds of simulated time per rollout (default {d.time_limit_s:g})")
+    cl.add_argument("--jobs", "-j", type=positive_int, default=1,
+                    help="scenes driven at once, in processes (default 1)")
+    cl.add_argument("--out", type=Path, default=Path("closed_loop"),
+                    help="results folder (default ./closed_loop)")
+    rec = cl.add_mutually_exclusive_group()
+    rec.add_argument("--record-failures-only", action="store_true",
+                     help="write a rollout recording only for failed rollouts")
+    rec.add_argument("--no-recordings", action="store_true",
+                     help="write no rollout recordings (results, table and overview only)")
+    cl.set_defaults(_mode=_closed_loop)
+
+
+def _model_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--planner", type=Path, help="planner folder (default: bundled)")
     p.add_argument("--grounding", type=Path, help="grounding folder (default: bundled)")
-    p.add_argument("--split", choices=SPLITS + ("all",), default="test",
-                   help="which split of the export to evaluate (default test)")
     p.add_argument("--steps", type=positive_int, default=4, help="denoising steps (default 4)")
     p.add_argument("--guidance", type=nonnegative_float,
                    help="classifier-free guidance (default: the planner's recorded default, "
                         "what the app runs)")
-    p.add_argument("--max-samples", type=positive_int, help="evaluate a random subset")
-    p.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the subset and the noise")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
 
 
 def run(args: argparse.Namespace) -> int:
+    return args._mode(args)
+
+
+def _open_loop(args: argparse.Namespace) -> int:
     from ventura_viz.evaluation.open_loop import evaluate
     from ventura_viz.system import load_system
 
@@ -47,3 +112,40 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {group}/{name}: " + ", ".join(
                 f"{k}={v}" for k, v in sub.items() if k in ("samples", "mask_iou", "mean_l2_m")))
     return 0
+
+
+def _closed_loop(args: argparse.Namespace) -> int:
+    from ventura_viz.evaluation.closed_loop import (
+        ClosedLoopConfig,
+        evaluate_closed_loop,
+        markdown_table,
+    )
+
+    cfg = ClosedLoopConfig(
+        episodes=args.episodes, tasks=tuple(args.tasks), conditions=tuple(args.conditions),
+        seed=args.seed, plan_hz=args.plan_hz, time_limit_s=args.time_limit,
+        num_steps=args.steps, guidance=args.guidance,
+        record="none" if args.no_recordings else
+        "failures" if args.record_failures_only else "all")
+    res = evaluate_closed_loop(cfg, planner_dir=args.planner, grounding_dir=args.grounding,
+                               out=args.out, jobs=args.jobs, progress=not args.json)
+    if args.json:
+        print(json.dumps({k: v for k, v in res.items() if k != "rollouts_list"}))
+        return 0
+    print(markdown_table(res))
+    print(f"{res['episodes']} scenes, {res['rollouts']} rollouts in {res['wall_s']} s; "
+          f"results in {args.out}/results.json, the table in {args.out}/table.md, the "
+          f"overview in {args.out}/overview.rrd (`rerun {args.out}/overview.rrd`)"
+          + ("" if args.no_recordings else
+             f", recordings in {args.out}/rollouts/ (open one with `ventura-viz app "
+             f"{args.out}/rollouts`)"))
+    return 0
+
+
+def normalise_argv(argv: list[str]) -> list[str]:
+    """`eval --data DS ...` (the verb before it had modes) still means `eval open-loop`."""
+    if argv and argv[0] == NAME and (len(argv) == 1 or argv[1] not in
+                                     SUB_VERBS + ("-h", "--help")):
+        if len(argv) > 1:
+            return [NAME, "open-loop", *argv[1:]]
+    return argv

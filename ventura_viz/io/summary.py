@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from ventura_viz.io.recording import Recording
-from ventura_viz.vocab import GROUND_TRUTH_TASK_TOPIC
+from ventura_viz.vocab import GROUND_TRUTH_TASK_TOPIC, ROLLOUT_OUTCOME_TOPIC
 
 
 
@@ -42,6 +42,14 @@ def summarise(rec: Recording, *, verify: bool = False) -> dict[str, Any]:
             info["task"] = json.loads(task)
         except ValueError:
             info["task"] = task
+    outcome = rec.text_at(ROLLOUT_OUTCOME_TOPIC, 0) if rec.texts else None
+    if outcome is not None:  # a closed-loop rollout
+        import json
+
+        try:
+            info["rollout"] = json.loads(outcome)
+        except ValueError:
+            info["rollout"] = outcome
     if verify:
         failed = [i for i in range(len(rec)) if not _decodes(rec, i)]
         info["decode_failures"] = len(failed)
@@ -78,6 +86,11 @@ def format_summary(info: dict[str, Any]) -> str:
     if "task" in info and isinstance(info["task"], dict):
         t = info["task"]
         lines.append(f"  task          {t.get('task_type')}: \"{t.get('caption')}\"")
+    if isinstance(info.get("rollout"), dict):
+        r = info["rollout"]
+        lines.append(f"  rollout       {r.get('condition')}: "
+                     f"{'success' if r.get('success') else 'failed'} ({r.get('end')}, "
+                     f"{r.get('time_s')} s, {r.get('path_length_m')} m driven)")
     if info["topics"]:
         lines.append("  topics")
         for topic, t in info["topics"].items():
