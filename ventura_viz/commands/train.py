@@ -87,6 +87,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                     help=f"samples used (default {g.max_samples})")
     gr.add_argument("--seed", type=nonnegative_int, default=g.seed,
                     help=f"random seed (default {g.seed})")
+    gr.add_argument("--plan-channels", type=nonnegative_int, default=g.plan_channels,
+                    help=f"channels of the plan encoder; 0 feeds the plan in as one channel "
+                         f"(the design before it) (default {g.plan_channels})")
+    gr.add_argument("--no-augment", action="store_true",
+                    help="no left-right mirroring, and label masks used as they are")
     gr.set_defaults(_train=_train_grounding)
 
 
@@ -115,7 +120,8 @@ def _train_grounding(args: argparse.Namespace) -> dict:
                                plans=args.plans, planner_guidance=args.planner_guidance,
                                planner_steps=args.planner_steps, steps=args.steps,
                                batch_size=args.batch_size, lr=args.lr,
-                               max_samples=args.max_samples, seed=args.seed)
+                               max_samples=args.max_samples, seed=args.seed,
+                               plan_channels=args.plan_channels, augment=not args.no_augment)
     return train_grounding(args.data, args.planner, args.out, cfg)
 
 

@@ -43,7 +43,7 @@ from ventura_viz.vocab import (
 )
 
 CONDITIONS = ("system", "empty_prompt", "gt_mask", "oracle", "straight")
-CONDITION_TITLES = {"system": "ventura-viz (bundled)", "empty_prompt": "empty prompt",
+CONDITION_TITLES = {"system": "ventura-viz", "empty_prompt": "empty prompt",
                     "gt_mask": "GT mask + grounding", "oracle": "oracle route",
                     "straight": "straight ahead"}
 CLOSED_LOOP_TASKS = ("object_goal", "obstacle_avoidance", "terrain_preference", "spatial")
@@ -524,8 +524,8 @@ def evaluate_closed_loop(cfg: ClosedLoopConfig, *, planner_dir=None, grounding_d
                          out: str | Path | None = None, jobs: int = 1,
                          progress: bool = True) -> dict:
     """Run `cfg`'s scenes under every condition, `jobs` scenes at a time. With `out`: rollout
-    recordings in `out/rollouts/`, an overview `out/overview.rrd`, `out/results.json` and
-    `out/table.md` (each written complete or not at all)."""
+    recordings in `out/rollouts/`, an overview `out/overview.rrd` and `out/overview.png`,
+    `out/results.json` and `out/table.md` (each written complete or not at all)."""
     from tqdm import tqdm
 
     from ventura_viz.procs import die_with_parent
@@ -572,6 +572,7 @@ def evaluate_closed_loop(cfg: ClosedLoopConfig, *, planner_dir=None, grounding_d
     result["rollouts_list"] = [{k: v for k, v in r.items() if k != "trajectory"} for r in rows]
     if out is not None:
         write_overview(out / "overview.rrd", specs, rows, cfg)
+        write_overview_png(out / "overview.png", specs, rows)
         _write_text(out / "results.json", json.dumps(result, indent=1))
         _write_text(out / "table.md", markdown_table(result))
     return result
@@ -581,6 +582,35 @@ def _write_text(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.partial")
     tmp.write_text(text)
     tmp.replace(path)
+
+
+def write_overview_png(path: Path, specs: list[SceneSpec], rows: list[dict],
+                       max_scenes: int = 36) -> Path:
+    """The run at a glance: a top-down map per scene (up to `max_scenes`, spread over the
+    task groups) with every condition's trajectory."""
+    import cv2
+
+    from ventura_viz.evaluation.overview_map import scene_map, tile
+    from ventura_viz.sim.tasks import build_task
+
+    by_scene: dict = defaultdict(list)
+    for r in rows:
+        by_scene[(r["group"], r["seed"])].append(r)
+    groups: dict = defaultdict(list)
+    for spec in specs:
+        groups[spec.group].append(spec)
+    per_group = max(1, max_scenes // max(len(groups), 1))
+    maps = []
+    for specs_of_group in groups.values():
+        for spec in specs_of_group[:per_group]:
+            scene, route = build_task(spec.task_type, np.random.default_rng(spec.seed))
+            maps.append(scene_map(scene, route, by_scene.get((spec.group, spec.seed), [])))
+    columns = per_group if per_group <= 8 else 6
+    img = tile(maps, columns=columns)
+    tmp = path.with_name(f".{path.name}.partial.png")
+    cv2.imwrite(str(tmp), img[:, :, ::-1])
+    tmp.replace(path)
+    return path
 
 
 def write_overview(path: Path, specs: list[SceneSpec], rows: list[dict],

@@ -26,3 +26,9 @@ class GroundingTrainConfig:
     lr: float = 1e-3
     max_samples: int = 1500
     seed: int = 0
+    plan_channels: int = 32
+    """The plan encoder's channels (see GroundingConfig.plan_channels); 0 for the old design."""
+    augment: bool = True
+    """Mirror samples left-right (image, plan and waypoints' y together) and, when learning
+    from labels, blur, erode, dilate and dim the plans, so sharp label masks teach a policy
+    that also follows the planner's softer likelihood maps."""

@@ -45,6 +45,17 @@ class GroundingConfig:
     pretrained_resnet: str | None = None
     trained_on_plans: dict = field(default_factory=dict)
     """The plans it learnt from (planner, guidance, steps): it is served plans made the same way."""
+    straight_prior: bool = False
+    """Predict the offset from straight ahead (waypoint k at k spacings, on the axis) rather
+    than the waypoints themselves. Without it the first steps spend themselves on the large
+    forward coordinates (up to 8 spacings) and the policy settled on the mean lateral offset
+    in a test where only the plan said which way to go; with it, it read the plan."""
+    plan_channels: int = 0
+    """Channels of a small convolutional encoder of the plan alone, whose maps join the image
+    features before the spatial softmax; 0 (models from before it) feeds the plan in as one
+    resized channel only. With one channel among ~100 image features the policy learnt to
+    drive from the image and follow the plan loosely (lateral errors of 0.5-1 m at 3 m with
+    ground-truth masks in closed loop)."""
 
     @property
     def waypoint_spec(self) -> WaypointSpec:
@@ -88,10 +99,21 @@ class GroundingPolicy(nn.Module):
             self.resnet = ResNetModel(ResNetConfig(num_channels=3, **c.resnet))
         sizes = [self.resnet.config.embedding_size] + list(self.resnet.config.hidden_sizes)
         feat = sizes[c.feature_stage]
-        self.softmax = SpatialSoftmax(feat + 1, c.keypoints)
+        self.plan_encoder = None
+        if c.plan_channels:
+            k = c.plan_channels
+            self.plan_encoder = nn.Sequential(
+                nn.Conv2d(1, k // 2, 5, stride=2, padding=2), nn.ReLU(),
+                nn.Conv2d(k // 2, k, 3, stride=2, padding=1), nn.ReLU(),
+                nn.Conv2d(k, k, 3, stride=2, padding=1), nn.ReLU())
+        self.softmax = SpatialSoftmax(feat + 1 + c.plan_channels, c.keypoints)
         self.mlp = nn.Sequential(nn.Linear(2 * c.keypoints, c.mlp_hidden), nn.ReLU(),
                                  nn.Linear(c.mlp_hidden, c.mlp_hidden), nn.ReLU(),
                                  nn.Linear(c.mlp_hidden, c.num_waypoints * 3))
+        straight = torch.zeros(1, c.num_waypoints, 3)
+        straight[0, :, 0] = torch.arange(1, c.num_waypoints + 1, dtype=torch.float32)
+        # not in the state dict: models saved before it load unchanged
+        self.register_buffer("straight", straight, persistent=False)
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1))
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1))
 
@@ -101,8 +123,15 @@ class GroundingPolicy(nn.Module):
         x = (image - self.mean) / self.std
         hs = self.resnet(x, output_hidden_states=True).hidden_states[self.config.feature_stage]
         p = F.interpolate(plan, size=hs.shape[-2:], mode="area")
-        kp = self.softmax(torch.cat([hs, p], dim=1))
-        return self.mlp(kp).view(-1, self.config.num_waypoints, 3)
+        parts = [hs, p]
+        if self.plan_encoder is not None:
+            parts.append(F.interpolate(self.plan_encoder(plan * 2 - 1), size=hs.shape[-2:],
+                                       mode="bilinear", align_corners=False))
+        kp = self.softmax(torch.cat(parts, dim=1))
+        out = self.mlp(kp).view(-1, self.config.num_waypoints, 3)
+        if self.config.straight_prior:
+            out = out + self.straight
+        return out
 
     @torch.no_grad()
     def predict(self, image_rgb: np.ndarray, plan: np.ndarray) -> np.ndarray:

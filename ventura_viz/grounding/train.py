@@ -51,6 +51,29 @@ def collect(ds, pipe, cfg: GroundingTrainConfig, progress: bool = True):
     return imgs, plans, torch.from_numpy(np.stack(wps))
 
 
+def augment(images: torch.Tensor, plans: torch.Tensor, targets: torch.Tensor,
+            g: torch.Generator, *, soften: bool) -> tuple[torch.Tensor, ...]:
+    """A batch mirrored left-right at random per sample (waypoints' y negated with it) and,
+    with `soften`, its plans blurred / eroded / dilated / dimmed as one random choice per
+    batch: what a planner's likelihood map does to a label mask."""
+    flip = torch.rand(len(images), generator=g) < 0.5
+    images = torch.where(flip[:, None, None, None], images.flip(-1), images)
+    plans = torch.where(flip[:, None, None, None], plans.flip(-1), plans)
+    targets = targets.clone()
+    targets[flip, :, 1] = -targets[flip, :, 1]
+    if soften:
+        r = float(torch.rand(1, generator=g))
+        k = int(torch.randint(1, 3, (1,), generator=g)) * 2 + 1   # 3 or 5
+        if r < 0.25:
+            plans = F.max_pool2d(plans, k, 1, k // 2)              # dilate
+        elif r < 0.5:
+            plans = -F.max_pool2d(-plans, k, 1, k // 2)            # erode
+        elif r < 0.75:
+            plans = F.avg_pool2d(plans, k + 2, 1, (k + 2) // 2, count_include_pad=False)
+        plans = plans * (0.6 + 0.4 * float(torch.rand(1, generator=g)))
+    return images, plans, targets
+
+
 def train_grounding(data: str | Path, planner_dir: str | Path | None, out: str | Path,
                     cfg: GroundingTrainConfig, *, progress: bool = True) -> dict:
     from tqdm import tqdm
@@ -80,7 +103,9 @@ def train_grounding(data: str | Path, planner_dir: str | Path | None, out: str |
     model = GroundingPolicy(GroundingConfig(preset=cfg.preset, resnet=dict(PRESETS[cfg.preset]),
                                             pretrained_resnet=cfg.pretrained_resnet,
                                             num_waypoints=spec.count, spacing_m=spec.spacing_m,
-                                            trained_on_plans=plan_source))
+                                            trained_on_plans=plan_source,
+                                            plan_channels=cfg.plan_channels,
+                                            straight_prior=cfg.plan_channels > 0))
     spacing = model.config.spacing_m
     imgs, plans, wps = collect(train, pipe, cfg, progress)
     target = wps / spacing
@@ -92,8 +117,11 @@ def train_grounding(data: str | Path, planner_dir: str | Path | None, out: str |
     model.train()
     for step in tqdm(range(cfg.steps), desc="grounding", disable=not progress):
         idx = torch.randint(0, len(imgs), (cfg.batch_size,), generator=g)
-        pred = model(imgs[idx], plans[idx])
-        loss = F.mse_loss(pred, target[idx])
+        bi, bp, bt = imgs[idx], plans[idx], target[idx]
+        if cfg.augment:
+            bi, bp, bt = augment(bi, bp, bt, g, soften=cfg.plans == "labels")
+        pred = model(bi, bp)
+        loss = F.mse_loss(pred, bt)
         opt.zero_grad()
         loss.backward()
         opt.step()
