@@ -41,7 +41,7 @@ def main() -> None:
                            record="failures" if args.out else "none")
     res = evaluate_closed_loop(cfg, planner_dir=args.planner, grounding_dir=args.grounding,
                                out=args.out, jobs=args.jobs, progress=not args.json)
-    res.pop("rollouts_list")
+    res.pop("rollout_outcomes")
     res["scene_set"] = "report" if args.seed == 1 else "development" if args.seed == 0 \
         else "custom"
     res["peak_rss_mb_driver"] = round(peak_rss_mb(), 1)

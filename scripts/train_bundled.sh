@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Reproduce the bundled tiny planner and grounding policy (ventura_viz/models/) from scratch:
 # sample-world data (contrastive object-goal scenes + every other task), ground-truth masks,
-# a `ventura` export, the two training runs, and half-precision packing. Run from the repository
-# root after `make setup`. About 1.8 hours on 2 CPU cores; DATA defaults to ./train_data.
+# a `ventura` export, the training runs, and half-precision packing. Run from the repository
+# root after `make setup`. About 2.5 hours on 2 CPU cores; DATA defaults to ./train_data.
 set -euo pipefail
 V=.venv/bin/ventura-viz
 DATA=${DATA:-train_data}
@@ -47,9 +47,36 @@ for ROUND in $(seq 1 "$ROUNDS"); do
         --init-from "$PREV" --steps "$STEPS" --lr 5e-4 $CONTRAST --val-every 4000 --seed "$ROUND"
     PREV="$OUT"
 done
-# The grounding policy learns from plans made the way the system serves them: at the guidance
-# the planner is packed with (GUIDANCE), 4 steps.
-$V train grounding --data "$DATA/export" --out "$DATA/grounding" --planner "$PREV" \
-    --planner-guidance "$GUIDANCE" --steps 4000 --max-samples 2700
-# 5. Half precision into ventura_viz/models/.
-.venv/bin/ventura-viz pack-models "$PREV" "$DATA/grounding" --guidance "$GUIDANCE"
+# 5. A closed-loop round (issue 18). Closed loop showed two things the open-loop figures hid.
+#    (a) The grounding policy hardly read the plan: fed the ground-truth mask it reached 0 of 8
+#        seen object goals. It is now trained on label masks (blurred, eroded, dilated, dimmed,
+#        mirrored), with a plan encoder and offsets from straight ahead, on fresh episodes of
+#        every task: the ground-truth mask through it reaches every goal of the development set.
+#    (b) The planner, trained mostly on contrastive object-goal frames, heads for objects
+#        whatever it is told; it gets one more round on the fresh episodes of every task plus
+#        a small contrastive set, so that it keeps telling objects apart.
+[ -f "$DATA/round2_eps/episodes.json" ] || $V sample --out "$DATA/round2_eps" --episodes 70 \
+    --seed 61 --width 160 --height 120 --jobs 2
+[ -f "$DATA/round2_choice/episodes.json" ] || $V sample --out "$DATA/round2_choice" \
+    --episodes 120 --seed 71 --width 160 --height 120 --jobs 2 --tasks object_goal \
+    --goal-choices 2 --max-duration 1.4
+$V autolabel "$DATA/round2_eps" --workspace "$DATA/ws_round2" --tracker geometric --jobs 2
+[ -d "$DATA/export_grounding" ] || $V export --workspace "$DATA/ws_round2" \
+    --out "$DATA/export_grounding" --mask-source ground_truth --status unreviewed accepted \
+    --stride 2 --split 0.85 0.15 0
+$V autolabel "$DATA/round2_choice" --workspace "$DATA/ws_round2" --tracker geometric --jobs 2
+[ -d "$DATA/export_round2" ] || $V export --workspace "$DATA/ws_round2" \
+    --out "$DATA/export_round2" --mask-source ground_truth --status unreviewed accepted \
+    --stride 2 --split 0.9 0.1 0
+[ -f "$DATA/grounding/grounding_config.json" ] || $V train grounding \
+    --data "$DATA/export_grounding" --out "$DATA/grounding" --plans labels --steps 4000 \
+    --max-samples 6000
+# The planner's closed-loop round: 1 500 steps from round 1 at lr 3e-4, a quarter of each batch
+# from contrast groups. (The shipped one started from the packed round-1 model, i.e. its fp16
+# weights; from "$PREV" in fp32 it may differ in the last digits.)
+[ -f "$DATA/planner_r2/planner_config.json" ] || $V train planner --data "$DATA/export_round2" \
+    --out "$DATA/planner_r2" --init-from "$PREV" --steps 1500 --lr 3e-4 --batch-size 8 \
+    --contrast-weight 5 --contrast-fraction 0.25 --val-every 1500 --seed 2
+PLANNER="$DATA/planner_r2"
+# 6. Half precision into ventura_viz/models/.
+.venv/bin/ventura-viz pack-models "$PLANNER" "$DATA/grounding" --guidance "$GUIDANCE"

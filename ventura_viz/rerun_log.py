@@ -221,10 +221,10 @@ def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: 
                 rf.log_mask("ground_truth", gt.get(i)[:, :, 0] > 127)
             if recorded_plan is not None and recorded_plan.has(i):
                 rf.log_mask("predicted", recorded_plan.get(i)[:, :, 0] > 127)
-                plan = _recorded_plan_waypoints(rec, i)
-                if plan is not None:
-                    rf.log_waypoints(plan, rec, mount, name="grounded_waypoints",
-                                     colour=GROUNDED_WAYPOINTS_COLOUR)
+            plan = _recorded_plan_waypoints(rec, i) if PLAN_TOPIC in rec.texts else None
+            if plan is not None:
+                rf.log_waypoints(plan, rec, mount, name="grounded_waypoints",
+                                 colour=GROUNDED_WAYPOINTS_COLOUR)
             if store is None:
                 continue
             for kind in ("auto", "edited", "propagated", "predicted"):

@@ -60,8 +60,9 @@ def load_system(planner_dir: str | Path | None = None,
                            "--data EXPORT --out DIR` and pass --planner DIR", pdir)
     torch.set_num_threads(max(1, torch.get_num_threads()))
     planner = PathPlanPipeline.from_pretrained(pdir)
-    grounding = GroundingPolicy.from_pretrained(gdir) if (gdir / "grounding_config.json"
-                                                          ).exists() else None
+    # a folder the user named must hold a policy; the bundled one may be absent
+    grounding = GroundingPolicy.from_pretrained(gdir) if grounding_dir or (
+        gdir / "grounding_config.json").exists() else None
     return PlanningSystem(planner, grounding)
 
 

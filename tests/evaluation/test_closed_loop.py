@@ -115,9 +115,9 @@ def test_rollouts_are_recordings_and_seeds_are_deterministic(tmp_path):
     again = evaluate_closed_loop(cfg, out=None, progress=False)
     other = evaluate_closed_loop(ClosedLoopConfig(**{**cfg.__dict__, "seed": 5}), out=None,
                                  progress=False)
-    assert _summary(res["rollouts_list"]) == _summary(again["rollouts_list"])
-    assert [r["seed"] for r in other["rollouts_list"]] != [r["seed"] for r in
-                                                           res["rollouts_list"]]
+    assert _summary(res["rollout_outcomes"]) == _summary(again["rollout_outcomes"])
+    assert [r["seed"] for r in other["rollout_outcomes"]] != [r["seed"] for r in
+                                                           res["rollout_outcomes"]]
     assert res["episodes"] == 2 and res["rollouts"] == 6
     assert res["table"]["obstacle_avoidance"]["oracle"]["success"] == 1.0
     assert res["obstacle_avoidance_collision_rate_straight"] == 1.0
@@ -127,7 +127,7 @@ def test_rollouts_are_recordings_and_seeds_are_deterministic(tmp_path):
     assert "| obstacle avoidance (n=1) |" in (tmp_path / "a" / "table.md").read_text()
     assert markdown_table(res) == (tmp_path / "a" / "table.md").read_text()
 
-    rec_row = next(r for r in res["rollouts_list"] if r["condition"] == "gt_mask")
+    rec_row = next(r for r in res["rollout_outcomes"] if r["condition"] == "gt_mask")
     path = tmp_path / "a" / rec_row["recording"]
     info = run_cli("info", path, "--json", check=True)
     got = json.loads(info.stdout)
@@ -159,7 +159,7 @@ def test_record_failures_only_keeps_only_failures(tmp_path):
                            record="failures")
     res = evaluate_closed_loop(cfg, out=tmp_path, progress=False)
     files = sorted(p.name for p in (tmp_path / "rollouts").glob("*.mcap"))
-    failed = [r for r in res["rollouts_list"] if not r["success"]]
+    failed = [r for r in res["rollout_outcomes"] if not r["success"]]
     assert len(files) == len(failed) >= 1 and all("_fail" in f for f in files)
     assert not list(tmp_path.rglob("*.partial"))
 

@@ -193,6 +193,10 @@ def test_a_recording_cut_mid_chunk_keeps_the_frames_it_holds(tmp_path):
     (("autolabel", "X", "--robot", "no-such-robot"), "no such robot profile"),
     (("eval", "--max-samples", "-1"), "greater than 0"),
     (("eval", "--guidance", "nan"), "finite"),
+    (("eval", "closed-loop", "--episodes", "0"), "greater than 0"),
+    (("eval", "closed-loop", "--plan-hz", "nan"), "finite"),
+    (("eval", "closed-loop", "--plan-hz", "100"), "--plan-hz"),
+    (("eval", "closed-loop", "--tasks", "flying"), "unknown task type"),
     (("train", "planner", "--data", "X", "--out", "Y", "--steps", "-5"), "greater than 0"),
 ])
 def test_nonsense_numbers_are_one_line(args, needle, tmp_path):

@@ -360,11 +360,13 @@ class Session:
     def recorded_plan(self, f: int) -> dict | None:
         """The plan a closed-loop rollout recorded at frame `f` (its mask channel and plan
         message), drawn like a planner run when no run of the app's own is kept there."""
-        ch = self.rec.channels.get(PLAN_MASK_TOPIC) if self.rec is not None else None
-        if ch is None or not ch.has(f):
+        if self.rec is None or PLAN_TOPIC not in self.rec.texts:
             return None
-        heat = ch.get(f)[:, :, 0].astype(np.float32) / 255
-        plan = {"likelihood": heat, "mask": heat >= 0.5, "waypoints": None}
+        ch = self.rec.channels.get(PLAN_MASK_TOPIC)
+        plan = {"likelihood": None, "mask": None, "waypoints": None}
+        if ch is not None and ch.has(f):   # the oracle and straight ahead plan no mask
+            heat = ch.get(f)[:, :, 0].astype(np.float32) / 255
+            plan.update(likelihood=heat, mask=heat >= 0.5)
         text = self.rec.text_at(PLAN_TOPIC, f)
         if text:
             try:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 
 from ventura_viz.datasets.schema import SPLITS
@@ -19,6 +20,7 @@ NAME = "eval"
 HELP = ("evaluate planner + grounding: open loop on an export (mask IoU, L2) or closed loop in "
         "the sample world (success rates), with baselines")
 SUB_VERBS = ("open-loop", "closed-loop")
+DEFAULT_JOBS = max(1, min(4, os.cpu_count() or 1))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -51,7 +53,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "pursuit) and stops on arrival, contact, or the time limit. Every scene is driven by "
         "the system and by each baseline (empty prompt, ground-truth mask through the "
         "grounding policy, the oracle route, straight ahead). Writes OUT/results.json, "
-        "OUT/table.md, OUT/overview.rrd and a ROS 2 MCAP per rollout in OUT/rollouts/.")
+        "OUT/table.md, OUT/overview.rrd, OUT/overview.png and a ROS 2 MCAP per rollout in "
+        "OUT/rollouts/.")
     _model_args(cl)
     cl.add_argument("--episodes", type=positive_int, default=d.episodes,
                     help=f"scenes per task type; object goal gets this many with seen and as "
@@ -62,15 +65,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     cl.add_argument("--conditions", nargs="+", default=list(d.conditions), metavar="NAME",
                     help=f"system and baselines to run (default: {' '.join(CONDITIONS)})")
     cl.add_argument("--seed", type=nonnegative_int, default=d.seed,
-                    help="which scenes; the same seed gives the same scenes and outcomes")
+                    help=f"which scenes; the same seed gives the same scenes and outcomes "
+                         f"(default {d.seed})")
     cl.add_argument("--plan-hz", type=positive_float, default=d.plan_hz,
                     help=f"re-planning rate in simulated time (default {d.plan_hz})")
     cl.add_argument("--time-limit", type=positive_float, default=d.time_limit_s,
                     help=f"seconds of simulated time per rollout (default {d.time_limit_s:g})")
-    cl.add_argument("--jobs", "-j", type=positive_int, default=1,
-                    help="scenes driven at once, in processes (default 1)")
+    cl.add_argument("--jobs", "-j", type=positive_int, default=DEFAULT_JOBS,
+                    help=f"scenes driven at once, in processes, one thread each (default "
+                         f"{DEFAULT_JOBS}: the cores, at most 4)")
     cl.add_argument("--out", type=Path, default=Path("closed_loop"),
                     help="results folder (default ./closed_loop)")
+    cl.add_argument("--overwrite", action="store_true",
+                    help="replace an earlier run's results and recordings in --out")
     rec = cl.add_mutually_exclusive_group()
     rec.add_argument("--record-failures-only", action="store_true",
                      help="write a rollout recording only for failed rollouts")
@@ -128,17 +135,21 @@ def _closed_loop(args: argparse.Namespace) -> int:
         record="none" if args.no_recordings else
         "failures" if args.record_failures_only else "all")
     res = evaluate_closed_loop(cfg, planner_dir=args.planner, grounding_dir=args.grounding,
-                               out=args.out, jobs=args.jobs, progress=not args.json)
+                               out=args.out, jobs=args.jobs, progress=not args.json,
+                               overwrite=args.overwrite)
     if args.json:
-        print(json.dumps({k: v for k, v in res.items() if k != "rollouts_list"}))
+        print(json.dumps({k: v for k, v in res.items() if k != "rollout_outcomes"}))
         return 0
     print(markdown_table(res))
-    print(f"{res['episodes']} scenes, {res['rollouts']} rollouts in {res['wall_s']} s; "
+    n = res["episodes"]
+    recorded = sum(1 for r in res["rollout_outcomes"] if r.get("recording"))
+    print(f"{n} scene{'s' * (n != 1)}, {res['rollouts']} rollouts in {res['wall_s']} s; "
           f"results in {args.out}/results.json, the table in {args.out}/table.md, the "
-          f"overview in {args.out}/overview.rrd (`rerun {args.out}/overview.rrd`)"
-          + ("" if args.no_recordings else
-             f", recordings in {args.out}/rollouts/ (open one with `ventura-viz app "
-             f"{args.out}/rollouts`)"))
+          f"overview in {args.out}/overview.png and {args.out}/overview.rrd "
+          f"(`rerun {args.out}/overview.rrd`)"
+          + (f"; {recorded} recording{'s' * (recorded != 1)} in {args.out}/rollouts/ (watch "
+             f"them with `ventura-viz app {args.out}/rollouts`)" if recorded else
+             "; no recordings"))
     return 0
 
 

@@ -43,7 +43,7 @@ from ventura_viz.vocab import (
 )
 
 CONDITIONS = ("system", "empty_prompt", "gt_mask", "oracle", "straight")
-CONDITION_TITLES = {"system": "ventura-viz", "empty_prompt": "empty prompt",
+CONDITION_TITLES = {"system": "system", "empty_prompt": "empty prompt",
                     "gt_mask": "GT mask + grounding", "oracle": "oracle route",
                     "straight": "straight ahead"}
 CLOSED_LOOP_TASKS = ("object_goal", "obstacle_avoidance", "terrain_preference", "spatial")
@@ -93,7 +93,12 @@ class ClosedLoopConfig:
         if self.episodes < 1:
             raise VenturaError("--episodes must be at least 1")
         if not 0 < self.plan_hz <= self.control_hz:
-            raise VenturaError("--plan-hz must be positive and at most the control rate")
+            raise VenturaError(f"--plan-hz must be positive and at most the control rate "
+                               f"({self.control_hz:g} Hz)")
+        if len(set(self.tasks)) != len(self.tasks) or \
+                len(set(self.conditions)) != len(self.conditions):
+            raise VenturaError("--tasks and --conditions must not repeat a name (a repeated "
+                               "scene would count twice)")
         if self.record not in ("all", "failures", "none"):
             raise VenturaError("record must be all, failures or none")
 
@@ -261,13 +266,13 @@ def run_rollout(world, policy: Policy, cfg: ClosedLoopConfig, group: str = "",
     policy.reset(world)
     pose, ctrl = Pose(), PurePursuit()
     dt = 1.0 / cfg.control_hz
-    ticks_per_plan = max(1, int(round(cfg.control_hz / cfg.plan_hz)))
+    every = ticks_per_plan(cfg)
     traj = [(0.0, pose.x, pose.y, pose.yaw)]
     plans, end, contact, step, idle_plans, plan_ms = [], "time limit", None, 0, 0, 0.0
-    n_ticks = int(round(cfg.time_limit_s / dt))
+    n_ticks = max(1, int(round(cfg.time_limit_s / dt)))
     for tick in range(n_ticks):
         t = tick * dt
-        if tick % ticks_per_plan == 0:
+        if tick % every == 0:
             image, depth = world.observe(pose)
             p = policy.plan(Observation(image, depth, pose, t, step))
             plan_ms += p.ms
@@ -370,16 +375,30 @@ def rollout_name(r: Rollout) -> str:
 _SYSTEM = None
 
 
-def _load(planner_dir, grounding_dir, threads: int):
+def _load(planner_dir, grounding_dir):
+    """The system, loaded once per process. One torch thread whatever --jobs is: a thread
+    count changes the order of float sums, and so, now and then, a borderline outcome; with
+    one thread everywhere the same seed gives the same outcomes with any --jobs (and scenes,
+    not threads, are what use the cores)."""
     global _SYSTEM
     if _SYSTEM is None:
         import torch
 
         from ventura_viz.system import load_system
 
-        torch.set_num_threads(max(1, threads))
+        torch.set_num_threads(1)
         _SYSTEM = load_system(planner_dir, grounding_dir)
     return _SYSTEM
+
+
+def needs_system(cfg: ClosedLoopConfig) -> bool:
+    return any(c in ("system", "empty_prompt", "gt_mask") for c in cfg.conditions)
+
+
+def _load_checked(planner_dir, grounding_dir):
+    from ventura_viz.system import load_system
+
+    return load_system(planner_dir, grounding_dir)
 
 
 def make_policies(cfg: ClosedLoopConfig, system) -> list[Policy]:
@@ -399,16 +418,12 @@ def make_policies(cfg: ClosedLoopConfig, system) -> list[Policy]:
 
 
 def evaluate_scene(spec: SceneSpec, cfg: ClosedLoopConfig, planner_dir=None, grounding_dir=None,
-                   out: str | Path | None = None, threads: int = 1) -> list[dict]:
+                   out: str | Path | None = None) -> list[dict]:
     """Every condition on one scene; recordings written to `out/rollouts` as configured.
     Returns one summary per rollout, with its trajectory (for the overview)."""
     from ventura_viz.sim.rollout import TaskWorld
 
-    system = _load(planner_dir, grounding_dir, threads) if any(
-        c in ("system", "empty_prompt", "gt_mask") for c in cfg.conditions) else None
-    if system is not None and system.grounding is None:
-        raise VenturaError("closed loop needs a grounding policy (the planner's mask alone "
-                           "does not drive the robot); pass --grounding DIR")
+    system = _load(planner_dir, grounding_dir) if needs_system(cfg) else None
     world = TaskWorld.build(spec.seed, spec.task_type, width=cfg.width, height=cfg.height)
     results = []
     try:
@@ -522,7 +537,7 @@ def markdown_table(result: dict) -> str:
 # -- the run -----------------------------------------------------------------------------------
 def evaluate_closed_loop(cfg: ClosedLoopConfig, *, planner_dir=None, grounding_dir=None,
                          out: str | Path | None = None, jobs: int = 1,
-                         progress: bool = True) -> dict:
+                         progress: bool = True, overwrite: bool = False) -> dict:
     """Run `cfg`'s scenes under every condition, `jobs` scenes at a time. With `out`: rollout
     recordings in `out/rollouts/`, an overview `out/overview.rrd` and `out/overview.png`,
     `out/results.json` and `out/table.md` (each written complete or not at all)."""
@@ -531,32 +546,44 @@ def evaluate_closed_loop(cfg: ClosedLoopConfig, *, planner_dir=None, grounding_d
     from ventura_viz.procs import die_with_parent
 
     cfg.validate()
-    specs = scene_plan(cfg)
     if out is not None:
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
+        out = prepare_out(Path(out), overwrite)
+    guidance = cfg.guidance
+    if needs_system(cfg):
+        # load it here first: a missing or broken model folder is one clear error before any
+        # scene starts, not one per worker
+        system = _load(planner_dir, grounding_dir) if jobs <= 1 else \
+            _load_checked(planner_dir, grounding_dir)
+        if system.grounding is None:
+            raise VenturaError("closed loop needs a grounding policy (the planner's mask "
+                               "alone does not drive the robot); pass --grounding DIR")
+        guidance = system.planner.default_guidance if guidance is None else guidance
+    specs = scene_plan(cfg)
     t0 = time.perf_counter()
     rows: list[dict] = []
-    cores = os.cpu_count() or 1
     bar = tqdm(total=len(specs), desc="closed loop", unit="scene", disable=not progress)
     try:
         if jobs <= 1:
             for s in specs:
-                rows += evaluate_scene(s, cfg, planner_dir, grounding_dir, out, threads=cores)
+                rows += evaluate_scene(s, cfg, planner_dir, grounding_dir, out)
                 bar.update()
         else:
-            threads = max(1, cores // jobs)
-            with ProcessPoolExecutor(max_workers=jobs, initializer=die_with_parent) as pool:
-                futures = [pool.submit(evaluate_scene, s, cfg, planner_dir, grounding_dir, out,
-                                       threads) for s in specs]
-                try:
-                    for fut in as_completed(futures):
-                        rows += fut.result()
-                        bar.update()
-                except BaseException:
-                    for f in futures:
-                        f.cancel()
-                    raise
+            pool = ProcessPoolExecutor(max_workers=jobs, initializer=die_with_parent)
+            try:
+                futures = [pool.submit(evaluate_scene, s, cfg, planner_dir, grounding_dir, out)
+                           for s in specs]
+                for fut in as_completed(futures):
+                    rows += fut.result()
+                    bar.update()
+            except BaseException:
+                # Ctrl-C or a failed scene: stop the workers now rather than let them finish
+                # their scenes (their recordings are written temp-then-rename: a killed one
+                # leaves only a temp file, removed on the next run)
+                for proc in list(getattr(pool, "_processes", {}).values()):
+                    proc.terminate()
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
+            pool.shutdown()
     finally:
         bar.close()
     rows.sort(key=lambda r: (_group_order(r["group"]), r["seed"], CONDITIONS.index(r["condition"])))
@@ -567,15 +594,48 @@ def evaluate_closed_loop(cfg: ClosedLoopConfig, *, planner_dir=None, grounding_d
                           "grounding": str(grounding_dir or "bundled"),
                           "simulated_time": "planning takes no simulated time",
                           "renderer": "MuJoCo sample world, flat ground, nominal camera mount",
+                          "guidance_used": guidance,
+                          "plan_hz_effective": round(cfg.control_hz / ticks_per_plan(cfg), 3),
+                          "torch_threads_per_scene": 1,
                           "jobs": jobs}
     result["wall_s"] = round(time.perf_counter() - t0, 1)
-    result["rollouts_list"] = [{k: v for k, v in r.items() if k != "trajectory"} for r in rows]
+    result["rollout_outcomes"] = [{k: v for k, v in r.items() if k != "trajectory"} for r in rows]
     if out is not None:
         write_overview(out / "overview.rrd", specs, rows, cfg)
         write_overview_png(out / "overview.png", specs, rows)
         _write_text(out / "results.json", json.dumps(result, indent=1))
         _write_text(out / "table.md", markdown_table(result))
     return result
+
+
+def prepare_out(out: Path, overwrite: bool) -> Path:
+    """The results folder, made; one that holds an earlier run is refused unless `overwrite`,
+    which removes that run's files (and only those: results, table, overviews, recordings)."""
+    if out.exists() and not out.is_dir():
+        raise VenturaError("--out must be a folder, and this is a file", out)
+    earlier = [out / n for n in ("results.json", "table.md", "overview.rrd", "overview.png")
+               if (out / n).exists()]
+    earlier += sorted((out / "rollouts").glob("*.mcap")) if (out / "rollouts").is_dir() else []
+    if earlier and not overwrite:
+        raise VenturaError(f"holds an earlier closed-loop run ({len(earlier)} files); pass "
+                           "--overwrite to replace it, or choose another --out", out)
+    for f in earlier:
+        f.unlink()
+    if (out / "rollouts").is_dir():
+        for stale in (out / "rollouts").glob(".mcap-*.partial"):   # what a killed run left
+            stale.unlink(missing_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        from ventura_viz.errors import os_error_reason
+
+        raise VenturaError(f"cannot make the --out folder ({os_error_reason(exc)})",
+                           out) from exc
+    return out
+
+
+def ticks_per_plan(cfg: ClosedLoopConfig) -> int:
+    return max(1, int(round(cfg.control_hz / cfg.plan_hz)))
 
 
 def _write_text(path: Path, text: str) -> None:
@@ -606,7 +666,7 @@ def write_overview_png(path: Path, specs: list[SceneSpec], rows: list[dict],
             scene, route = build_task(spec.task_type, np.random.default_rng(spec.seed))
             maps.append(scene_map(scene, route, by_scene.get((spec.group, spec.seed), [])))
     columns = per_group if per_group <= 8 else 6
-    img = tile(maps, columns=columns)
+    img = tile(maps, columns=columns, conditions=list(dict.fromkeys(r["condition"] for r in rows)))
     tmp = path.with_name(f".{path.name}.partial.png")
     cv2.imwrite(str(tmp), img[:, :, ::-1])
     tmp.replace(path)

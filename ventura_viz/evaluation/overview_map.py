@@ -11,8 +11,8 @@ from ventura_viz.sim.textures import TERRAINS
 from ventura_viz.sim.world import X_RANGE, Y_RANGE
 from ventura_viz.vocab import CONDITION_COLOURS
 
-PX_PER_M = 13
-TITLE_PX = 30
+PX_PER_M = 16
+TITLE_PX = 52
 
 
 def _to_px(xy: np.ndarray) -> np.ndarray:
@@ -51,34 +51,55 @@ def scene_map(scene, route: np.ndarray, rows: list[dict]) -> np.ndarray:
         cv2.polylines(img, [tr], False, colour, 2 if r["success"] else 1, cv2.LINE_AA)
         if not r["success"] and len(tr):
             u, v = tr[-1]
-            cv2.line(img, (u - 4, v - 4), (u + 4, v + 4), colour, 2)
-            cv2.line(img, (u - 4, v + 4), (u + 4, v - 4), colour, 2)
+            if r.get("collided"):     # a cross where it hit something, a ring otherwise
+                cv2.line(img, (u - 5, v - 5), (u + 5, v + 5), colour, 2)
+                cv2.line(img, (u - 5, v + 5), (u + 5, v - 5), colour, 2)
+            else:
+                cv2.circle(img, (u, v), 5, colour, 2, cv2.LINE_AA)
     cv2.rectangle(img, (0, 0), (w, TITLE_PX), (25, 25, 25), -1)
-    title = rows[0]["instruction"] if rows else ""
-    cv2.putText(img, title[:34], (4, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (255, 255, 255), 1,
-                cv2.LINE_AA)
-    marks = " ".join(f"{r['condition'][:5]}:{'ok' if r['success'] else 'x'}" for r in rows)
-    cv2.putText(img, marks[:48], (4, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.3, (210, 210, 210), 1,
-                cv2.LINE_AA)
+    words, lines = (rows[0]["instruction"] if rows else "").split(), [""]
+    for word in words:                                        # wrap, never cut
+        trial = f"{lines[-1]} {word}".strip()
+        if cv2.getTextSize(trial, cv2.FONT_HERSHEY_SIMPLEX, 0.42, 1)[0][0] > w - 8 and lines[-1]:
+            lines.append(word)
+        else:
+            lines[-1] = trial
+    for k, line in enumerate(lines[:2]):
+        cv2.putText(img, line, (4, 14 + 15 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.42,
+                    (255, 255, 255), 1, cv2.LINE_AA)
+    x = 4
+    for r in rows:                    # one coloured mark per condition: ok / hit / miss
+        colour = CONDITION_COLOURS.get(r["condition"], (200, 200, 200))
+        word = "ok" if r["success"] else "hit" if r.get("collided") else "miss"
+        cv2.rectangle(img, (x, TITLE_PX - 13), (x + 8, TITLE_PX - 5), colour, -1)
+        cv2.putText(img, word, (x + 11, TITLE_PX - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.36,
+                    (230, 230, 230), 1, cv2.LINE_AA)
+        x += 14 + cv2.getTextSize(word, cv2.FONT_HERSHEY_SIMPLEX, 0.36, 1)[0][0] + 8
     return img
 
 
-def tile(maps: list[np.ndarray], columns: int = 6) -> np.ndarray:
-    """Maps in a grid (with a legend row of the condition colours underneath)."""
+def tile(maps: list[np.ndarray], columns: int = 6, conditions=None) -> np.ndarray:
+    """Maps in a grid, with a legend of the `conditions` drawn (default all) underneath."""
     if not maps:
         return np.zeros((40, 200, 3), np.uint8)
     h, w = maps[0].shape[:2]
     rows = (len(maps) + columns - 1) // columns
     cols = min(columns, len(maps))
-    out = np.full((rows * (h + 4) + 24, cols * (w + 4), 3), 255, np.uint8)
+    legend = [(c, CONDITION_COLOURS[c]) for c in (conditions or CONDITION_COLOURS)
+              if c in CONDITION_COLOURS]
+    legend_w = sum(46 + cv2.getTextSize(c, cv2.FONT_HERSHEY_SIMPLEX, 0.45, 1)[0][0]
+                   for c, _ in legend)
+    out = np.full((rows * (h + 4) + 44, max(cols * (w + 4), legend_w + 12), 3), 255, np.uint8)
     for k, m in enumerate(maps):
         r, c = divmod(k, columns)
         out[r * (h + 4):r * (h + 4) + h, c * (w + 4):c * (w + 4) + w] = m
-    x = 6
-    for name, colour in CONDITION_COLOURS.items():
-        y = out.shape[0] - 8
+    x, y = 6, out.shape[0] - 24
+    for name, colour in legend:
         cv2.line(out, (x, y - 4), (x + 18, y - 4), colour, 3)
-        cv2.putText(out, name, (x + 22, y), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1,
+        cv2.putText(out, name, (x + 22, y), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1,
                     cv2.LINE_AA)
-        x += 30 + 8 * len(name)
+        x += 46 + cv2.getTextSize(name, cv2.FONT_HERSHEY_SIMPLEX, 0.45, 1)[0][0]
+    cv2.putText(out, "thick: success; cross: hit an object; ring: stopped or ended elsewhere; "
+                "white dashes: the oracle route", (6, out.shape[0] - 6),
+                cv2.FONT_HERSHEY_SIMPLEX, 0.4, (60, 60, 60), 1, cv2.LINE_AA)
     return out

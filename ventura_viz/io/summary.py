@@ -90,7 +90,8 @@ def format_summary(info: dict[str, Any]) -> str:
         r = info["rollout"]
         lines.append(f"  rollout       {r.get('condition')}: "
                      f"{'success' if r.get('success') else 'failed'} ({r.get('end')}, "
-                     f"{r.get('time_s')} s, {r.get('path_length_m')} m driven)")
+                     f"{r.get('time_s')} s, {r.get('path_length_m')} m driven"
+                     + (f"; {r['reason']}" if r.get("reason") else "") + ")")
     if info["topics"]:
         lines.append("  topics")
         for topic, t in info["topics"].items():

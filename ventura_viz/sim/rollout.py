@@ -273,6 +273,14 @@ def judge_rollout(world: TaskWorld, trajectory: np.ndarray, *, arrived: bool,
     if obj is not None and len(traj):
         d = np.hypot(traj[:, 0] - obj["x"], traj[:, 1] - obj["y"]) - obj["radius"]
         out["min_clearance_m"] = round(float(d.min()), 3)
+    if not success:
+        out["reason"] = ("touched an object" if collided else
+                         "did not get there" if not arrived else
+                         {"obstacle_avoidance": f"came within 0.5 m of the {task.get('target')}",
+                          "terrain_preference": f"kept off the {task.get('target')}"
+                          if task.get("target") != "gravel" else "drove on the gravel",
+                          "spatial": f"passed the {task.get('target')} on the wrong side"
+                          }.get(tt, "missed the task's criterion"))
     if tt == "terrain_preference" and len(traj) >= 2:
         on = [world.scene.terrain_at(x, y) for x, y in traj]
         name = task["target"]
