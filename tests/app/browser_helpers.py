@@ -97,3 +97,27 @@ class Page:
     def button(self, name: str) -> None:
         self.page.get_by_role("button", name=name, exact=True).first.click()
         time.sleep(0.3)
+
+
+def click_vertices(page, ui: "Page", points, start: int = 0, settle: float = 5.0) -> None:
+    """Click polygon vertices at page `points`, each once the last one has landed. viser's
+    client drops a click that follows another too closely, and on a loaded machine now and
+    then one more: a click whose vertex has not appeared after `settle` seconds is made
+    again (a click is not that late unless lost)."""
+    n = start
+    for x, y in points:
+        for _attempt in range(3):
+            page.mouse.click(x, y)
+            deadline = time.time() + settle
+            while time.time() < deadline:
+                try:
+                    if f": {n + 1} vertices" in ui.value("Tool"):
+                        break
+                except Exception:  # the panel is re-rendering
+                    pass
+                time.sleep(0.1)
+            else:
+                continue
+            break
+        n += 1
+        time.sleep(0.3)

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from browser_helpers import AppProcess, Page
+from browser_helpers import AppProcess, Page, click_vertices
 
 pytestmark = pytest.mark.browser
 
@@ -55,9 +55,8 @@ def test_scrub_layers_polygon_undo_review_caption_export(app, browser, labelled_
     ui.button("Add (P)")
     x0, y0, x1, y1 = canvas_box(page)
     w, h = x1 - x0, y1 - y0
-    for fx, fy in ((0.35, 0.08), (0.65, 0.08), (0.65, 0.25), (0.35, 0.25)):
-        page.mouse.click(x0 + fx * w, y0 + fy * h)
-        time.sleep(0.4)
+    click_vertices(page, ui, [(x0 + fx * w, y0 + fy * h) for fx, fy in
+                              ((0.35, 0.08), (0.65, 0.08), (0.65, 0.25), (0.35, 0.25))])
     ui.wait_text_input("Tool", "4 vertices")
     ui.button("Apply polygon (Enter)")
     deadline = time.time() + 10

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from browser_helpers import AppProcess, Page
+from browser_helpers import AppProcess, Page, click_vertices
 from test_app_browser import VIEWPORT, canvas_box
 
 from ventura_viz.app.canvas import CANVAS_HEIGHT, STRIP_GAP, STRIP_HEIGHT
@@ -137,9 +137,8 @@ def test_every_hotkey(app, browser, labelled_workspace):
     k.focus()
     k.press("add_polygon")
     ui.wait_text_input("Tool", "Add polygon")
-    for fx, fy in ((0.4, 0.6), (0.6, 0.6), (0.75, 0.98), (0.25, 0.98), (0.5, 0.8)):
-        page.mouse.click(x0 + fx * w, y0 + fy * h)
-        time.sleep(0.5)   # viser's client drops a click that follows another too closely
+    click_vertices(page, ui, [(x0 + fx * w, y0 + fy * h) for fx, fy in
+                              ((0.4, 0.6), (0.6, 0.6), (0.75, 0.98), (0.25, 0.98), (0.5, 0.8))])
     ui.wait_text_input("Tool", "5 vertices")
     k.press("undo_vertex")
     ui.wait_text_input("Tool", "4 vertices")
@@ -148,9 +147,8 @@ def test_every_hotkey(app, browser, labelled_workspace):
     k.press("subtract_polygon")
     ui.wait_text_input("Tool", "Subtract polygon")
     k.press("add_polygon")
-    for fx, fy in ((0.4, 0.6), (0.6, 0.6), (0.75, 0.98), (0.25, 0.98)):
-        page.mouse.click(x0 + fx * w, y0 + fy * h)
-        time.sleep(0.5)   # viser's client drops a click that follows another too closely
+    click_vertices(page, ui, [(x0 + fx * w, y0 + fy * h) for fx, fy in
+                              ((0.4, 0.6), (0.6, 0.6), (0.75, 0.98), (0.25, 0.98))])
     ui.wait_text_input("Tool", "4 vertices")
     k.press("apply_polygon")
     wait_until(lambda: failed[0] in store.mask_table(row.id)["edited"], what="the fix")
@@ -247,9 +245,8 @@ def test_propagation_then_undo_and_the_strip_seeks(app, browser, labelled_worksp
     ui.tab("Label")
     ui.button("Add (P)")
     w, h = x1 - x0, y1 - y0
-    for fx, fy in ((0.45, 0.55), (0.55, 0.55), (0.7, 0.98), (0.3, 0.98)):
-        page.mouse.click(x0 + fx * w, y0 + fy * h)
-        time.sleep(0.5)   # viser's client drops a click that follows another too closely
+    click_vertices(page, ui, [(x0 + fx * w, y0 + fy * h) for fx, fy in
+                              ((0.45, 0.55), (0.55, 0.55), (0.7, 0.98), (0.3, 0.98))])
     ui.wait_text_input("Tool", "4 vertices")
     ui.button("Apply polygon (Enter)")
     wait_until(lambda: set(failed[1:]) <= set(store.mask_table(row.id)["propagated"]),
