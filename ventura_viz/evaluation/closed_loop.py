@@ -19,6 +19,7 @@ Compute time is not simulated time: a slow planner is not penalised here, and th
 
 from __future__ import annotations
 
+import abc
 import json
 import os
 import time
@@ -157,15 +158,18 @@ class PlanStep:
     ms: float = 0.0
 
 
-class Policy:
+class Policy(abc.ABC):
+    """What drives a rollout: `plan` turns an observation into waypoints."""
+
     name = ""
 
     def reset(self, world) -> None:
         self.world = world
         self.progress = 0
 
+    @abc.abstractmethod
     def plan(self, obs: Observation) -> PlanStep:
-        raise NotImplementedError
+        """Waypoints (and the mask they came from, if any) for this observation."""
 
 
 class SystemPolicy(Policy):
