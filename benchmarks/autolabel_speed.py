@@ -65,6 +65,37 @@ def label_once(path: str, tracker: str | None) -> None:
     print(f"{res.frames / dt} {rss}")
 
 
+def track_speed(path: Path, repo: Path, frames: int, queries: int) -> dict:
+    """Tracker speed alone, `lk` against CoTracker3 (the official architecture with RANDOM
+    weights: the vendored code has none, so this is speed and memory only, never quality), on
+    the first `frames` frames of `path` with `queries` crumbs from its first frame. CPU seconds
+    per frame, so the figure does not depend on how many cores were free."""
+    from ventura_viz.io import open_recording
+    from ventura_viz.tracking import make_tracker
+
+    rec = open_recording(path)
+    video = np.stack([rec.frame(i) for i in range(frames)])
+    w, h = rec.image_size
+    rng = np.random.default_rng(0)
+    q = np.c_[np.zeros(queries), rng.uniform([0.2 * w, 0.5 * h], [0.8 * w, 0.95 * h],
+                                             (queries, 2))].astype(np.float32)
+    out = {}
+    for name, tracker in (("lk", make_tracker("lk")),
+                          ("cotracker3_random", make_tracker("cotracker3", repo=repo,
+                                                             random_weights=True))):
+        if name != "lk":
+            tracker._load()          # loading is not tracking
+        c0, t0 = time.process_time(), time.perf_counter()
+        tracker.track(video, q)
+        out[f"cpu_s_per_frame_{name}"] = round((time.process_time() - c0) / frames, 3)
+        out[f"wall_s_per_frame_{name}"] = round((time.perf_counter() - t0) / frames, 3)
+    out["ratio_cotracker3_to_lk_cpu"] = round(out["cpu_s_per_frame_cotracker3_random"]
+                                              / max(out["cpu_s_per_frame_lk"], 1e-9), 1)
+    out["cotracker3_clip"] = {"frames": frames, "queries": queries, "size": [w, h],
+                              "variant": "cotracker3_offline", "weights": "random"}
+    return out
+
+
 def run_child(path: Path, tracker: str | None = None) -> tuple[float, float]:
     out = subprocess.run([sys.executable, __file__, "--child", str(path)]
                          + (["--tracker", tracker] if tracker else []), capture_output=True,
@@ -79,6 +110,11 @@ def main() -> None:
     ap.add_argument("--long-frames", type=int, default=10_000)
     ap.add_argument("--child")
     ap.add_argument("--tracker", help=argparse.SUPPRESS)
+    ap.add_argument("--cotracker-repo", type=Path,
+                    default=Path(__file__).resolve().parents[2] / "shared" / "vendor" /
+                    "co-tracker", help="local co-tracker clone (skipped when absent)")
+    ap.add_argument("--cotracker-frames", type=int, default=24)
+    ap.add_argument("--cotracker-queries", type=int, default=100)
     args = ap.parse_args()
     if args.child:
         label_once(args.child, args.tracker)
@@ -95,6 +131,9 @@ def main() -> None:
             result[f"fps_{w}x{h}"] = round(fps, 1)
             if w == 320:
                 result["fps_320x240_lk"] = round(run_child(p, "lk")[0], 1)
+                if (args.cotracker_repo / "hubconf.py").exists():
+                    result.update(track_speed(p, args.cotracker_repo, args.cotracker_frames,
+                                              args.cotracker_queries))
                 result["ratio_to_lk"] = round(fps / max(result["fps_320x240_lk"], 1e-9), 3)
                 result["peak_rss_mb_short"] = round(rss, 1)
                 mid = Path(tmp) / "mid.mcap"

@@ -3,8 +3,11 @@ the same recording (the baseline: a recording's own camera stream).
 
 A sample-world episode is auto-labelled, then logged with everything (image, pinhole, pose,
 trajectory, crumbs with trails, auto and ground-truth masks, waypoints, captions, quality).
-Keys: fps_logged, rrd_bytes_per_frame, jpeg_bytes_per_frame, bytes_ratio (target <= 1.2),
-bytes_ratio_images_only (the recording without labels).
+Keys: fps_logged, rrd_bytes_per_frame, jpeg_bytes_per_frame, bytes_ratio (target <= 1.2; what
+`ventura-viz log` writes by default: the JPEGs as they are, masks as outlines, a thinned set of
+crumbs without trails), bytes_ratio_images_only (the recording without labels),
+bytes_ratio_full_detail (`--all-crumbs --filled-masks --crumb-trails 3`: every crumb with
+trails, masks as class images, as the logger wrote before), peak_rss_mb.
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import emit  # noqa: E402
+from _common import emit, peak_rss_mb  # noqa: E402
 
 
 def main() -> None:
@@ -43,12 +46,18 @@ def main() -> None:
         dt = time.perf_counter() - t0
         plain = Path(tmp) / "plain.rrd"
         log_recording(open_recording(ep), plain)
+        full = Path(tmp) / "full.rrd"
+        log_recording(rec, full, store=ws.store, recording_id=row.id, all_crumbs=True,
+                      filled_masks=True, crumb_trails=3)
         per_frame = out.stat().st_size / len(rec)
         emit({"frames": len(rec), "fps_logged": round(len(rec) / dt, 1),
               "rrd_bytes_per_frame": round(per_frame), "jpeg_bytes_per_frame": round(jpeg),
               "bytes_ratio": round(per_frame / jpeg, 3),
               "bytes_ratio_images_only": round(plain.stat().st_size / len(rec) / jpeg, 3),
-              "target_bytes_ratio": 1.2}, args)
+              "bytes_ratio_full_detail": round(full.stat().st_size / len(rec) / jpeg, 3),
+              "peak_rss_mb": round(peak_rss_mb(), 1),
+              "target_bytes_ratio": 1.2}, args, episode="sample world, seed 8, obstacle "
+         "avoidance, 320x240", labels="autolabel defaults")
 
 
 if __name__ == "__main__":

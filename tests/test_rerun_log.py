@@ -32,9 +32,9 @@ def test_log_cli_writes_verified_rrd_with_labels(labelled_workspace, episodes_di
     df = read_columns(out, ["/world/**", "/captions"])
     cols = set(df.columns)
     cam = "/world/robot/camera"
-    for col in (f"{cam}/image:EncodedImage:blob", f"{cam}/mask_auto:SegmentationImage:buffer",
-                f"{cam}/mask_ground_truth:SegmentationImage:buffer",
-                f"{cam}/mask_edited:SegmentationImage:buffer",
+    for col in (f"{cam}/image:EncodedImage:blob", f"{cam}/mask_auto:LineStrips2D:strips",
+                f"{cam}/mask_ground_truth:LineStrips2D:strips",
+                f"{cam}/mask_edited:LineStrips2D:strips",
                 f"{cam}/crumbs:Points2D:positions", "/world/robot/waypoints:LineStrips3D:strips",
                 "/captions:TextDocument:text", "/world/robot:Transform3D:translation"):
         assert col in cols, col
@@ -52,3 +52,81 @@ def test_log_cli_writes_verified_rrd_with_labels(labelled_workspace, episodes_di
     texts = df["/captions:TextDocument:text"].dropna()
     assert any("go to" in str(t) or "drive" in str(t) or "head" in str(t) or "navigate" in str(t)
                or "move" in str(t) for t in texts)
+
+
+def _fill(strips, shape) -> np.ndarray:
+    import cv2
+
+    canvas = np.zeros(shape, np.uint8)
+    polys = [np.round(np.array([np.asarray(p, np.float32) for p in s]) - 0.5).astype(np.int32)
+             for s in strips]
+    cv2.fillPoly(canvas, polys, 1)   # even-odd: holes come out as holes
+    return canvas > 0
+
+
+def test_masks_as_outlines_redraw_the_mask_and_crumbs_are_thinned(labelled_workspace,
+                                                                  episodes_dir, tmp_path):
+    from ventura_viz.metrics import mask_iou
+    from ventura_viz.rerun_log import CRUMB_CLASS_BASE, rerun_crumbs_at
+
+    ws = labelled_workspace
+    rec_path = sorted(episodes_dir.glob("*.mcap"))[0]
+    row = ws.store.find_recording(rec_path)
+    hole = np.zeros((120, 160), bool)
+    hole[20:100, 30:130] = True
+    hole[50:70, 60:100] = False          # a mask with a hole
+    ws.store.set_mask(row.id, 4, hole)
+    thin, full = tmp_path / "thin.rrd", tmp_path / "all.rrd"
+    run_cli("log", rec_path, "-w", ws.root, "-o", thin, check=True)
+    run_cli("log", rec_path, "-w", ws.root, "-o", full, "--all-crumbs", "--filled-masks",
+            check=True)
+    cam = "/world/robot/camera"
+    df = read_columns(thin, ["/world/**"])
+    ious = []
+    for _, r in df[["frame", f"{cam}/mask_auto:LineStrips2D:strips"]].dropna().iterrows():
+        f = int(r["frame"])
+        mask, _, quality = ws.store.get_mask(row.id, f, "auto")
+        if quality.get("success") and mask.mean() > 0.02:
+            ious.append(mask_iou(_fill(r.iloc[1], mask.shape), mask))
+    assert len(ious) > 20 and np.median(ious) > 0.95, np.median(ious)
+    edited = df[df["frame"] == 4][f"{cam}/mask_edited:LineStrips2D:strips"].dropna().iloc[0]
+    assert mask_iou(_fill(edited, hole.shape), hole) > 0.97
+    # Crumbs: a thinned, drop-time-classed set by default; every visible crumb with
+    # --all-crumbs (and filled class images for the masks).
+    crumbs = ws.store.latest_track_set(row.id).crumbs
+    dfa = read_columns(full, ["/world/**"])
+    assert f"{cam}/mask_auto:SegmentationImage:buffer" in dfa.columns
+    col = f"{cam}/crumbs:Points2D:positions"
+    f = int(df["frame"][df[col].dropna().index[len(df[col].dropna()) // 2]])
+    n_thin = len(df[df["frame"] == f][col].dropna().iloc[0])
+    n_all = len(dfa[dfa["frame"] == f][col].dropna().iloc[0])
+    assert n_all == len(crumbs.at_frame(f)[0])
+    assert 0 < n_thin < n_all / 3
+    classes = df[df["frame"] == f][f"{cam}/crumbs:Points2D:class_ids"].dropna().iloc[0]
+    assert np.all(np.asarray(classes) >= CRUMB_CLASS_BASE)
+    pos, cls, _ = rerun_crumbs_at(crumbs, f, row.frames)
+    assert len(pos) == n_all and len(cls) == n_all
+
+
+def test_mp4_goes_in_as_a_video_asset_with_frame_references(make_mp4, tmp_path):
+    clip = make_mp4(n=30)
+    out = tmp_path / "clip.rrd"
+    run_cli("log", clip, "--no-labels", "-o", out, check=True)
+    cam = "/world/robot/camera"
+    df = read_columns(out, ["/world/**"])
+    assert f"{cam}/image:EncodedImage:blob" not in df.columns
+    refs = df[f"{cam}/image:VideoFrameReference:timestamp"].dropna()
+    assert len(refs) == 30
+    # The file itself (plus the recording's fixed ~80 KB: blueprint, annotation context), not
+    # 30 re-encoded images.
+    images = tmp_path / "as_images.rrd"
+    from ventura_viz.io import open_recording
+    from ventura_viz.rerun_log import RerunFile
+
+    rec = open_recording(clip)
+    with RerunFile(images) as rf:
+        for i in range(len(rec)):
+            rf.set_frame(i, int(rec.timestamps_ns[i]))
+            rf.log_frame(rec, i)
+    assert out.stat().st_size < images.stat().st_size
+    assert out.stat().st_size < clip.stat().st_size + 100_000

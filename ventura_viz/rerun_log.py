@@ -32,6 +32,51 @@ from ventura_viz.vocab import (
 )
 
 CAMERA = "world/robot/camera"
+CRUMB_CLASS_BASE = 100      # crumbs' class ids: CRUMB_CLASS_BASE + drop-time bin
+CRUMB_TIME_BINS = 64
+
+
+def crumb_time_classes(seed_frames: np.ndarray, n_frames: int) -> np.ndarray:
+    """Class id per crumb from its drop frame (the bins of `drop_time_colours`): 2 bytes a
+    crumb in the recording instead of a colour's 4, the colours in the annotation context."""
+    t = np.clip(np.asarray(seed_frames, np.float64) / max(n_frames - 1, 1), 0, 1)
+    return (CRUMB_CLASS_BASE + np.minimum((t * CRUMB_TIME_BINS).astype(int),
+                                          CRUMB_TIME_BINS - 1)).astype(np.uint16)
+
+
+def thin_crumbs(crumbs, columns: int = 5, every_nth_drop: int = 2) -> np.ndarray:
+    """Which crumbs Rerun shows by default: of each drop, `columns` crumbs evenly across the
+    footprint (both edges included), of every `every_nth_drop`-th drop. A tracked recording
+    has hundreds of crumbs in view a frame, which would cost more bytes than its images; the
+    kept ones trace the same path and its edges (`log --all-crumbs` logs every one)."""
+    seeds = np.asarray(crumbs.seed_frame)
+    if len(seeds) == 0:
+        return np.zeros(0, bool)
+    starts = np.r_[0, np.nonzero(np.diff(seeds))[0] + 1]
+    sizes = np.diff(np.r_[starts, len(seeds)])
+    drop = np.repeat(np.arange(len(starts)), sizes)
+    col = np.arange(len(seeds)) - np.repeat(starts, sizes)
+    per = np.repeat(sizes, sizes)
+    keep_col = np.zeros(len(seeds), bool)
+    for k in range(columns):    # evenly spaced column k of each drop's `per` columns
+        keep_col |= col == np.round(k * (per - 1) / max(columns - 1, 1)).astype(int)
+    return keep_col & (drop % every_nth_drop == 0)
+
+
+def mask_outlines(mask: np.ndarray, epsilon_px: float = 1.0) -> list[np.ndarray]:
+    """A mask as closed polygons (outer borders and holes), simplified to `epsilon_px`: a few
+    hundred bytes a frame where a class image costs kilobytes, and two layers drawn as
+    outlines can be compared where filled ones hide each other."""
+    import cv2
+
+    m = (np.asarray(mask) > 0).astype(np.uint8)
+    contours, _ = cv2.findContours(m, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    out = []
+    for c in contours:
+        c = cv2.approxPolyDP(c, epsilon_px, True)[:, 0, :].astype(np.float32) + 0.5
+        if len(c) >= 2:
+            out.append(np.vstack([c, c[:1]]))
+    return out
 
 
 def drop_time_colours(seed_frames: np.ndarray, n_frames: int) -> np.ndarray:
@@ -65,7 +110,8 @@ class RerunFile:
     """A RecordingStream saved to `path`, published atomically when closed."""
 
     def __init__(self, path: str | Path, application_id: str = "ventura_viz",
-                 recording_id: str | None = None):
+                 recording_id: str | None = None, *, filled_masks: bool = False,
+                 extra_sinks: tuple = ()):
         import rerun as rr
 
         self.path = Path(path)
@@ -79,13 +125,26 @@ class RerunFile:
             if pid.isdigit() and not pid_alive(int(pid)):
                 stale.unlink(missing_ok=True)
         self.rr = rr
-        self.stream = rr.RecordingStream(application_id, recording_id=recording_id)
-        self.stream.save(self._tmp, default_blueprint=blueprint())
+        # Chunks of many rows: a chunk per entity and frame (the default tick of a few ms at
+        # logging speed) costs an Arrow schema each, more than the data of small layers.
+        self.stream = rr.RecordingStream(application_id, recording_id=recording_id,
+                                         batcher_config=rr.ChunkBatcherConfig(
+                                             flush_tick=1.0, flush_num_bytes=4 << 20,
+                                             flush_num_rows=1 << 16))
+        # The file, and where asked a viewer it streams to as well (`log --connect`).
+        self.stream.set_sinks(rr.FileSink(self._tmp), *extra_sinks,
+                              default_blueprint=blueprint())
         self.stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        bins = drop_time_colours(np.arange(CRUMB_TIME_BINS) + 0.5, CRUMB_TIME_BINS + 1)
         self.stream.log(CAMERA, rr.AnnotationContext(
             [(0, "background", (0, 0, 0, 0))] +
-            [(c.id, c.label, c.colour) for c in MASK_CLASSES.values()]),
+            [(c.id, c.label, c.colour) for c in MASK_CLASSES.values()] +
+            [(CRUMB_CLASS_BASE + k, f"crumb dropped in the {k + 1}. of {CRUMB_TIME_BINS} "
+              "parts of the recording", tuple(int(v) for v in bins[k]))
+             for k in range(CRUMB_TIME_BINS)]),
             static=True)
+        self._styled: set[str] = set()
+        self.filled_masks = filled_masks
 
     def close(self) -> Path:
         self.stream.flush()
@@ -125,8 +184,37 @@ class RerunFile:
                                                camera_xyz=rr.ViewCoordinates.RDF,
                                                image_plane_distance=0.6), static=True)
 
-    def log_frame(self, rec: Recording, i: int) -> None:
+    def log_video_asset(self, rec: Recording) -> np.ndarray | None:
+        """A recording read from an MP4 file goes in as the file itself (`AssetVideo`, static),
+        each frame a reference into it: no re-encoding, the video's own bytes. Returns the
+        video's frame times (ns) when it worked and they match the recording's frames; None:
+        frames are logged as images."""
+        from ventura_viz.io.video_reader import VideoSource
+
+        source = getattr(rec, "source", None)
+        if source is None or Path(source).suffix.lower() != ".mp4" or \
+                not isinstance(rec.images, VideoSource):
+            return None
+        try:
+            asset = self.rr.AssetVideo(path=source)
+            times = np.asarray(asset.read_frame_timestamps_nanos(), np.int64)
+        except Exception:   # a codec rerun cannot index: fall back to images
+            return None
+        if len(times) != len(rec):
+            return None
+        self.stream.log(f"{CAMERA}/image", asset, static=True)
+        return times
+
+    def log_frame(self, rec: Recording, i: int, video: np.ndarray | None = None) -> None:
         rr = self.rr
+        if video is not None:
+            self.stream.log(f"{CAMERA}/image", rr.VideoFrameReference(
+                nanoseconds=int(video[i])))
+            if rec.poses is not None:
+                P = rec.poses[i]
+                self.stream.log("world/robot", rr.Transform3D(translation=P[:3, 3],
+                                                              mat3x3=P[:3, :3]))
+            return
         enc = rec.encoded(i)
         if enc.kind in ("jpeg", "png"):
             self.stream.log(f"{CAMERA}/image", rr.EncodedImage(
@@ -137,35 +225,65 @@ class RerunFile:
             P = rec.poses[i]
             self.stream.log("world/robot", rr.Transform3D(translation=P[:3, 3], mat3x3=P[:3, :3]))
 
-    def log_mask(self, kind: str, mask: np.ndarray | None, opacity: float = 0.45) -> None:
-        cid = MASK_CLASSES[kind].id
-        if mask is None:
-            self.stream.log(f"{CAMERA}/mask_{kind}", self.rr.Clear(recursive=False))
-            return
-        self.stream.log(f"{CAMERA}/mask_{kind}", self.rr.SegmentationImage(
-            (np.asarray(mask) > 0).astype(np.uint8) * cid, opacity=opacity, draw_order=1.0 + cid))
+    def _style(self, path: str, archetype) -> None:
+        """Constant styling (colours, radii, draw order) logged once, static: per-frame rows
+        then carry only the data."""
+        if path not in self._styled:
+            self.stream.log(path, archetype, static=True)
+            self._styled.add(path)
 
-    def log_crumbs(self, positions: np.ndarray, colours: np.ndarray,
-                   trails: list[np.ndarray] | None = None) -> None:
+    def log_mask(self, kind: str, mask: np.ndarray | None, opacity: float = 0.45) -> None:
+        """A mask layer: outlines by default (`mask_outlines`), a class image (filled) with
+        `filled_masks`."""
         rr = self.rr
-        self.stream.log(f"{CAMERA}/crumbs", rr.Points2D(positions, colors=colours, radii=2.0,
-                                                        draw_order=10.0))
+        cls = MASK_CLASSES[kind]
+        path = f"{CAMERA}/mask_{kind}"
+        if mask is None:
+            self.stream.log(path, rr.Clear(recursive=False))
+            return
+        if self.filled_masks:
+            self.stream.log(path, rr.SegmentationImage(
+                (np.asarray(mask) > 0).astype(np.uint8) * cls.id, opacity=opacity,
+                draw_order=1.0 + cls.id))
+            return
+        self._style(path, rr.LineStrips2D.from_fields(colors=[cls.colour], radii=[1.0],
+                                                       draw_order=1.0 + cls.id,
+                                                       class_ids=[cls.id]))
+        self.stream.log(path, rr.LineStrips2D(mask_outlines(mask)))
+
+    def log_crumbs(self, positions: np.ndarray, class_ids: np.ndarray,
+                   trails: list[np.ndarray] | None = None) -> None:
+        """Crumbs coloured by drop time through the annotation context (`crumb_time_classes`);
+        `trails` (towards the drop frames) only where asked: they repeat later frames' data."""
+        rr = self.rr
+        path = f"{CAMERA}/crumbs"
+        self._style(path, rr.Points2D.from_fields(radii=[2.0], draw_order=10.0))
+        self.stream.log(path, rr.Points2D.from_fields(positions=positions, class_ids=class_ids))
         if trails is not None:
-            self.stream.log(f"{CAMERA}/crumb_trails", rr.LineStrips2D(
-                trails, colors=colours, radii=0.6, draw_order=9.0))
+            self._style(f"{CAMERA}/crumb_trails",
+                        rr.LineStrips2D.from_fields(radii=[0.6], draw_order=9.0))
+            self.stream.log(f"{CAMERA}/crumb_trails", rr.LineStrips2D.from_fields(
+                strips=trails, class_ids=class_ids))
 
     def log_waypoints(self, waypoints_robot: np.ndarray, rec: Recording, mount: CameraMount,
                       name: str = "waypoints", colour=(255, 80, 80)) -> None:
         rr = self.rr
         wp = np.vstack([[0.0, 0.0, 0.0], np.asarray(waypoints_robot, np.float64)])
-        self.stream.log(f"world/robot/{name}", rr.LineStrips3D([wp], colors=[colour], radii=0.03))
-        self.stream.log(f"world/robot/{name}_points", rr.Points3D(wp[1:], colors=[colour],
-                                                                   radii=0.06))
+        self._style(f"world/robot/{name}",
+                    rr.LineStrips3D.from_fields(colors=[colour], radii=[0.03]))
+        self._style(f"world/robot/{name}_points",
+                    rr.Points3D.from_fields(colors=[colour], radii=[0.06]))
+        self.stream.log(f"world/robot/{name}", rr.LineStrips3D.from_fields(
+            strips=[wp.astype(np.float32)]))
+        self.stream.log(f"world/robot/{name}_points", rr.Points3D.from_fields(
+            positions=wp[1:].astype(np.float32)))
         if rec.intrinsics is not None:
             uv, ok = project_robot_points(wp, mount, rec.intrinsics)
             if ok.sum() >= 2:
-                self.stream.log(f"{CAMERA}/{name}_2d", rr.LineStrips2D(
-                    [uv[ok]], colors=[colour], radii=1.5, draw_order=12.0))
+                self._style(f"{CAMERA}/{name}_2d", rr.LineStrips2D.from_fields(
+                    colors=[colour], radii=[1.5], draw_order=12.0))
+                self.stream.log(f"{CAMERA}/{name}_2d", rr.LineStrips2D.from_fields(
+                    strips=[uv[ok].astype(np.float32)]))
 
     def log_caption(self, texts: Iterable[str]) -> None:
         body = "\n\n".join(texts) or "(no caption)"
@@ -182,17 +300,39 @@ class RerunFile:
 def crumbs_at(crumbs, frame: int, n_frames: int, trail: int = 3
               ) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
     """Visible crumbs at `frame` dropped later than it (they trace the future path), their
-    drop-time colours, and trails towards their drop frames."""
+    drop-time colours, and trails towards their drop frames (what the app draws)."""
     idx, pos = crumbs.at_frame(frame)
     colours = drop_time_colours(crumbs.seed_frame[idx], n_frames)
     return pos, colours, crumbs.trails(idx, frame, trail)
 
 
+def rerun_crumbs_at(crumbs, frame: int, n_frames: int, trail: int = 0,
+                    keep: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, list[np.ndarray] | None]:
+    """Visible crumbs at `frame` dropped later than it (they trace the future path), of those
+    `keep` marks (all when None), their drop-time class ids, and with `trail` > 0 trails of
+    that many frames towards their drop frames."""
+    idx, pos = crumbs.at_frame(frame)
+    if keep is not None:
+        sel = keep[idx]
+        idx, pos = idx[sel], pos[sel]
+    classes = crumb_time_classes(crumbs.seed_frame[idx], n_frames)
+    return pos, classes, (crumbs.trails(idx, frame, trail) if trail > 0 else None)
+
+
 def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: int | None = None,
                   mount: CameraMount | None = None, frames: Iterable[int] | None = None,
-                  progress: bool = False, on_progress=None) -> Path:
+                  progress: bool = False, on_progress=None, all_crumbs: bool = False,
+                  crumb_trails: int = 0, filled_masks: bool = False,
+                  extra_sinks: tuple = ()) -> Path:
     """Write `rec` and (with a store) all its labels to the .rrd file `out`. `on_progress(done,
-    total)` is called after each frame."""
+    total)` is called after each frame.
+
+    Compact by default, about the size of the camera stream: the recording's own JPEGs (or
+    its MP4 as a video asset), masks as outlines (`filled_masks`: class images), a thinned
+    set of crumbs (`all_crumbs`: every one; `thin_crumbs`) without trails (`crumb_trails`:
+    that many frames of trail). `extra_sinks` are more rerun sinks beside the file (a gRPC
+    connection to a running viewer)."""
     from tqdm import tqdm
 
     if mount is None and store is not None and recording_id is not None:
@@ -208,15 +348,20 @@ def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: 
     recorded_plan = rec.channels.get(PLAN_MASK_TOPIC)   # a closed-loop rollout's plans
     # Any file name, even one that is not UTF-8, as a valid recording id.
     rid = os.fsencode(rec.source.name).decode("utf-8", "backslashreplace")
-    with RerunFile(out, recording_id=rid) as rf:
+    keep = None
+    if tracks is not None and not all_crumbs:
+        keep = thin_crumbs(tracks.crumbs)
+    with RerunFile(out, recording_id=rid, filled_masks=filled_masks,
+                   extra_sinks=extra_sinks) as rf:
         rf.log_static_geometry(rec, mount)
+        video = rf.log_video_asset(rec)
         last_caption = None
         for n, i in enumerate(tqdm(frames, desc=f"rerun {rid}", unit="frame",
                                    disable=not progress)):
             if on_progress is not None:
                 on_progress(n, len(frames))
             rf.set_frame(i, int(rec.timestamps_ns[i]))
-            rf.log_frame(rec, i)
+            rf.log_frame(rec, i, video=video)
             if gt is not None and gt.has(i):
                 rf.log_mask("ground_truth", gt.get(i)[:, :, 0] > 127)
             if recorded_plan is not None and recorded_plan.has(i):
@@ -239,7 +384,8 @@ def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: 
                 elif kind in ("edited", "propagated") and i - 1 in table.get(kind, {}):
                     rf.log_mask(kind, None)   # a run of them ended: clear the layer
             if tracks is not None:
-                rf.log_crumbs(*crumbs_at(tracks.crumbs, i, len(rec)))
+                rf.log_crumbs(*rerun_crumbs_at(tracks.crumbs, i, len(rec),
+                                               trail=crumb_trails, keep=keep))
             wp = store.get_waypoints(recording_id, i)
             if wp is not None:
                 rf.log_waypoints(wp[0], rec, mount)

@@ -127,3 +127,62 @@ def test_export_replaces_atomically(labelled_workspace, tmp_path):
     assert json.loads((out / "dataset.json").read_text())["samples"] == res.samples
     assert [p.name for p in tmp_path.iterdir()] == ["ws", "ds"] or set(
         p.name for p in tmp_path.iterdir()) == {"ws", "ds"}
+
+
+def test_lerobot_export_round_trip(labelled_workspace, tmp_path):
+    """LeRobot v3.0: read back with pyarrow / pandas / PyAV the way LeRobot's loader does
+    (its own class needs torchvision, which cannot load beside this torch): every frame's
+    video image, mask, waypoints and instruction equal what the workspace holds."""
+    import av
+    import pandas as pd
+    import pyarrow.parquet as pq
+
+    from ventura_viz.datasets.lerobot import CAMERA, MASK
+    from ventura_viz.io import open_recording
+    from ventura_viz.store.label_store import decode_mask
+
+    ws = labelled_workspace
+    accept_all(ws)
+    out = tmp_path / "lr"
+    proc = run_cli("export", "-w", ws.root, "--out", out, "--format", "lerobot", "--stride",
+                   "2", check=True)
+    assert "exported" in proc.stdout
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert info["codebase_version"] == "v3.0" and info["fps"] == 5     # 10 fps / stride 2
+    assert info["total_episodes"] == 3
+    data = pq.read_table(out / "data/chunk-000/file-000.parquet").to_pandas()
+    episodes = pq.read_table(out / "meta/episodes/chunk-000/file-000.parquet").to_pandas()
+    tasks = pd.read_parquet(out / "meta" / "tasks.parquet")     # what LeRobot's load_tasks does
+    assert len(data) == info["total_frames"] == episodes["length"].sum()
+    assert tasks.index.name is None and set(tasks["task_index"]) == set(data["task_index"])
+    task_of = {int(i): t for t, i in tasks["task_index"].items()}
+    with av.open(str(out / f"videos/{CAMERA}/chunk-000/file-000.mp4")) as c:
+        video = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
+    assert len(video) == len(data)
+    rows = {r.name: r for r in ws.store.recordings()}
+    for _, ep in episodes.iterrows():
+        a, b = ep["dataset_from_index"], ep["dataset_to_index"]
+        t0 = ep[f"videos/{CAMERA}/from_timestamp"]
+        assert abs(t0 - a / info["fps"]) < 1e-6
+        assert list(data["frame_index"][a:b]) == list(range(b - a))
+    # Frame by frame for one episode: the exported frames are frames 0, 2, 4 ... of a recording
+    ep = episodes.iloc[1]
+    a = int(ep["dataset_from_index"])
+    name = sorted(rows)[1]
+    rec = open_recording(ws.store.resolve_path(rows[name].id))
+    for k in (0, 7, int(ep["length"]) - 1):
+        f = 2 * k
+        r = data.iloc[a + k]
+        assert int(r["observation.timestamp_ns"]) == int(rec.timestamps_ns[f])
+        src = rec.frame(f).astype(float)
+        mse = np.mean((video[a + k].astype(float) - src) ** 2)
+        assert 10 * np.log10(255 ** 2 / max(mse, 1e-9)) > 30      # H.264 at crf 18
+        mask = ws.store.get_mask(rows[name].id, f)[0]
+        assert np.array_equal(decode_mask(r[MASK]["bytes"]), mask)
+        wp = ws.store.get_waypoints(rows[name].id, f)
+        np.testing.assert_allclose(np.asarray(r["action"]), wp[0].reshape(-1), atol=1e-6)
+        caption = [c for c in ws.store.captions(rows[name].id, f) if c.kind in ("seed", "human")]
+        assert task_of[int(r["task_index"])] == caption[0].text
+    stats = json.loads((out / "meta" / "stats.json").read_text())
+    assert np.asarray(stats[CAMERA]["mean"]).shape == (3, 1, 1)
+    assert len(stats["action"]["mean"]) == info["features"]["action"]["shape"][0]

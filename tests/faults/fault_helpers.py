@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -11,9 +12,16 @@ from pathlib import Path
 VENTURA = Path(sys.executable).with_name("ventura-viz")
 
 
+def _as_at_a_terminal() -> None:
+    """Ctrl-C as at a terminal: a suite started in the background (`make test &`, a CI
+    runner's job) inherits SIGINT ignored, and the child would never see the test's Ctrl-C."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def start_cli(*args, **kwargs) -> subprocess.Popen:
     return subprocess.Popen([str(VENTURA), *map(str, args)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, **kwargs)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_as_at_a_terminal,
+                            **kwargs)
 
 
 def kill_after(proc: subprocess.Popen, seconds: float, sig: int = 9) -> bool:

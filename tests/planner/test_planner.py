@@ -228,3 +228,39 @@ def test_train_planner_and_grounding_end_to_end(labelled_workspace, tmp_path):
     bad = run_cli("train", "planner", "--data", tmp_path / "ds", "--out", tmp_path / "ft2",
                   "--init-from", tmp_path / "ds")
     assert bad.returncode == 2 and "--init-from" in bad.stderr
+
+
+def test_planner_training_under_accelerate_launch_with_two_processes(labelled_workspace,
+                                                                     tmp_path):
+    """`accelerate launch --multi_gpu --num_processes 2` on a machine without GPUs: two CPU
+    processes (gloo DDP; accelerate's `--cpu` would start one) train one planner; the main
+    process alone writes it, and both end with the same weights."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from ventura_viz.datasets.export import ExportOptions, export_dataset
+    from ventura_viz.planner.pipeline import PathPlanPipeline
+
+    export_dataset(labelled_workspace, tmp_path / "ds",
+                   ExportOptions(statuses=("unreviewed",), mask_source="ground_truth",
+                                 stride=6, fractions=(0.34, 0.33, 0.33)))
+    bindir = Path(sys.executable).parent
+    proc = subprocess.run(
+        [str(bindir / "accelerate"), "launch", "--multi_gpu", "--num_processes", "2",
+         "--num_machines", "1", "--mixed_precision", "no", "--dynamo_backend", "no",
+         str(bindir / "ventura-viz"), "train", "planner", "--data", str(tmp_path / "ds"),
+         "--out", str(tmp_path / "planner"), "--steps", "4", "--vae-steps", "3",
+         "--batch-size", "2", "--val-every", "4", "--resolution", "48", "64",
+         "--vae-crop", "24", "32"],
+        capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summaries = [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
+    assert len(summaries) == 1, proc.stdout          # the main process reports, once
+    s = summaries[0]
+    assert s["processes"] == 2 and s["replicas_in_sync"] is True and s["steps"] == 4
+    pipe = PathPlanPipeline.from_pretrained(tmp_path / "planner")
+    assert pipe.resolution == (48, 64)
+    assert (tmp_path / "planner" / "training.rrd").exists()
+    assert not list((tmp_path / "planner").glob("**/*.partial"))

@@ -21,7 +21,10 @@ VERBS = ("info", "convert", "sample", "autolabel", "workspace", "export", "log",
          "eval", "pack_models")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(verb_to_run: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line. A verb's `add_heavy_arguments` (options whose definitions need
+    a slow import, like rerun's standard ones) are added for `verb_to_run` only, or for every
+    verb when it is None, so that starting one verb never pays for another's imports."""
     parser = argparse.ArgumentParser(
         prog="ventura-viz",
         description="Turn robot logs into language-conditioned path-planning datasets: ingest, "
@@ -32,6 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
         verb = importlib.import_module(f"ventura_viz.commands.{name}")
         p = sub.add_parser(verb.NAME, help=verb.HELP, description=verb.HELP)
         verb.add_arguments(p)
+        if hasattr(verb, "add_heavy_arguments") and verb_to_run in (None, verb.NAME):
+            verb.add_heavy_arguments(p)
         p.set_defaults(_run=verb.run)
     return parser
 
@@ -43,10 +48,11 @@ def main(argv: list[str] | None = None) -> int:
     for stream in (sys.stdout, sys.stderr):
         if hasattr(stream, "reconfigure"):
             stream.reconfigure(errors="backslashreplace")
-    parser = build_parser()
     from ventura_viz.commands.eval import normalise_argv
 
-    args = parser.parse_args(normalise_argv(list(sys.argv[1:] if argv is None else argv)))
+    argv = normalise_argv(list(sys.argv[1:] if argv is None else argv))
+    parser = build_parser(next((a for a in argv if a in VERBS), ""))
+    args = parser.parse_args(argv)
     try:
         return int(args._run(args) or 0)
     except VenturaError as exc:

@@ -49,7 +49,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--caption-key-env", default="VENTURA_CAPTION_API_KEY",
                    help="environment variable holding the endpoint's API key")
     p.add_argument("--caption-model", default="gpt-4o-mini", help="model name for the endpoint")
-    p.add_argument("--jobs", type=positive_int, default=1, help="recordings labelled in parallel")
+    p.add_argument("--jobs", type=positive_int, default=None,
+                   help="recordings labelled in parallel on this machine (default 1; with "
+                        "--ray local: the local cluster's workers, default one per core)")
+    p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
+                   help="label on a Ray cluster: 'local' (the default when no ADDRESS is "
+                        "given: a cluster started on this machine), 'auto' (the cluster this "
+                        "machine joined with `ray start`) or HOST:PORT. One task per recording, "
+                        "long ones in pieces; only this process writes the workspace. Put it "
+                        "after the recordings")
+    p.add_argument("--piece-frames", type=positive_int, default=None,
+                   help="with --ray: recordings longer than this are split into pieces of "
+                        "about this many frames, labelled as separate tasks (default 3000)")
     p.add_argument("--force", action="store_true", help="re-label finished recordings")
     add_geometry_args(p)
     p.add_argument("--reset-geometry", action="store_true",
@@ -68,6 +79,12 @@ def run(args: argparse.Namespace) -> int:
     if args.horizon > 3600:
         raise VenturaError(f"--horizon {args.horizon:g} s is too long (at most 3600 s)")
     geo = geometry_kwargs(args)   # one clear error, before any work
+    if args.piece_frames is not None and not args.ray:
+        raise VenturaError("--piece-frames needs --ray")
+    if args.ray:
+        from ventura_viz.jobs.distributed import check_address
+
+        check_address(args.ray)
     paths = expand_paths(args.paths)
     if not paths:
         raise VenturaError("no recordings found in the given paths")
@@ -80,8 +97,21 @@ def run(args: argparse.Namespace) -> int:
     base = args.caption_endpoint or os.environ.get("VENTURA_CAPTION_BASE_URL")
     endpoint = (ChatEndpoint(base_url=base, api_key=os.environ.get(args.caption_key_env, ""),
                              model=args.caption_model) if base else None)
-    results = label_many(args.workspace, paths, cfg, topics=topic_kwargs(args) or None,
-                         force=args.force, endpoint=endpoint, jobs=args.jobs, progress=True)
+    if args.ray:
+        from ventura_viz.jobs.distributed import DEFAULT_PIECE_FRAMES, label_many_ray
+
+        address = check_address(args.ray)
+        jobs = args.jobs or os.cpu_count() or 1
+        results = label_many_ray(args.workspace, paths, cfg, address=address,
+                                 num_cpus=jobs if address == "local" else None,
+                                 topics=topic_kwargs(args) or None, force=args.force,
+                                 endpoint=endpoint,
+                                 piece_frames=args.piece_frames or DEFAULT_PIECE_FRAMES,
+                                 progress=True)
+    else:
+        results = label_many(args.workspace, paths, cfg, topics=topic_kwargs(args) or None,
+                             force=args.force, endpoint=endpoint, jobs=args.jobs or 1,
+                             progress=True)
     print_summary(results)
     errors = list(dict.fromkeys(r["error"] for r in results if r["status"] == "error"))
     for e in errors:

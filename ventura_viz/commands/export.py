@@ -26,7 +26,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--format", choices=FORMATS, default=d.format,
                    help=f"ventura: images/, masks/, samples.parquet, dataset.json (default "
                         f"{d.format}); gnm: GNM/NoMaD/LeLaN trajectory folders; mcap: "
-                        "recordings with label channels")
+                        "recordings with label channels; lerobot: a LeRobot v3.0 dataset (an "
+                        "episode per recording, the camera as H.264 video, the path mask as an "
+                        "image feature, waypoints as the action, the instruction as the task)")
     p.add_argument("--status", nargs="+", choices=REVIEW_STATUSES, default=list(d.statuses),
                    help=f"review statuses to include (default: {' '.join(d.statuses)})")
     p.add_argument("--task-types", nargs="+", choices=TASK_TYPES, help="only these task types")

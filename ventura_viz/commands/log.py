@@ -3,13 +3,34 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
-from ventura_viz.commands._args import add_topic_args, add_workspace_arg, topic_kwargs
+from ventura_viz.commands._args import (
+    add_topic_args,
+    add_workspace_arg,
+    nonnegative_int,
+    topic_kwargs,
+)
 from ventura_viz.errors import VenturaError
 
 NAME = "log"
-HELP = "write a recording and all its labels to a Rerun .rrd file"
+HELP = "write a recording and all its labels to a Rerun .rrd file (and stream or serve it)"
+
+DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"
+
+# rerun's standard script options (`rr.script_add_args`), with what they do here.
+RERUN_HELP = {
+    "headless": "write the .rrd only (the default here: nothing is spawned)",
+    "connect": "also stream to a running Rerun viewer (`rerun`), at --url or "
+               f"{DEFAULT_VIEWER_URL}",
+    "serve": "after writing, serve the .rrd with Rerun's web viewer on 127.0.0.1 and print "
+             "its address (Ctrl-C stops it)",
+    "url": "the viewer --connect streams to",
+    "save": "the .rrd to write (the same as --out)",
+    "stdout": "write the .rrd to standard output (pipe it into `rerun -`); messages go to "
+              "standard error",
+}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -17,29 +38,125 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_workspace_arg(p)
     p.add_argument("-o", "--out", type=Path, help="output .rrd (default: WS/rerun/NAME.rrd)")
     p.add_argument("--no-labels", action="store_true", help="log the recording only")
+    p.add_argument("--all-crumbs", action="store_true",
+                   help="log every breadcrumb (default: 5 across the footprint of every other "
+                        "drop, which keeps the file about the size of the camera stream)")
+    p.add_argument("--crumb-trails", type=nonnegative_int, default=0, metavar="FRAMES",
+                   help="draw each crumb's trail over this many frames towards its drop "
+                        "(default 0: none; trails repeat later frames' positions)")
+    p.add_argument("--filled-masks", action="store_true",
+                   help="log masks as filled class images (default: outlines, a fraction of "
+                        "the bytes, and layers that do not hide each other)")
     add_topic_args(p, stored=True)
+
+
+def add_heavy_arguments(p: argparse.ArgumentParser) -> None:
+    import rerun as rr
+
+    group = p.add_argument_group("Rerun's standard options")
+    before = set(id(a) for a in p._actions)
+    rr.script_add_args(group)
+    for action in p._actions:
+        if id(action) not in before and action.dest in RERUN_HELP:
+            action.help = RERUN_HELP[action.dest]
 
 
 def run(args: argparse.Namespace) -> int:
     from ventura_viz.io import open_recording
     from ventura_viz.rerun_log import log_recording
 
-    store = rid = None
     out = args.out
+    for name in RERUN_HELP:   # when run without the heavy options (a library call)
+        if not hasattr(args, name):
+            setattr(args, name, None)
+    if args.save is not None:
+        save = Path(args.save)
+        if out is not None and out != save:
+            raise VenturaError(f"--out {out} and --save {save} name different files")
+        out = save
+    if sum(bool(x) for x in (args.serve, args.stdout)) > 1:
+        raise VenturaError("--serve and --stdout exclude each other")
+    if args.url and not args.connect:
+        raise VenturaError("--url needs --connect")
+    tmp_for_stdout = None
+    if args.stdout and out is None and args.no_labels:
+        import tempfile
+
+        tmp_for_stdout = Path(tempfile.mkdtemp(prefix="ventura-log-")) / "out.rrd"
+        out = tmp_for_stdout
+    store = rid = None
     if args.no_labels:
+        if out is None:
+            raise VenturaError("--out (or --save) is required with --no-labels")
+        if out.suffix != ".rrd":
+            raise VenturaError("output must end in .rrd", out)
         rec = open_recording(args.path, **topic_kwargs(args))
     else:
         from ventura_viz.store.workspace import Workspace
 
+        if out is not None and out.suffix != ".rrd":
+            raise VenturaError("output must end in .rrd", out)
         ws = Workspace(args.workspace)
         row = ws.store.register_recording(args.path, topics=topic_kwargs(args))
         rec = ws.open_recording(row.id)
         store, rid = ws.store, row.id
         out = out or ws.rerun_dir / f"{row.file_stem}.rrd"
-    if out is None:
-        raise VenturaError("--out is required with --no-labels")
-    if out.suffix != ".rrd":
-        raise VenturaError("output must end in .rrd", out)
-    log_recording(rec, out, store=store, recording_id=rid, progress=True)
-    print(f"wrote {out}  (open with: rerun {out})")
+    sinks = ()
+    if args.connect:
+        import rerun as rr
+
+        sinks = (rr.GrpcSink(args.url or DEFAULT_VIEWER_URL),)
+    say = sys.stderr if args.stdout else sys.stdout
+    log_recording(rec, out, store=store, recording_id=rid, progress=True,
+                  all_crumbs=args.all_crumbs, crumb_trails=args.crumb_trails,
+                  filled_masks=args.filled_masks, extra_sinks=sinks)
+    if args.stdout:
+        with open(out, "rb") as f:
+            while chunk := f.read(1 << 20):
+                sys.stdout.buffer.write(chunk)
+        sys.stdout.buffer.flush()
+        if tmp_for_stdout is not None:
+            tmp_for_stdout.unlink(missing_ok=True)
+            tmp_for_stdout.parent.rmdir()
+        else:
+            print(f"wrote {out}", file=say)
+        return 0
+    print(f"wrote {out}  (open with: rerun {out})", file=say)
+    if args.connect:
+        print(f"streamed to the viewer at {args.url or DEFAULT_VIEWER_URL}", file=say)
+    if args.serve:
+        return serve(out)
+    return 0
+
+
+def serve(rrd: Path) -> int:
+    """Rerun's own web viewer for `rrd`, bound to 127.0.0.1, until Ctrl-C."""
+    import subprocess
+    import urllib.parse
+
+    from ventura_viz.app.server import free_port, rerun_binary, wait_for_port
+    from ventura_viz.procs import die_with_parent
+
+    web, grpc = free_port(), free_port()
+    proc = subprocess.Popen([rerun_binary(), "--serve-web", "--bind", "127.0.0.1",
+                             "--web-viewer-port", str(web), "--port", str(grpc), str(rrd)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            preexec_fn=die_with_parent)
+    try:
+        wait_for_port(web, proc)
+        if proc.poll() is not None:
+            raise VenturaError("Rerun's web viewer did not start", rrd)
+        source = urllib.parse.quote(f"rerun+http://127.0.0.1:{grpc}/proxy", safe="")
+        print(f"serving on 127.0.0.1: http://127.0.0.1:{web}/?url={source}  (Ctrl-C stops)",
+              flush=True)
+        proc.wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
     return 0

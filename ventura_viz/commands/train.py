@@ -126,7 +126,11 @@ def _train_grounding(args: argparse.Namespace) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    import os
+
     summary = args._train(args)
+    if os.environ.get("RANK", "0") != "0":   # `accelerate launch`: the main process reports
+        return 0
     print(json.dumps({k: v for k, v in summary.items() if k != "config"}, default=str))
     print(f"saved to {args.out}")
     return 0

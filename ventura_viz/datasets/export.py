@@ -1,4 +1,5 @@
-"""Curated dataset export: `ventura` (Parquet + images + masks), `gnm`, and `mcap` formats.
+"""Curated dataset export: `ventura` (Parquet + images + masks), `gnm`, `mcap` and `lerobot`
+(LeRobot v3.0: `datasets.lerobot`) formats.
 
 Exports are built in a temp folder beside the target, read back and validated, then renamed into
 place: a failed or interrupted export never leaves a half-written dataset under the real name.
@@ -47,7 +48,7 @@ class ExportOptions:
     """What to export and how.
 
     Attributes:
-        format: `ventura` (default), `gnm` or `mcap`.
+        format: `ventura` (default), `gnm`, `mcap` or `lerobot`.
         statuses: review statuses to include (default: accepted only).
         task_types: only frames of these task types (None: all).
         recordings: only these recordings (names, paths or ids; None: all).
@@ -413,7 +414,8 @@ def _image_bytes(rec, frame: int) -> bytes:
 
 def _write(ws: Workspace, root: Path, opts: ExportOptions, tick, left_out: dict,
            spec: WaypointSpec):
-    writer = {"ventura": _write_ventura, "gnm": _write_gnm, "mcap": _write_mcap}[opts.format]
+    writer = {"ventura": _write_ventura, "gnm": _write_gnm, "mcap": _write_mcap,
+              "lerobot": _write_lerobot}[opts.format]
     yield from writer(ws, root, opts, tick, left_out, spec)
 
 
@@ -470,6 +472,13 @@ def _write_gnm(ws, root: Path, opts, tick, left_out, spec):
     yield from samples
 
 
+def _write_lerobot(ws, root: Path, opts, tick, left_out, spec):
+    from ventura_viz.datasets.lerobot import write_lerobot
+
+    yield from write_lerobot(root, collect_samples(ws, opts, tick, left_out, spec), spec,
+                             stride=opts.stride)
+
+
 def _write_mcap(ws, root: Path, opts, tick, left_out, spec):
     from ventura_viz.io.mcap_writer import Ros2McapWriter, copy_recording
 
@@ -508,6 +517,10 @@ def validate_export(root: Path, fmt: str, expected: int) -> None:
         for rel in table.column("image_path").to_pylist() + table.column("mask_path").to_pylist():
             if cv2.imread(str(root / rel), cv2.IMREAD_UNCHANGED) is None:
                 raise VenturaError(f"export check: {rel} is unreadable", root)
+    elif fmt == "lerobot":
+        from ventura_viz.datasets.lerobot import validate
+
+        validate(root, expected)
     elif fmt == "gnm":
         n = 0
         for traj in (p for p in root.iterdir() if (p / "traj_data.pkl").exists()):

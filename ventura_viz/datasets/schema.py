@@ -15,7 +15,7 @@ from ventura_viz.errors import VenturaError
 from ventura_viz.vocab import WaypointSpec
 
 FORMAT_VERSION = 1
-FORMATS = ("ventura", "gnm", "mcap")
+FORMATS = ("ventura", "gnm", "mcap", "lerobot")
 SPLITS = ("train", "val", "test")
 META_NAME = "dataset.json"
 SAMPLES_NAME = "samples.parquet"

@@ -94,13 +94,10 @@ class AutolabelResult:
     geometry: dict = field(default_factory=dict)
 
 
-def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *,
-                        topics: dict | None = None, force: bool = False,
-                        endpoint: ChatEndpoint | None = None,
-                        progress: Callable[[int, int], None] | None = None) -> AutolabelResult:
-    """Label one recording into `ws`. `topics` choose the camera (and pose, camera info) and
-    are remembered by the workspace; `progress(done_frames, total_frames)` is called as it
-    goes."""
+def begin_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *,
+                    topics: dict | None = None, force: bool = False):
+    """Register `path` and decide whether it needs labelling: (row, recording, result), the
+    result's status "labelled" when it does, else "skipped" / "static" (and complete)."""
     store = ws.store
     row = store.register_recording(path, topics=topics)
     rec = ws.open_recording(row.id)
@@ -121,7 +118,7 @@ def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *
         inside = [v["quality"].get("inside_fraction") for v in table.values() if v["success"]]
         inside = [x for x in inside if x is not None]
         result.mean_inside_fraction = float(np.mean(inside)) if inside else 0.0
-        return result
+        return row, rec, result
     if len(rec) < cfg.min_frames:
         raise VenturaError(f"too short to auto-label: {len(rec)} frames (need at least "
                            f"{cfg.min_frames})", path)
@@ -130,22 +127,98 @@ def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *
         result.warnings.append(f"the robot moves only {rec.path_length_m:.2f} m: no future path "
                                "to label (static recording)")
         _import_ground_truth(store, row.id, rec)
-        return result
+        return row, rec, result
     if interrupted:
         result.warnings.append("an interrupted earlier run left partial labels, never shown; "
                                "they were discarded and the recording labelled afresh")
+    return row, rec, result
 
+
+def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *,
+                        topics: dict | None = None, force: bool = False,
+                        endpoint: ChatEndpoint | None = None,
+                        progress: Callable[[int, int], None] | None = None) -> AutolabelResult:
+    """Label one recording into `ws`. `topics` choose the camera (and pose, camera info) and
+    are remembered by the workspace; `progress(done_frames, total_frames)` is called as it
+    goes."""
+    store = ws.store
+    row, rec, result = begin_recording(ws, path, cfg, topics=topics, force=force)
+    if result.status != "labelled":
+        return result
+    plan, track_set = start_labelling(ws, row, rec, cfg, result)
+    done = [0]
+
+    def tick(n: int) -> None:
+        done[0] += n
+        if progress:
+            progress(done[0], len(rec))
+
+    stats = label_frames(rec, cfg, plan, StoreSink(store, row.id, track_set), progress=tick)
+    return finish_labelling(store, row.id, rec, cfg, endpoint, track_set, stats, result)
+
+
+def start_labelling(ws: Workspace, row, rec, cfg: AutolabelConfig, result: AutolabelResult):
+    """Resolve the geometry, derive the plan and begin a staged run: (plan, track set id)."""
     geometry = robot_geometry(ws, row, rec, cfg)
     result.geometry = geometry.to_dict()
     result.warnings += geometry.notes
+    plan = plan_labelling(rec, cfg, geometry)
+    result.warnings += plan.warnings
+    return plan, ws.store.begin_track_set(row.id, cfg.tracker, plan.params)
+
+
+def finish_labelling(store, recording_id: int, rec, cfg: AutolabelConfig, endpoint,
+                     track_set: int, stats: "LabelStats", result: AutolabelResult
+                     ) -> AutolabelResult:
+    """Captions, then the switch-over that marks the recording as done; the result filled."""
+    result.warnings += stats.warnings(rec)
+    result.warnings += _add_captions(store, recording_id, rec, cfg, endpoint)
+    switched = store.finish_track_set(track_set)
+    if switched["dropped_undo_entries"]:
+        result.warnings.append(f"relabelled: {switched['dropped_undo_entries']} undo step(s) "
+                               "that refer to the previous crumbs can no longer be undone")
+    stats.fill(result)
+    result.waypoints = len(rec) if rec.has_poses else 0
+    result.warnings += [w for w in rec.metadata.get("warnings", [])]
+    return result
+
+
+CHUNK_FRAMES = 500  # frames of waypoints / ground truth per transaction
+
+
+@dataclass
+class LabelPlan:
+    """Everything labelling a recording's frames needs beside the frames: derived from the
+    recording, the config and the resolved geometry alone, so a worker elsewhere (Ray) derives
+    the same plan from the same three."""
+
+    geometry: object                  # geometry.robot.RobotGeometry
+    region: FootprintRegion
+    ground: GroundPlane | None
+    seed_ahead: float
+    seed_points: Callable[[int], np.ndarray] | None
+    horizon: int                      # frames a crumb is tracked back
+    window: int                       # seed frames per tracking window
+    params: dict                      # the track set's parameters, as stored
+    warnings: list[str] = field(default_factory=list)
+
+    def windows(self, frames: int) -> list[tuple[int, int]]:
+        from ventura_viz.labels.breadcrumbs import window_bounds
+
+        return window_bounds(frames, self.window)
+
+
+def plan_labelling(rec, cfg: AutolabelConfig, geometry) -> LabelPlan:
+    """The seed region, ground plane and seeding for `rec` with `geometry`."""
+    warnings: list[str] = []
     mount = geometry.mount
     intr = rec.intrinsics or assumed_intrinsics(*rec.image_size)
     region = cfg.region
     if region is None:
         region = region_from_geometry(intr, mount, geometry.width_m, front_m=geometry.front_m)
         if region is None:
-            result.warnings.append("the camera does not see the ground in front of the robot "
-                                   "with this geometry; the default crumb box is used")
+            warnings.append("the camera does not see the ground in front of the robot "
+                            "with this geometry; the default crumb box is used")
     region = region or FootprintRegion()
     # Rails are fitted on the ground (following the road's perspective) whenever the camera
     # sees the ground in front of the robot with this geometry.
@@ -164,79 +237,133 @@ def autolabel_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *
     fps = rec.fps or 10.0
     horizon = max(4, int(round(cfg.horizon_s * fps)))
     window = max(4, int(round(cfg.window_s * fps)))
-    size = rec.image_size
-    gt = rec.channels.get(GROUND_TRUTH_MASK_TOPIC)
-    stats = {"inside": [], "iou": [], "ok": 0, "failed": 0}
-    done = [0]
-
-    def fit_window(a: int, b: int, crumbs) -> None:
-        out = {}
-        for f in range(a, b):
-            idx, pos = crumbs.at_frame(f)
-            mask, quality, ok = fit_path_mask(pos, crumbs.seed_frame[idx], crumbs.side[idx],
-                                              size, cfg.mask, ground, seed_ahead)
-            out[f] = (mask, quality, ok)
-            stats["ok" if ok else "failed"] += 1
-            if ok:
-                stats["inside"].append(quality["inside_fraction"])
-                if gt is not None and gt.has(f):
-                    g = gt.get(f)[:, :, 0] > 127
-                    if g.mean() >= 0.01:
-                        stats["iou"].append(mask_iou(mask, g))
-        store.put_masks(row.id, "auto", out, staged_for=track_set)
-
-    def tick(n: int) -> None:
-        done[0] += n
-        if progress:
-            progress(done[0], len(rec))
-
     params = {**asdict(cfg), "region": asdict(region), "tracker_params": tracker.params(),
               "horizon_frames": horizon, "window_frames": window,
               "geometry": geometry.to_dict(), "intrinsics": intr.to_dict(),
               "intrinsics_assumed": rec.intrinsics is None,
               "ground_plane_fit": ground is not None, "seed_ahead_m": seed_ahead,
               "seeding": "on the path (odometry)" if seed_points is not None else "box"}
-    track_set = store.begin_track_set(row.id, cfg.tracker,
-                                      json.loads(json.dumps(params, default=str)))
-    moves: list[float] = []
+    return LabelPlan(geometry, region, ground, seed_ahead, seed_points, horizon, window,
+                     json.loads(json.dumps(params, default=str)), warnings)
+
+
+class LabelSink:
+    """Where labelled frames go: the store directly (`StoreSink`) or a worker's result that
+    the driver writes later (`jobs.distributed`). Masks arrive PNG-encoded, crumbs as the
+    store's chunk encoding, so either way the work of encoding is done where labelling is."""
+
+    def crumbs(self, first_crumb: int, data: bytes) -> None:
+        raise NotImplementedError
+
+    def masks(self, provenance: str, masks: dict[int, tuple[bytes, dict, bool]]) -> None:
+        raise NotImplementedError
+
+    def waypoints(self, waypoints: dict[int, np.ndarray]) -> None:
+        raise NotImplementedError
+
+
+class StoreSink(LabelSink):
+    """Writes straight into the store, staged for `track_set` (one transaction a call)."""
+
+    def __init__(self, store, recording_id: int, track_set: int):
+        self.store, self.recording_id, self.track_set = store, recording_id, track_set
+
+    def crumbs(self, first_crumb: int, data: bytes) -> None:
+        self.store.append_track_chunk(self.track_set, first_crumb, data)
+
+    def masks(self, provenance: str, masks: dict[int, tuple[bytes, dict, bool]]) -> None:
+        self.store.put_masks(self.recording_id, provenance, masks, staged_for=self.track_set)
+
+    def waypoints(self, waypoints: dict[int, np.ndarray]) -> None:
+        self.store.put_waypoints(self.recording_id, "odometry", waypoints,
+                                 staged_for=self.track_set)
+
+
+@dataclass
+class LabelStats:
+    """Quality figures of labelled frames; pieces of a recording add up (`merge`)."""
+
+    ok: int = 0
+    failed: int = 0
+    inside: list[float] = field(default_factory=list)
+    iou: list[float] = field(default_factory=list)
+    moves: list[float] = field(default_factory=list)
+
+    def merge(self, other: "LabelStats") -> None:
+        self.ok += other.ok
+        self.failed += other.failed
+        self.inside += other.inside
+        self.iou += other.iou
+        self.moves += other.moves
+
+    def warnings(self, rec) -> list[str]:
+        if rec.has_poses:
+            return []
+        moved = float(np.median(self.moves)) if self.moves else 0.0
+        if moved < 2.0:
+            return [f"crumbs barely move ({moved:.1f} px): the recording looks static; masks "
+                    "are flagged failed"]
+        return []
+
+    def fill(self, result: AutolabelResult) -> None:
+        result.labelled, result.failed = self.ok, self.failed
+        result.mean_inside_fraction = float(np.mean(self.inside)) if self.inside else 0.0
+        result.median_iou_vs_ground_truth = (float(np.median(self.iou)) if self.iou else None)
+
+
+def label_frames(rec, cfg: AutolabelConfig, plan: LabelPlan, sink: LabelSink, *,
+                 windows: tuple[int, int] | None = None,
+                 progress: Callable[[int], None] | None = None) -> LabelStats:
+    """Track, fit and label the frames of `windows` (indices into `plan.windows(len(rec))`;
+    None: all), handing crumbs, masks, waypoints and ground truth to `sink`. Pieces of a
+    recording labelled apart give exactly what one call for all of it gives."""
+    from ventura_viz.store.label_store import encode_mask, encode_track_chunk
+
+    tracker = make_tracker(cfg.tracker, **cfg.tracker_options)
+    size = rec.image_size
+    gt = rec.channels.get(GROUND_TRUTH_MASK_TOPIC)
+    stats = LabelStats()
+
+    def fit_window(a: int, b: int, crumbs) -> None:
+        out = {}
+        for f in range(a, b):
+            idx, pos = crumbs.at_frame(f)
+            mask, quality, ok = fit_path_mask(pos, crumbs.seed_frame[idx], crumbs.side[idx],
+                                              size, cfg.mask, plan.ground, plan.seed_ahead)
+            out[f] = (encode_mask(mask), quality, ok)
+            if ok:
+                stats.ok += 1
+                stats.inside.append(quality["inside_fraction"])
+                if gt is not None and gt.has(f):
+                    g = gt.get(f)[:, :, 0] > 127
+                    if g.mean() >= 0.01:
+                        stats.iou.append(mask_iou(mask, g))
+            else:
+                stats.failed += 1
+        sink.masks("auto", out)
 
     def on_chunk(first_crumb: int, chunk) -> None:
-        store.append_track_chunk(track_set, first_crumb, chunk)
-        moves.extend(_crumb_motions(chunk))
+        sink.crumbs(first_crumb, encode_track_chunk(chunk))
+        stats.moves.extend(_crumb_motions(chunk))
 
-    track_breadcrumbs(rec, tracker, region, interval_s=cfg.crumb_interval_s, horizon=horizon,
-                      window_seeds_frames=window, mount=mount, on_window=fit_window,
-                      on_chunk=on_chunk, seed_points=seed_points, progress=tick)
-    if not rec.has_poses:
-        moved = float(np.median(moves)) if moves else 0.0
-        if moved < 2.0:
-            result.warnings.append(f"crumbs barely move ({moved:.1f} px): the recording looks "
-                                   "static; masks are flagged failed")
-    n_wps = 0
+    track_breadcrumbs(rec, tracker, plan.region, interval_s=cfg.crumb_interval_s,
+                      horizon=plan.horizon, window_seeds_frames=plan.window,
+                      mount=plan.geometry.mount, on_window=fit_window, on_chunk=on_chunk,
+                      seed_points=plan.seed_points, progress=progress, windows=windows)
+    bounds = plan.windows(len(rec))
+    i0, i1 = (0, len(bounds)) if windows is None else windows
+    lo, hi = bounds[min(i1, len(bounds)) - 1][0], bounds[i0][1]
     if rec.has_poses:
         poses = rec.poses
-        for a in range(0, len(rec), CHUNK_FRAMES):
-            store.put_waypoints(row.id, "odometry", {
-                f: waypoints_from_poses(poses, f, cfg.waypoints)
-                for f in range(a, min(a + CHUNK_FRAMES, len(rec)))}, staged_for=track_set)
-        n_wps = len(rec)
-    _import_ground_truth(store, row.id, rec, staged_for=track_set)
-    result.warnings += _add_captions(store, row.id, rec, cfg, endpoint)
-    # Last: the switch-over, which marks the recording as done.
-    switched = store.finish_track_set(track_set)
-    if switched["dropped_undo_entries"]:
-        result.warnings.append(f"relabelled: {switched['dropped_undo_entries']} undo step(s) "
-                               "that refer to the previous crumbs can no longer be undone")
-    result.labelled, result.failed = stats["ok"], stats["failed"]
-    result.mean_inside_fraction = float(np.mean(stats["inside"])) if stats["inside"] else 0.0
-    result.median_iou_vs_ground_truth = (float(np.median(stats["iou"])) if stats["iou"]
-                                         else None)
-    result.waypoints = n_wps
-    result.warnings += [w for w in rec.metadata.get("warnings", [])]
-    return result
-
-
-CHUNK_FRAMES = 500  # frames of waypoints / ground truth per transaction
+        for a in range(lo, hi, CHUNK_FRAMES):
+            sink.waypoints({f: waypoints_from_poses(poses, f, cfg.waypoints)
+                            for f in range(a, min(a + CHUNK_FRAMES, hi))})
+    if gt is not None:
+        for a in range(lo, hi, CHUNK_FRAMES):
+            sink.masks("ground_truth", {f: (encode_mask(gt.get(f)[:, :, 0] > 127), {}, True)
+                                        for f in range(a, min(a + CHUNK_FRAMES, hi))
+                                        if gt.has(f)})
+    return stats
 
 
 def geometry_overrides(cfg: AutolabelConfig) -> dict:

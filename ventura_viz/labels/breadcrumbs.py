@@ -268,7 +268,8 @@ def track_breadcrumbs(rec: Recording, tracker: Tracker, region: FootprintRegion,
                       on_chunk: Callable[[int, "BandedTracks"], None] | None = None,
                       trim_past_end: bool = True,
                       seed_points: Callable[[int], np.ndarray] | None = None,
-                      progress: Callable[[int], None] | None = None) -> "BandedTracks | None":
+                      progress: Callable[[int], None] | None = None,
+                      windows: tuple[int, int] | None = None) -> "BandedTracks | None":
     """Seed and track every crumb of `rec` through its reversed video, window by window.
 
     Windows are cut in forward frames [a, b) of seeds; each window's clip is frames
@@ -285,6 +286,11 @@ def track_breadcrumbs(rec: Recording, tracker: Tracker, region: FootprintRegion,
     the robot's route are marked `disabled` from the start: see `past_route_end`. With a
     `mount` and intrinsics, no crumb is ever visible above the ground's horizon, whatever the
     tracker says.
+
+    `windows=(i0, i1)` does only windows i0 .. i1-1 (window 0 ends at the last frame; see
+    `window_bounds`), for splitting a long recording into pieces labelled apart: the windows
+    just after i0 are tracked again first (their crumbs reach into window i0) but neither
+    reported nor handed over, so the pieces together give exactly the result of one pass.
     """
     width, height = rec.image_size
     base_pts, base_sides = region.points(width, height)
@@ -300,19 +306,26 @@ def track_breadcrumbs(rec: Recording, tracker: Tracker, region: FootprintRegion,
         intr = assumed_intrinsics(width, height)
     if trim_past_end and poses is not None and intr is not None:
         ahead = ground_ahead_m(base_pts, intr, mount or CameraMount.for_recording(rec))
-    live: list[tuple[int, BandedTracks]] = []   # newest window (earliest seeds) last
+    live: list[tuple[int, BandedTracks, bool]] = []   # newest window (earliest seeds) last
     kept: list[tuple[int, BandedTracks]] = []
 
-    def hand_over(item: tuple[int, BandedTracks]) -> None:
+    def hand_over(item: tuple[int, BandedTracks, bool]) -> None:
+        first_crumb, chunk, own = item
+        if not own:      # a warm-up window: another piece hands these crumbs over
+            return
         if on_chunk is not None:
-            on_chunk(*item)
+            on_chunk(first_crumb, chunk)
         else:
-            kept.append(item)
+            kept.append((first_crumb, chunk))
 
-    b = T
+    bounds = window_bounds(T, window_seeds_frames)
+    first, stop = (0, len(bounds)) if windows is None else windows
+    # Windows whose crumbs are still visible in window `first` (see the hand-over rule below).
+    warm = max(0, first - warmup_windows(horizon, window_seeds_frames))
     last_frame = None
-    while b > 0:
-        a = max(0, b - window_seeds_frames)
+    for i in range(warm, min(stop, len(bounds))):
+        a, b = bounds[i]
+        own = i >= first
         s0, s1 = np.searchsorted(seeds, a), np.searchsorted(seeds, b)
         n = (s1 - s0) * K
         lo = max(0, a - horizon + 1)
@@ -349,21 +362,37 @@ def track_breadcrumbs(rec: Recording, tracker: Tracker, region: FootprintRegion,
                 span = min(horizon, len(frames) - int(t0[j]))
                 chunk.tracks[j, :span] = tr[t0[j]:t0[j] + span, j]
                 chunk.visibility[j, :span] = vi[t0[j]:t0[j] + span, j]
-            live.append((int(s0) * K, chunk))
-        if on_window is not None:
-            on_window(a, b, concat_tracks([c for _, c in reversed(live)], horizon))
-        if progress is not None:
+            live.append((int(s0) * K, chunk, own))
+        if own and on_window is not None:
+            on_window(a, b, concat_tracks([c for _, c, _ in reversed(live)], horizon))
+        if own and progress is not None:
             progress(b - a)
         # Frames still to come are < a; one sees crumbs dropped before it + horizon only.
         while live and int(live[0][1].seed_frame.min()) >= a - 1 + horizon:
             hand_over(live.pop(0))
-        b = a
     for item in live:
         hand_over(item)
     if on_chunk is not None:
         return None
     kept.sort(key=lambda item: item[0])
     return concat_tracks([c for _, c in kept], horizon)
+
+
+def window_bounds(frames: int, window_frames: int) -> list[tuple[int, int]]:
+    """Seed windows [a, b) in the order they are tracked: from the end of the recording back
+    (window 0 ends at the last frame; the last window may be shorter)."""
+    out, b = [], frames
+    while b > 0:
+        a = max(0, b - window_frames)
+        out.append((a, b))
+        b = a
+    return out
+
+
+def warmup_windows(horizon: int, window_frames: int) -> int:
+    """How many windows before window i (in tracking order) hold crumbs visible in it: a crumb
+    dropped at s is seen back to s - horizon + 1."""
+    return int(np.ceil((horizon - 1) / window_frames))
 
 
 def _frame_or_previous(rec: Recording, index: int, fallback: np.ndarray | None) -> np.ndarray:

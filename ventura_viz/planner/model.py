@@ -81,8 +81,11 @@ def tiny_vae():
 def unet_forward(unet, x: torch.Tensor, t, context: torch.Tensor,
                  pooled: torch.Tensor | None = None):
     """The UNet's prediction; the pooled instruction goes in as `class_labels` when the UNet
-    has a projection class embedding (tiny), and is ignored otherwise (SD2)."""
-    if getattr(unet.config, "class_embed_type", None) == "projection":
+    has a projection class embedding (tiny), and is ignored otherwise (SD2). `unet` may be
+    wrapped for multi-process training (DDP): it is called as given, its config read from the
+    module inside."""
+    config = getattr(unet, "module", unet).config
+    if getattr(config, "class_embed_type", None) == "projection":
         if pooled is None:
             raise ValueError("this UNet needs the pooled instruction embedding")
         return unet(x, t, encoder_hidden_states=context, class_labels=pooled).sample

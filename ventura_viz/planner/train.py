@@ -211,8 +211,18 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
     if mp == "auto":
         mp = ("bf16" if torch.cuda.is_bf16_supported() else "fp16") if torch.cuda.is_available() \
             else "no"
-    acc = Accelerator(mixed_precision=mp, gradient_accumulation_steps=cfg.grad_accum)
+    # Without an accelerator device, say so: otherwise processes started by `accelerate launch`
+    # (torchrun) do not join one CPU process group but each train alone.
+    no_device = not torch.cuda.is_available() and not (
+        hasattr(torch.backends, "mps") and torch.backends.mps.is_available())
+    acc = Accelerator(mixed_precision=mp, gradient_accumulation_steps=cfg.grad_accum,
+                      cpu=no_device)
     device = str(acc.device)
+    # Under `accelerate launch --num_processes N` every process runs this function: each draws
+    # its own batches (rank 0 those of a single-process run), DDP averages the gradients, and
+    # only the main process writes files (the VAE, checkpoints, the model, the .rrd).
+    main = acc.is_main_process
+    progress = progress and main
     train = _load_split(data, "train", cfg.resolution)
     val = _load_split(data, "val", cfg.resolution)
     if len(train) == 0:
@@ -232,18 +242,23 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
     else:
         raise VenturaError(f"unknown preset {cfg.preset!r} (tiny or sd2)")
     ckpt = out / "checkpoint"
-    rr = RerunFile(out / "training.rrd", application_id="ventura_viz_training")
+    rr = RerunFile(out / "training.rrd", application_id="ventura_viz_training") if main \
+        else None
 
     def log(path: str, value: float, step: int) -> None:
-        rr.stream.set_time("step", sequence=step)
-        rr.log_scalar(path, value)
+        if rr is not None:
+            rr.stream.set_time("step", sequence=step)
+            rr.log_scalar(path, value)
 
     images, masks, captions = _tensors(train)
     # 1. VAE stage (tiny): once, then kept in the checkpoint
     vae_dir = ckpt / "vae"
+    acc.wait_for_everyone()   # every process sees the same `vae_dir.exists()` below
     if cfg.preset == "tiny" and not cfg.init_from:
         from diffusers import AutoencoderKL
 
+        if not vae_dir.exists() and not main:
+            acc.wait_for_everyone()          # the main process trains and saves the VAE
         if vae_dir.exists():
             pipe.vae = AutoencoderKL.from_pretrained(vae_dir).to(device)
         else:
@@ -257,6 +272,8 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                       crop=tuple(cfg.vae_crop) if cfg.vae_crop else None, progress=p, log=log)
             bar.close()
             pipe.vae.save_pretrained(vae_dir)
+            if acc.num_processes > 1:
+                acc.wait_for_everyone()
         pipe.vae.requires_grad_(False).eval()
     # 2. latents and text embeddings, computed once with the frozen VAE and text encoder
     with torch.no_grad():
@@ -289,8 +306,9 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
     unet, opt = acc.prepare(unet, opt)
     noise_sched = pipe.scheduler
     T = noise_sched.config.num_train_timesteps
-    g = torch.Generator().manual_seed(cfg.seed + start)
-    rng = np.random.default_rng(cfg.seed + start)
+    rank_seed = cfg.seed + start + 1_000_003 * acc.process_index
+    g = torch.Generator().manual_seed(rank_seed)
+    rng = np.random.default_rng(rank_seed)
     history = {"loss": [], "val_iou": []}
     bar = tqdm(total=cfg.steps, initial=start, desc="planner", disable=not progress)
     step = start
@@ -330,7 +348,7 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                 if step % 10 == 0:
                     log("train/loss", lv, step)
                     log("train/lr", sched.get_last_lr()[0], step)
-                if step % cfg.val_every == 0 or step == cfg.steps:
+                if main and (step % cfg.val_every == 0 or step == cfg.steps):
                     pipe.unet = acc.unwrap_model(unet)
                     pipe.unet.eval()
                     iou, samples = validate(pipe, val if len(val) else train, cfg.val_samples)
@@ -345,7 +363,7 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                                       rr.rr.SegmentationImage(label.astype(np.uint8)))
                         rr.stream.log(f"val/sample_{k}/caption",
                                       rr.rr.TextDocument(cap, media_type="text/plain"))
-                if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+                if main and (step % cfg.checkpoint_every == 0 or step == cfg.steps):
                     ckpt.mkdir(parents=True, exist_ok=True)
                     tmp = ckpt / "state.pt.partial"
                     torch.save({"unet": acc.unwrap_model(unet).state_dict(),
@@ -354,13 +372,28 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                     tmp.replace(ckpt / "state.pt")
     finally:
         bar.close()
-        rr.close()
+        if rr is not None:
+            rr.close()
+    in_sync = replicas_in_sync(acc, unet)
     pipe.unet = acc.unwrap_model(unet).eval()
-    pipe.save_pretrained(out)
-    summary = {"steps": step, "steps_this_run": step - start, "resumed_from_step": start,
+    summary = {"processes": acc.num_processes, "replicas_in_sync": in_sync,"steps": step, "steps_this_run": step - start, "resumed_from_step": start,
                "final_loss": float(np.mean(history["loss"][-50:]))
                if history["loss"] else None, "val_iou": history["val_iou"],
                "config": asdict(cfg), "train_samples": len(train), "val_samples": len(val),
                "contrasted_samples": contrasted}
-    (out / "training_summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    if main:
+        pipe.save_pretrained(out)
+        (out / "training_summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    acc.wait_for_everyone()
     return summary
+
+
+def replicas_in_sync(acc, model) -> bool:
+    """Do all processes hold the same weights (DDP kept them in step)? A checksum of the
+    parameters gathered from every process; True with one process."""
+    if acc.num_processes == 1:
+        return True
+    with torch.no_grad():
+        total = torch.stack([p.detach().double().sum() for p in model.parameters()]).sum()
+    sums = acc.gather(total.reshape(1).to(acc.device))
+    return bool(torch.allclose(sums, sums[0], rtol=0, atol=1e-6 * max(1.0, float(sums[0].abs()))))

@@ -145,6 +145,19 @@ def decode_mask(data: bytes) -> np.ndarray:
     return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE) > 127
 
 
+def encode_track_chunk(crumbs) -> bytes:
+    """A BandedTracks slice as stored in `track_chunks` (`append_track_chunk` takes either)."""
+    return _npz(tracks=crumbs.tracks.astype(np.float32), visibility=crumbs.visibility,
+                seed_frame=crumbs.seed_frame.astype(np.int32),
+                side=crumbs.side.astype(np.int8), disabled=crumbs.disabled.astype(bool))
+
+
+def _mask_png(mask) -> bytes:
+    """A mask for the store: a boolean image, or one already PNG-encoded by `encode_mask`
+    (auto-labelling workers encode their masks themselves)."""
+    return mask if isinstance(mask, bytes) else encode_mask(mask)
+
+
 def _npz(**arrays: np.ndarray) -> bytes:
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
@@ -581,10 +594,9 @@ class LabelStore:
         return next((r["owner"] for r in rows if _run_alive(r["owner"], r["heartbeat"])), None)
 
     def append_track_chunk(self, track_set_id: int, first_crumb: int, crumbs) -> None:
-        """Crumbs `first_crumb ...` of a set (a BandedTracks slice), in one transaction."""
-        data = _npz(tracks=crumbs.tracks.astype(np.float32), visibility=crumbs.visibility,
-                    seed_frame=crumbs.seed_frame.astype(np.int32),
-                    side=crumbs.side.astype(np.int8), disabled=crumbs.disabled.astype(bool))
+        """Crumbs `first_crumb ...` of a set (a BandedTracks slice, or its
+        `encode_track_chunk` bytes), in one transaction."""
+        data = crumbs if isinstance(crumbs, bytes) else encode_track_chunk(crumbs)
         with self.transaction() as conn:
             self._own(conn, track_set_id)
             conn.execute("INSERT INTO track_chunks(track_set_id, first_crumb, data) "
@@ -756,7 +768,7 @@ class LabelStore:
                     "success) VALUES (?, ?, ?, ?, ?, ?) ON CONFLICT(track_set_id, frame, "
                     "provenance) DO UPDATE SET png = excluded.png, quality_json = "
                     "excluded.quality_json, success = excluded.success",
-                    [(staged_for, int(f), provenance, encode_mask(m), json.dumps(q), int(ok))
+                    [(staged_for, int(f), provenance, _mask_png(m), json.dumps(q), int(ok))
                      for f, (m, q, ok) in masks.items()])
                 return
             if replace_all:
@@ -768,7 +780,7 @@ class LabelStore:
                 "ON CONFLICT(recording_id, frame, provenance) DO UPDATE SET png = excluded.png, "
                 "quality_json = excluded.quality_json, success = excluded.success, "
                 "keyframe = 0, updated_at = excluded.updated_at",
-                [(recording_id, int(f), provenance, encode_mask(m), json.dumps(q), int(ok), now)
+                [(recording_id, int(f), provenance, _mask_png(m), json.dumps(q), int(ok), now)
                  for f, (m, q, ok) in masks.items()])
 
     def set_mask(self, recording_id: int, frame: int, mask: np.ndarray, *,

@@ -96,15 +96,21 @@ class CoTracker3(Tracker):
 
     def __init__(self, *, repo: str | Path | None = None, checkpoint: str | Path | None = None,
                  variant: str = "cotracker3_offline", window: int = 48, step: int = 32,
-                 device: str | None = None):
+                 device: str | None = None, random_weights: bool = False):
         self.repo, self.checkpoint, self.variant = repo, checkpoint, variant
+        # The real architecture without its weights (a local clone only): for measuring speed
+        # and memory and testing the plumbing. Its tracks are meaningless.
+        self.random_weights = random_weights
         self.window, self.step = window, step
         self.device = device
         self._model = None
 
     def params(self) -> dict:
-        return {"variant": self.variant, "window": self.window, "step": self.step,
-                "licence": LICENCE}
+        out = {"variant": self.variant, "window": self.window, "step": self.step,
+               "licence": LICENCE}
+        if self.random_weights:
+            out["random_weights"] = True
+        return out
 
     def _load(self):
         if self._model is not None:
@@ -119,6 +125,10 @@ class CoTracker3(Tracker):
                     raise TrackerError(f"{repo} is not a co-tracker clone (no hubconf.py). "
                                        + HOW_TO_GET)
                 kwargs = {}
+                if self.random_weights:
+                    if self.checkpoint is not None:
+                        raise TrackerError("random weights and a checkpoint exclude each other")
+                    kwargs = {"pretrained": False}
                 if self.checkpoint is not None:
                     if not Path(self.checkpoint).exists():
                         raise TrackerError(f"checkpoint {self.checkpoint} does not exist. "
@@ -129,6 +139,8 @@ class CoTracker3(Tracker):
                     state = torch.load(self.checkpoint, map_location="cpu")
                     model.model.load_state_dict(state.get("model", state))
             else:
+                if self.random_weights:
+                    raise TrackerError("random CoTracker3 weights need a local clone (repo=)")
                 model = torch.hub.load(HUB_REPO, self.variant)
         except TrackerError:
             raise
