@@ -25,6 +25,10 @@ from _common import emit, peak_rss_mb  # noqa: E402
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--seed", type=int, default=8,
+                    help="episode seed (8: the development episode the layers were designed "
+                         "on; any other: a report figure)")
+    ap.add_argument("--task", default="obstacle_avoidance")
     args = ap.parse_args()
     from ventura_viz.io import open_recording
     from ventura_viz.jobs.autolabel import AutolabelConfig, autolabel_recording
@@ -34,7 +38,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         ep = Path(tmp) / "ep.mcap"
-        generate_episode(EpisodeConfig(seed=8, task_type="obstacle_avoidance"), ep)
+        generate_episode(EpisodeConfig(seed=args.seed, task_type=args.task), ep)
         ws = Workspace(Path(tmp) / "ws")
         autolabel_recording(ws, ep, AutolabelConfig())
         row = ws.store.recordings()[0]
@@ -56,8 +60,8 @@ def main() -> None:
               "bytes_ratio_images_only": round(plain.stat().st_size / len(rec) / jpeg, 3),
               "bytes_ratio_full_detail": round(full.stat().st_size / len(rec) / jpeg, 3),
               "peak_rss_mb": round(peak_rss_mb(), 1),
-              "target_bytes_ratio": 1.2}, args, episode="sample world, seed 8, obstacle "
-         "avoidance, 320x240", labels="autolabel defaults")
+              "target_bytes_ratio": 1.2}, args, episode="sample world, 320x240",
+         labels="autolabel defaults", log="ventura-viz log defaults")
 
 
 if __name__ == "__main__":
