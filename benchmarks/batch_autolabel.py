@@ -3,7 +3,9 @@ local 2-worker Ray cluster (`autolabel --ray local --jobs 2`) in the same run, w
 labelling settings. Keys: serial_s, ray_s (wall time, the local cluster's start-up and
 shut-down included: what a user waits for), ray_startup_s, ratio_ray_to_serial (target <= 0.65
 on 2 cores), outputs_identical (the label digest of both workspaces: crumbs, masks,
-waypoints, captions), peak_rss_mb_driver (the Ray driver process alone), frames.
+waypoints, captions), peak_rss_mb_driver (the Ray driver process alone), frames; and, as
+the same machine's reference for what two cores give, the same recordings with
+`autolabel --jobs 2` (two worker processes, no Ray): ratio_jobs_to_serial.
 
 The recordings are the bundled `sample_data/` episodes (`--recordings` to choose others); each
 run is a separate process so its memory is measured alone.
@@ -47,7 +49,8 @@ def run_once(mode: str, ws: str, paths: list[str], jobs: int) -> None:
         results = label_many_ray(ws, [Path(p) for p in paths], cfg)
         ray.shutdown()
     else:
-        results = label_many(ws, [Path(p) for p in paths], cfg, jobs=1)
+        results = label_many(ws, [Path(p) for p in paths], cfg,
+                             jobs=jobs if mode == "jobs" else 1)
     wall = time.perf_counter() - t0
     bad = [r for r in results if r["status"] != "labelled"]
     if bad:
@@ -63,7 +66,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--recordings", type=Path, default=ROOT / "sample_data")
     ap.add_argument("--count", type=int, default=10, help="how many recordings (sorted)")
-    ap.add_argument("--jobs", type=int, default=2, help="Ray workers")
+    ap.add_argument("--jobs", type=int, default=2, help="Ray workers (and --jobs processes)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
     args, rest = ap.parse_known_args()
@@ -73,7 +76,7 @@ def main() -> None:
     paths = [str(p) for p in sorted(args.recordings.glob("*.mcap"))[:args.count]]
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for mode in ("serial", "ray"):
+        for mode in ("serial", "ray", "jobs"):
             proc = subprocess.run([sys.executable, __file__, "--child", mode,
                                    f"{tmp}/{mode}", "--jobs", str(args.jobs), *paths],
                                   capture_output=True, text=True, check=False)
@@ -86,6 +89,8 @@ def main() -> None:
         "ray_startup_s": round(out["ray"]["startup_s"], 2),
         "ratio_ray_to_serial": round(out["ray"]["wall_s"] / out["serial"]["wall_s"], 3),
         "outputs_identical": out["serial"]["digest"] == out["ray"]["digest"],
+        "jobs_s": round(out["jobs"]["wall_s"], 2),
+        "ratio_jobs_to_serial": round(out["jobs"]["wall_s"] / out["serial"]["wall_s"], 3),
         "peak_rss_mb_driver": round(out["ray"]["peak_rss_mb"], 1),
         "peak_rss_mb_serial": round(out["serial"]["peak_rss_mb"], 1),
         "frames": out["serial"]["frames"],

@@ -130,3 +130,45 @@ def test_mp4_goes_in_as_a_video_asset_with_frame_references(make_mp4, tmp_path):
             rf.log_frame(rec, i)
     assert out.stat().st_size < images.stat().st_size
     assert out.stat().st_size < clip.stat().st_size + 100_000
+
+
+def test_log_connect_streams_to_a_viewer_and_fails_clearly_without_one(labelled_workspace,
+                                                                       episodes_dir, tmp_path):
+    import socket
+    import time
+
+    from ventura_viz.app.server import rerun_binary
+
+    ws = labelled_workspace
+    rec_path = sorted(episodes_dir.glob("*.mcap"))[0]
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
+    out = tmp_path / "ep.rrd"
+    # nobody listening: one clear line, before any work, and no file or temp file left
+    proc = run_cli("log", rec_path, "-w", ws.root, "-o", out, "--connect", "--url", url,
+                   timeout=120)
+    assert proc.returncode == 2 and "no Rerun viewer at" in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr and not list(tmp_path.glob("*.rrd*")) and \
+        not list(tmp_path.glob(".rrd-*"))
+    proc = run_cli("log", rec_path, "-w", ws.root, "-o", out, "--connect", "--url", "notaurl")
+    assert proc.returncode == 2 and "give a Rerun viewer address" in proc.stderr, proc.stderr
+    # a real (headless) viewer: the file is written and the stream goes to it
+    viewer = subprocess.Popen([rerun_binary(), "--serve-grpc", "--port", str(port)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                break
+            except OSError:
+                time.sleep(0.3)
+        proc = run_cli("log", rec_path, "-w", ws.root, "-o", out, "--connect", "--url", url,
+                       timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        assert f"streamed to the viewer at {url}" in proc.stdout and out.exists()
+    finally:
+        viewer.terminate()
+        viewer.wait(timeout=30)

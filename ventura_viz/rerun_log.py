@@ -20,6 +20,7 @@ from typing import Iterable
 
 import numpy as np
 
+from ventura_viz.errors import VenturaError
 from ventura_viz.geometry import CameraMount, project_robot_points
 from ventura_viz.io.recording import Recording
 from ventura_viz.procs import pid_alive
@@ -147,8 +148,13 @@ class RerunFile:
         self.filled_masks = filled_masks
 
     def close(self) -> Path:
-        self.stream.flush()
-        self.stream.disconnect()
+        try:
+            self.stream.flush()
+            self.stream.disconnect()
+        except RuntimeError as exc:   # a sink beside the file failed (a viewer went away)
+            self.abort()
+            raise VenturaError(f"writing the Rerun recording failed ({exc}); nothing was "
+                               "written", self.path) from None
         os.replace(self._tmp, self.path)
         return self.path
 
@@ -416,7 +422,8 @@ def append_planner_run(folder: str | Path, run: dict, *, index: int, title: str,
     killed half-way leaves no torn file; its temp file is removed by the next write)."""
     folder = Path(folder)
     out = folder / f"run-{int(index):06d}.rrd"
-    with RerunFile(out, recording_id="planner_runs") as rf:
+    # One image per file: the plan as a filled class image, the way it is drawn in the app.
+    with RerunFile(out, recording_id="planner_runs", filled_masks=True) as rf:
         rf.stream.set_time("run", sequence=int(index))
         rf.log_text(title)
         rf.stream.log(f"{CAMERA}/image", rf.rr.Image(run["image"]).compress(jpeg_quality=85))

@@ -165,10 +165,21 @@ def test_lerobot_export_round_trip(labelled_workspace, tmp_path):
         t0 = ep[f"videos/{CAMERA}/from_timestamp"]
         assert abs(t0 - a / info["fps"]) < 1e-6
         assert list(data["frame_index"][a:b]) == list(range(b - a))
+    # Splits: whole recordings, as the other formats split them, each a range of episodes
+    from ventura_viz.datasets.export import split_recordings
+
+    want = split_recordings(sorted(rows), (0.8, 0.1, 0.1), 0)
+    assert list(episodes["split"]) == [want[n] for n in episodes["recording"]]
+    for split, span in info["splits"].items():
+        a, b = map(int, span.split(":"))
+        assert set(episodes["split"][a:b]) == {split}
+    assert sum(int(s.split(":")[1]) - int(s.split(":")[0]) for s in info["splits"].values()) == 3
+    assert info["features"]["action"]["names"][:3] == ["waypoint_0_x", "waypoint_0_y",
+                                                       "waypoint_0_z"]
     # Frame by frame for one episode: the exported frames are frames 0, 2, 4 ... of a recording
     ep = episodes.iloc[1]
     a = int(ep["dataset_from_index"])
-    name = sorted(rows)[1]
+    name = ep["recording"]
     rec = open_recording(ws.store.resolve_path(rows[name].id))
     for k in (0, 7, int(ep["length"]) - 1):
         f = 2 * k
@@ -186,3 +197,8 @@ def test_lerobot_export_round_trip(labelled_workspace, tmp_path):
     stats = json.loads((out / "meta" / "stats.json").read_text())
     assert np.asarray(stats[CAMERA]["mean"]).shape == (3, 1, 1)
     assert len(stats["action"]["mean"]) == info["features"]["action"]["shape"][0]
+    # a stride that gives a fractional frame rate is refused, naming the strides that work
+    bad = run_cli("export", "-w", ws.root, "--out", tmp_path / "lr4", "--format", "lerobot",
+                  "--stride", "4")
+    assert bad.returncode == 2 and "2.5 fps" in bad.stderr and "1, 2, 5, 10" in bad.stderr
+    assert "Traceback" not in bad.stderr and not (tmp_path / "lr4").exists()

@@ -72,6 +72,31 @@ def test_bad_ray_address_is_refused_before_any_work(address, tmp_path):
     assert not (tmp_path / "ws").exists()
 
 
+def test_ray_taking_the_only_recording_and_an_empty_address_are_explained(tmp_path):
+    ep = tmp_path / "ep.mcap"
+    ep.write_bytes(b"")
+    proc = run_cli("autolabel", "--ray", ep, "--workspace", tmp_path / "ws")
+    assert proc.returncode == 2 and "put --ray after the recordings" in proc.stderr, proc.stderr
+    proc = run_cli("autolabel", ep, "--workspace", tmp_path / "ws", "--ray", "")
+    assert proc.returncode == 2 and "HOST:PORT" in proc.stderr, proc.stderr
+    assert not (tmp_path / "ws").exists()
+
+
+def test_an_unreachable_cluster_is_an_error_not_a_hang(tmp_path):
+    import socket
+
+    with socket.socket() as s:      # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    ep = tmp_path / "ep.mcap"
+    ep.write_bytes(b"")
+    t0 = time.monotonic()
+    proc = run_cli("autolabel", ep, "--workspace", tmp_path / "ws", "--ray",
+                   f"127.0.0.1:{port}", timeout=120)
+    assert proc.returncode == 2 and "cannot reach the Ray cluster" in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr and time.monotonic() - t0 < 60
+
+
 def test_piece_frames_needs_ray(tmp_path):
     proc = run_cli("autolabel", tmp_path, "--workspace", tmp_path / "ws", "--piece-frames", "50")
     assert proc.returncode == 2 and "--piece-frames needs --ray" in proc.stderr

@@ -84,13 +84,15 @@ def test_loss_decreases_on_a_fixed_batch():
     pooled = torch.nn.functional.normalize(torch.randn(4, 384), dim=-1)
     t = torch.tensor([50, 300, 600, 900])
     opt = torch.optim.Adam(unet.parameters(), lr=1e-3)
-    first = float(diffusion_loss(unet, sched, z0, cond, ctx, t, noise, pooled))
+    with torch.no_grad():
+        first = float(diffusion_loss(unet, sched, z0, cond, ctx, t, noise, pooled))
     for _ in range(15):
         loss = diffusion_loss(unet, sched, z0, cond, ctx, t, noise, pooled)
         opt.zero_grad()
         loss.backward()
         opt.step()
-    assert float(diffusion_loss(unet, sched, z0, cond, ctx, t, noise, pooled)) < 0.6 * first
+    with torch.no_grad():
+        assert float(diffusion_loss(unet, sched, z0, cond, ctx, t, noise, pooled)) < 0.6 * first
 
 
 def test_contrast_weights_mark_where_labels_of_one_image_disagree():

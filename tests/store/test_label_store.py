@@ -229,6 +229,15 @@ def test_chunked_track_set_is_invisible_until_finished(ws):
                         (dangling,)).fetchone()[0] == 0
     conn.close()
     assert store.latest_track_set(rid).id == ts
+    # ... and by drop_dead_runs, which a run that skips the recording calls (nothing staged
+    # stays behind), leaving the finished set alone
+    dangling = store.begin_track_set(rid, "lk", {})
+    store.put_masks(rid, "auto", {0: (np.ones((4, 4), bool), {}, True)}, staged_for=dangling)
+    assert store.interrupted_runs(rid) == 1 and store.drop_dead_runs(rid) == 1
+    conn = sqlite3.connect(ws.root / "labels.sqlite")
+    assert conn.execute("SELECT COUNT(*) FROM staged_masks").fetchone()[0] == 0
+    conn.close()
+    assert store.interrupted_runs(rid) == 0 and store.latest_track_set(rid).id == ts
 
 
 def test_schema_v1_database_is_migrated_and_keeps_its_track_set(tmp_path, make_ros2_mcap):

@@ -27,7 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from ventura_viz.jobs.autolabel import AutolabelConfig
 
     d = AutolabelConfig()
-    p.add_argument("paths", nargs="+", type=Path, metavar="PATH",
+    # "*" and a check in run(): `--ray PATH` swallows the only recording, and argparse's own
+    # "required: PATH" would not say why
+    p.add_argument("paths", nargs="*", type=Path, metavar="PATH",
                    help="recordings or folders of recordings")
     add_workspace_arg(p)
     add_topic_args(p, stored=True)
@@ -55,7 +57,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
                    help="label on a Ray cluster: 'local' (the default when no ADDRESS is "
                         "given: a cluster started on this machine), 'auto' (the cluster this "
-                        "machine joined with `ray start`) or HOST:PORT. One task per recording, "
+                        "machine joined with `ray start`), HOST:PORT or ray://HOST:PORT (Ray "
+                        "Client). One task per recording, "
                         "long ones in pieces; only this process writes the workspace. Put it "
                         "after the recordings")
     p.add_argument("--piece-frames", type=positive_int, default=None,
@@ -79,9 +82,15 @@ def run(args: argparse.Namespace) -> int:
     if args.horizon > 3600:
         raise VenturaError(f"--horizon {args.horizon:g} s is too long (at most 3600 s)")
     geo = geometry_kwargs(args)   # one clear error, before any work
-    if args.piece_frames is not None and not args.ray:
+    if args.piece_frames is not None and args.ray is None:
         raise VenturaError("--piece-frames needs --ray")
-    if args.ray:
+    if not args.paths:
+        if args.ray is not None and args.ray not in ("local", "auto"):
+            raise VenturaError(f"no recordings given: --ray took {args.ray!r} as the cluster's "
+                               "address; put --ray after the recordings "
+                               "(`autolabel PATH... --ray`)")
+        raise VenturaError("give the recordings to label (autolabel PATH... -w WS)")
+    if args.ray is not None:
         from ventura_viz.jobs.distributed import check_address
 
         check_address(args.ray)
@@ -97,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
     base = args.caption_endpoint or os.environ.get("VENTURA_CAPTION_BASE_URL")
     endpoint = (ChatEndpoint(base_url=base, api_key=os.environ.get(args.caption_key_env, ""),
                              model=args.caption_model) if base else None)
-    if args.ray:
+    if args.ray is not None:
         from ventura_viz.jobs.distributed import DEFAULT_PIECE_FRAMES, label_many_ray
 
         address = check_address(args.ray)

@@ -13,7 +13,7 @@ from ventura_viz.commands._args import (
 from ventura_viz.vocab import PROVENANCES, REVIEW_STATUSES, TASK_TYPES
 
 NAME = "export"
-HELP = "export a curated dataset (ventura Parquet, GNM, or MCAP with labels)"
+HELP = "export a curated dataset (ventura Parquet, GNM, MCAP with labels, or LeRobot v3)"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -28,8 +28,9 @@ RERUN_HELP = {
              "its address (Ctrl-C stops it)",
     "url": "the viewer --connect streams to",
     "save": "the .rrd to write (the same as --out)",
-    "stdout": "write the .rrd to standard output (pipe it into `rerun -`); messages go to "
-              "standard error",
+    "stdout": "write the .rrd to standard output as well (pipe it into `rerun -`); the "
+              "workspace's .rrd is still written (with --no-labels and no --out, only standard "
+              "output); messages go to standard error",
 }
 
 
@@ -78,6 +79,12 @@ def run(args: argparse.Namespace) -> int:
         raise VenturaError("--serve and --stdout exclude each other")
     if args.url and not args.connect:
         raise VenturaError("--url needs --connect")
+    if args.no_labels and (args.all_crumbs or args.crumb_trails or args.filled_masks):
+        raise VenturaError("--no-labels logs no labels: --all-crumbs, --crumb-trails and "
+                           "--filled-masks need labels")
+    viewer = None
+    if args.connect:
+        viewer = check_viewer(args.url or DEFAULT_VIEWER_URL)   # before any work
     tmp_for_stdout = None
     if args.stdout and out is None and args.no_labels:
         import tempfile
@@ -105,7 +112,10 @@ def run(args: argparse.Namespace) -> int:
     if args.connect:
         import rerun as rr
 
-        sinks = (rr.GrpcSink(args.url or DEFAULT_VIEWER_URL),)
+        try:
+            sinks = (rr.GrpcSink(viewer),)
+        except (RuntimeError, ValueError) as exc:
+            raise VenturaError(f"--url {viewer!r}: {exc}") from None
     say = sys.stderr if args.stdout else sys.stdout
     log_recording(rec, out, store=store, recording_id=rid, progress=True,
                   all_crumbs=args.all_crumbs, crumb_trails=args.crumb_trails,
@@ -127,6 +137,31 @@ def run(args: argparse.Namespace) -> int:
     if args.serve:
         return serve(out)
     return 0
+
+
+def check_viewer(url: str, timeout: float = 5.0) -> str:
+    """A viewer URL Rerun can stream to (rerun+http(s)://HOST:PORT/proxy), with something
+    listening there: otherwise Rerun's sink retries for seconds and then fails the whole log
+    with a traceback."""
+    import socket
+    import urllib.parse
+
+    u = urllib.parse.urlsplit(url)
+    if u.scheme not in ("rerun", "rerun+http", "rerun+https") or not u.hostname:
+        raise VenturaError(f"--url {url!r}: give a Rerun viewer address like "
+                           f"{DEFAULT_VIEWER_URL}")
+    try:
+        port = u.port or (443 if u.scheme == "rerun+https" else 9876)
+    except ValueError:
+        raise VenturaError(f"--url {url!r}: the port is not a number") from None
+    try:
+        with socket.create_connection((u.hostname, port), timeout=timeout):
+            pass
+    except OSError as exc:
+        reason = "timed out" if isinstance(exc, TimeoutError) else (exc.strerror or str(exc))
+        raise VenturaError(f"--connect: no Rerun viewer at {url} ({reason}); start one with "
+                           "`rerun` (it listens on port 9876), or leave out --connect") from None
+    return url
 
 
 def serve(rrd: Path) -> int:

@@ -19,7 +19,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="model", metavar="MODEL", required=True)
     d = PlannerTrainConfig()
     pl = sub.add_parser("planner", help="the diffusion planner (pi_plan)",
-                        description="Train the diffusion planner on a `ventura` export.")
+                        description="Train the diffusion planner on a `ventura` export. "
+                                    "A run into an --out that holds a checkpoint resumes "
+                                    "it (up to --steps in all). Several processes: "
+                                    "`accelerate launch --multi_gpu --num_processes N "
+                                    "\"$(which ventura-viz)\" train planner ...` (see the "
+                                    "README).")
     pl.add_argument("--data", type=Path, required=True, help="a `ventura` export folder")
     pl.add_argument("--out", type=Path, required=True, help="output model folder")
     pl.add_argument("--preset", choices=PLANNER_PRESETS, default=d.preset,
@@ -54,7 +59,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                     help=f"accelerate's mixed precision (default {d.mixed_precision}: bf16 on "
                          "a GPU that has it, fp16 on other GPUs, full precision on CPU)")
     pl.add_argument("--val-every", type=positive_int, default=d.val_every,
-                    help=f"validate every n steps (default {d.val_every})")
+                    help=f"validate every n steps, and at the end (default {d.val_every})")
+    pl.add_argument("--val-samples", type=positive_int, default=d.val_samples,
+                    help=f"val frames planned per validation (default {d.val_samples}; each "
+                         "is a full planner run)")
     pl.add_argument("--seed", type=nonnegative_int, default=d.seed,
                     help=f"random seed (default {d.seed})")
     pl.set_defaults(_train=_train_planner)
@@ -104,7 +112,7 @@ def _train_planner(args: argparse.Namespace) -> dict:
                              vae_steps=args.vae_steps, batch_size=args.batch_size,
                              grad_accum=args.grad_accum, lr=args.lr,
                              mixed_precision=args.mixed_precision, val_every=args.val_every,
-                             seed=args.seed,
+                             val_samples=args.val_samples, seed=args.seed,
                              init_from=str(args.init_from) if args.init_from else None,
                              vae_crop=tuple(args.vae_crop) if args.vae_crop else None,
                              contrast_weight=args.contrast_weight,
@@ -132,5 +140,11 @@ def run(args: argparse.Namespace) -> int:
     if os.environ.get("RANK", "0") != "0":   # `accelerate launch`: the main process reports
         return 0
     print(json.dumps({k: v for k, v in summary.items() if k != "config"}, default=str))
+    start = summary.get("resumed_from_step") or 0
+    if start and not summary.get("steps_this_run"):
+        print(f"{args.out} was already trained to {start} steps: nothing to do (raise --steps "
+              "to go on, or give another --out)")
+    elif start:
+        print(f"resumed from step {start} (the checkpoint in {args.out})")
     print(f"saved to {args.out}")
     return 0

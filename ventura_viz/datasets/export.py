@@ -140,7 +140,7 @@ def check_export_target(ws: Workspace, out: Path, overwrite: bool) -> None:
         raise VenturaError("holds other exports; refusing to replace it", out)
     if not overwrite:
         raise VenturaError("an export of that name already exists; choose another name, or "
-                           "overwrite it", out)
+                           "replace it (--overwrite)", out)
 
 
 def recover_interrupted(out: Path) -> list[str]:
@@ -253,9 +253,11 @@ def waypoint_spec_of(params: dict) -> WaypointSpec:
 
 
 def collect_samples(ws: Workspace, opts: ExportOptions, progress: Callable | None = None,
-                    left_out: dict | None = None, spec: WaypointSpec | None = None):
-    """Yield (Sample, recording, mask) for every frame that passes the filters. Frames of the
-    chosen review statuses that cannot be exported are counted in `left_out` by reason."""
+                    left_out: dict | None = None, spec: WaypointSpec | None = None, *,
+                    order_by_split: bool = False):
+    """Yield (Sample, recording, mask) for every frame that passes the filters, recording by
+    recording (train first, then val, then test with `order_by_split`). Frames of the chosen
+    review statuses that cannot be exported are counted in `left_out` by reason."""
     left_out = {} if left_out is None else left_out
 
     def leave(why: str) -> None:
@@ -265,6 +267,8 @@ def collect_samples(ws: Workspace, opts: ExportOptions, progress: Callable | Non
     rows = selected_recordings(ws, opts)
     spec = spec or export_waypoint_spec(ws, rows)
     splits = split_recordings([r.name for r in rows], opts.fractions, opts.seed)
+    if order_by_split:
+        rows = sorted(rows, key=lambda r: SPLITS.index(splits[r.name]))
     for row in rows:
         status = store.review_status(row.id, row.frames)
         frames = [f for f in range(0, row.frames, opts.stride) if status[f] in opts.statuses]
@@ -353,7 +357,8 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
                 + (f" and task type {'/'.join(opts.task_types)}" if opts.task_types else "")
                 + " has a usable mask"
                 + (f" ({_left_out_text(left_out)})" if left_out else "")
-                + ". Review frames first, or export other review statuses.")
+                + ". Review frames first, or export other review statuses (e.g. --status "
+                "accepted unreviewed).")
         counts = _counts(samples)
         meta = {"format": opts.format, "format_version": FORMAT_VERSION,
                 "tool_version": f"ventura-viz {__version__}", "created_at": time.time(),
@@ -475,7 +480,8 @@ def _write_gnm(ws, root: Path, opts, tick, left_out, spec):
 def _write_lerobot(ws, root: Path, opts, tick, left_out, spec):
     from ventura_viz.datasets.lerobot import write_lerobot
 
-    yield from write_lerobot(root, collect_samples(ws, opts, tick, left_out, spec), spec,
+    yield from write_lerobot(root, collect_samples(ws, opts, tick, left_out, spec,
+                                                   order_by_split=True), spec,
                              stride=opts.stride)
 
 

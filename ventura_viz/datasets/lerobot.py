@@ -11,7 +11,7 @@ One episode per recording, in the layout of LeRobot's `CODEBASE_VERSION = "v3.0"
     videos/observation.images.camera/chunk-000/file-000.mp4   every episode's frames (H.264)
 
 Features: `observation.images.camera` (video), `observation.path_mask` (image, the label mask),
-`action` (the 8 waypoints x, y, yaw in the robot frame, flattened), `observation.timestamp_ns`
+`action` (the 8 waypoints x, y, z in the robot frame, flattened), `observation.timestamp_ns`
 (the frame's time in its log), and LeRobot's own `timestamp`, `frame_index`, `episode_index`,
 `index`, `task_index`. A LeRobot dataset has one frame rate and one image size; exported frames
 are numbered consecutively, so a `--stride` or review filter changes the frame rate that
@@ -44,7 +44,7 @@ DEFAULT_FEATURES = ("timestamp", "frame_index", "episode_index", "index", "task_
 
 def _features(width: int, height: int, fps: int, n_values: int) -> dict:
     hw = ["height", "width", "channels"]
-    per = ("x", "y", "yaw")
+    per = ("x", "y", "z")   # WaypointSpec: x, y, z in the robot frame
     return {
         CAMERA: {"dtype": "video", "shape": [height, width, 3], "names": hw,
                  "info": {"video.height": height, "video.width": width, "video.codec": "h264",
@@ -77,6 +77,39 @@ def _image_stats(sums: np.ndarray, squares: np.ndarray, lo, hi, n: int) -> dict:
     shape = lambda a: np.asarray(a, np.float64).reshape(-1, 1, 1).tolist()  # noqa: E731
     return {"min": shape(lo), "max": shape(hi), "mean": shape(mean), "std": shape(std),
             "count": [int(n)]}
+
+
+def lerobot_fps(fps: float, stride: int, recording: str) -> int:
+    """The dataset's frame rate: a LeRobot dataset has a whole number of frames per second,
+    and its `timestamp`s are frame / fps, so a stride that gives a fractional rate would
+    misstate every time (10 fps with --stride 4 is 2.5 fps, not 2)."""
+    rate = fps / stride
+    whole = max(1, int(round(rate)))
+    if abs(rate - whole) > 0.05 * rate:
+        good = [k for k in range(1, int(fps) + 1)
+                if abs(fps / k - round(fps / k)) <= 0.05 * fps / k]
+        raise VenturaError(f"LeRobot export: {recording} runs at {fps:g} fps; --stride {stride} "
+                           f"gives {rate:.3g} fps and a LeRobot dataset needs a whole number "
+                           f"of frames per second (strides that do: "
+                           f"{', '.join(map(str, good[:8]))})")
+    return whole
+
+
+def episode_splits(episodes: list[dict]) -> dict[str, str]:
+    """info.json's `splits`: each split as a range of episode indices, "start:end". The
+    episodes come ordered by split (`collect_samples(order_by_split=True)`), so each is one
+    range; a split that would not be is refused rather than misstated."""
+    out: dict[str, str] = {}
+    for ep in episodes:
+        split = ep.get("split") or "train"
+        if split in out:
+            start, end = map(int, out[split].split(":"))
+            if end != ep["episode_index"]:
+                raise VenturaError(f"LeRobot export: the {split} episodes are not contiguous")
+            out[split] = f"{start}:{ep['episode_index'] + 1}"
+        else:
+            out[split] = f"{ep['episode_index']}:{ep['episode_index'] + 1}"
+    return out
 
 
 def write_lerobot(root: Path, items, spec, stride: int = 1,
@@ -116,7 +149,7 @@ def write_lerobot(root: Path, items, spec, stride: int = 1,
 
     try:
         for s, rec, mask in items:
-            rec_fps = max(1, int(round((rec.fps or 10.0) / stride)))
+            rec_fps = lerobot_fps(rec.fps or 10.0, stride, s.recording)
             if size is None:
                 size, fps = (s.width, s.height), rec_fps
                 if s.width % 2 or s.height % 2:
@@ -140,7 +173,8 @@ def write_lerobot(root: Path, items, spec, stride: int = 1,
                     flush_rows()
                 current = (s.recording_id, {
                     "episode_index": len(episodes), "tasks": [], "length": 0,
-                    "dataset_from_index": index, "recording": s.recording})
+                    "dataset_from_index": index, "recording": s.recording,
+                    "split": s.split})
                 episodes.append(current[1])
             ep = current[1]
             task = s.caption or "(no instruction)"
@@ -227,7 +261,7 @@ def write_lerobot(root: Path, items, spec, stride: int = 1,
             "total_episodes": len(episodes), "total_frames": index, "total_tasks": len(tasks),
             "chunks_size": CHUNK_SIZE, "data_files_size_in_mb": 100,
             "video_files_size_in_mb": 200, "fps": fps,
-            "splits": {"train": f"0:{len(episodes)}"}, "data_path": DATA_PATH,
+            "splits": episode_splits(episodes), "data_path": DATA_PATH,
             "video_path": VIDEO_PATH,
             "features": _features(size[0], size[1], fps, len(actions[0])),
             "waypoints": spec.to_dict()}
@@ -272,6 +306,15 @@ def validate(root: Path, expected: int) -> None:
     eps = pq.read_table(root / EPISODES_PATH.format(chunk_index=0, file_index=0)).to_pylist()
     if len(eps) != info["total_episodes"]:
         fail(f"{len(eps)} episodes, info says {info['total_episodes']}")
+    covered = []
+    for split, span in info["splits"].items():
+        try:
+            a, b = map(int, str(span).split(":"))
+        except ValueError:
+            fail(f"split {split!r} is {span!r}, not 'start:end'")
+        covered += range(a, b)
+    if sorted(covered) != list(range(len(eps))):
+        fail(f"the splits {info['splits']} do not cover the {len(eps)} episodes once each")
     ep_col = data.column("episode_index").to_pylist()
     fi_col = data.column("frame_index").to_pylist()
     for ep in eps:

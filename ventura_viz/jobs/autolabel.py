@@ -110,8 +110,10 @@ def begin_recording(ws: Workspace, path: str | Path, cfg: AutolabelConfig, *,
             result.warnings.append(f"another run ({running}) is relabelling it now; these are "
                                    "the labels from before it")
         elif interrupted:
+            store.drop_dead_runs(row.id)
             result.warnings.append("an earlier relabel of this recording was interrupted; its "
-                                   "labels are as they were before it (relabel with --force)")
+                                   "partial labels were discarded and its labels are as they "
+                                   "were before it (relabel with --force)")
         table = store.mask_table(row.id)["auto"]
         result.labelled = sum(v["success"] for v in table.values())
         result.failed = len(table) - result.labelled

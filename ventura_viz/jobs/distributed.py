@@ -52,14 +52,38 @@ def check_address(address: str) -> str:
     """`local`, `auto`, `ray://host:port` or `host:port`; anything else is a mistake (most
     often a recording typed right after `--ray`)."""
     a = address.strip()
-    if a in (LOCAL, "auto") or a.startswith("ray://"):
+    if a in (LOCAL, "auto"):
+        return a
+    if a.startswith("ray://") and a[len("ray://"):].rpartition(":")[2].isdigit():
         return a
     host, sep, port = a.rpartition(":")
     if sep and host and port.isdigit():
         return a
     raise VenturaError(f"--ray {address!r}: give 'local' (a Ray cluster on this machine), "
-                       "'auto' (the cluster this machine belongs to) or HOST:PORT; put --ray "
+                       "'auto' (the cluster this machine belongs to), HOST:PORT or ray://HOST:PORT; "
+                       "put --ray "
                        "after the recordings (`autolabel PATH... --ray`)")
+
+
+CONNECT_TIMEOUT_S = 10.0
+
+
+def probe(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
+    """Fail at once when nothing listens at a HOST:PORT or ray://HOST:PORT address: Ray itself
+    retries an unreachable cluster without end, printing a line every few seconds."""
+    import socket
+
+    hostport = address[len("ray://"):] if address.startswith("ray://") else address
+    host, _, port = hostport.rpartition(":")
+    if not port.isdigit():
+        raise VenturaError(f"--ray {address!r}: the address needs a port (HOST:PORT)")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except OSError as exc:
+        reason = "timed out" if isinstance(exc, TimeoutError) else (exc.strerror or str(exc))
+        raise VenturaError(f"cannot reach the Ray cluster at {address!r} ({reason}); is "
+                           "`ray start --head` running there, and is the port open?") from None
 
 
 def connect(address: str, num_cpus: int | None = None) -> bool:
@@ -76,6 +100,8 @@ def connect(address: str, num_cpus: int | None = None) -> bool:
                      logging_level="warning", log_to_driver=True,
                      object_store_memory=256 * 1024 * 1024)
         else:
+            if address != "auto":
+                probe(address)
             ray.init(address=address, configure_logging=False, logging_level="warning")
     except (ConnectionError, RuntimeError, ValueError) as exc:
         raise VenturaError(f"cannot reach the Ray cluster at {address!r}: {exc}") from None
@@ -218,8 +244,8 @@ def label_many_ray(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig,
             r.geometry = plan.geometry
             topics_of[len(records) - 1] = store.topics(row.id)
             queue.extend((len(records) - 1, k) for k in range(len(r.pieces)))
-            bar.total += len(rec)
-            bar.refresh()
+            bar.total += len(rec)   # grows as recordings are prepared: say how far that is
+            bar.set_postfix_str(f"{len(records)} of {len(paths)} recordings started")
             return True
 
         while queue or pending or (upcoming and not stop):

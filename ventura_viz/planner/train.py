@@ -168,9 +168,9 @@ def train_vae(vae, images: torch.Tensor, masks: torch.Tensor, steps: int, *, bat
         opt.step()
         sched.step()
         if progress:
-            progress(step, float(loss))
+            progress(step, float(loss.detach()))
         if log and step % 25 == 0:
-            log("train/vae_loss", float(loss), step)
+            log("train/vae_loss", float(loss.detach()), step)
     vae.requires_grad_(False).eval()
     with torch.no_grad():
         sample = data[torch.randperm(len(data), generator=g)[:2048]]
@@ -342,7 +342,7 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
             if acc.sync_gradients:
                 step += 1
                 bar.update(1)
-                lv = float(loss)
+                lv = float(loss.detach())
                 history["loss"].append(lv)
                 bar.set_postfix(loss=f"{lv:.4f}", lr=f"{sched.get_last_lr()[0]:.1e}")
                 if step % 10 == 0:
@@ -376,7 +376,8 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
             rr.close()
     in_sync = replicas_in_sync(acc, unet)
     pipe.unet = acc.unwrap_model(unet).eval()
-    summary = {"processes": acc.num_processes, "replicas_in_sync": in_sync,"steps": step, "steps_this_run": step - start, "resumed_from_step": start,
+    summary = {"processes": acc.num_processes, "replicas_in_sync": in_sync, "steps": step,
+               "steps_this_run": step - start, "resumed_from_step": start,
                "final_loss": float(np.mean(history["loss"][-50:]))
                if history["loss"] else None, "val_iou": history["val_iou"],
                "config": asdict(cfg), "train_samples": len(train), "val_samples": len(val),

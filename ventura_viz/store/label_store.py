@@ -587,6 +587,18 @@ class LabelStore:
                          "complete = 0", (recording_id,))
         return sum(1 for r in rows if not _run_alive(r["owner"], r["heartbeat"]))
 
+    def drop_dead_runs(self, recording_id: int) -> int:
+        """Drop what runs that died left on this recording (their incomplete track sets and,
+        by cascade, their staged labels); a run still alive is left alone. Returns how many
+        were dropped."""
+        with self.transaction() as conn:
+            dead = [r["id"] for r in conn.execute(
+                "SELECT id, owner, heartbeat FROM track_sets WHERE recording_id = ? AND "
+                "complete = 0", (recording_id,)).fetchall()
+                if not _run_alive(r["owner"], r["heartbeat"])]
+            conn.executemany("DELETE FROM track_sets WHERE id = ?", [(i,) for i in dead])
+        return len(dead)
+
     def running_run(self, recording_id: int) -> str | None:
         """The owner (host:pid) of a labeller run on this recording that is running now."""
         rows = self.read("SELECT owner, heartbeat FROM track_sets WHERE recording_id = ? AND "
