@@ -209,6 +209,11 @@ def label_many_ray(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig,
     from tqdm import tqdm
 
     ray = require_ray()
+    if progress:   # starting a cluster takes seconds before the bar can move
+        import sys
+
+        print("starting a local Ray cluster ..." if check_address(address) == LOCAL else
+              f"joining the Ray cluster at {address} ...", file=sys.stderr, flush=True)
     started_here = connect(address, num_cpus)
     ws = Workspace(ws_root, author="autolabel")
     store = ws.store
