@@ -37,13 +37,13 @@ def test_save_load_and_learning(tmp_path):
     img, plan = torch.rand(8, 3, 96, 128), torch.rand(8, 1, 96, 128)
     target = torch.randn(8, 8, 3)
     opt = torch.optim.Adam(m.parameters(), lr=3e-3)
-    first = float(F.mse_loss(m(img, plan), target))
+    first = float(F.mse_loss(m(img, plan), target).detach())
     for _ in range(40):
         loss = F.mse_loss(m(img, plan), target)
         opt.zero_grad()
         loss.backward()
         opt.step()
-    assert float(F.mse_loss(m(img, plan), target)) < 0.5 * first
+    assert float(F.mse_loss(m(img, plan), target).detach()) < 0.5 * first
     m.eval().save_pretrained(tmp_path / "g")
     m2 = GroundingPolicy.from_pretrained(tmp_path / "g")
     rgb = (np.random.default_rng(0).random((120, 160, 3)) * 255).astype(np.uint8)
