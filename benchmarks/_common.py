@@ -8,6 +8,16 @@ import sys
 
 
 def peak_rss_mb() -> float:
+    """This process's own peak resident memory. Linux's `ru_maxrss` keeps what the process had
+    before `exec`, so a child started by a large parent reports at least the parent's size;
+    `VmHWM` belongs to the process's own (post-exec) memory."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 

@@ -13,7 +13,6 @@ window, so they peak lower).
 from __future__ import annotations
 
 import argparse
-import resource
 import subprocess
 import sys
 import tempfile
@@ -23,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import emit  # noqa: E402
+from _common import emit, peak_rss_mb  # noqa: E402
 
 
 def make_long(src: Path, out: Path, frames: int) -> None:
@@ -61,7 +60,7 @@ def label_once(path: str, tracker: str | None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         res = autolabel_recording(Workspace(Path(tmp) / "ws"), path, cfg)
     dt = time.perf_counter() - t0
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    rss = peak_rss_mb()
     print(f"{res.frames / dt} {rss}")
 
 

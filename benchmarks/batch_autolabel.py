@@ -22,14 +22,13 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import emit  # noqa: E402
+from _common import emit, peak_rss_mb  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def run_once(mode: str, ws: str, paths: list[str], jobs: int) -> None:
     """Child process: label `paths` into `ws` and print wall time, peak RSS and the digest."""
-    import resource
 
     from ventura_viz.jobs.autolabel import AutolabelConfig, label_many
     from ventura_viz.store import Workspace
@@ -58,7 +57,7 @@ def run_once(mode: str, ws: str, paths: list[str], jobs: int) -> None:
     w = Workspace(ws)
     print(json.dumps({"wall_s": wall, "startup_s": startup,
                       "frames": sum(r["frames"] for r in results),
-                      "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                      "peak_rss_mb": peak_rss_mb(),
                       "digest": label_digest(w.store)}))
 
 

@@ -8,11 +8,18 @@ Keys: fps_logged, rrd_bytes_per_frame, jpeg_bytes_per_frame, bytes_ratio (target
 crumbs without trails), bytes_ratio_images_only (the recording without labels),
 bytes_ratio_full_detail (`--all-crumbs --filled-masks --crumb-trails 3`: every crumb with
 trails, masks as class images, as the logger wrote before), peak_rss_mb.
+
+Memory flat in length: the episode looped to `--long-frames` frames (and a third of that), each
+auto-labelled, then logged with the defaults in a process of its own: peak_rss_mb_log_short,
+peak_rss_mb_log_mid, peak_rss_mb_log_long (the logging process alone; flat when mid and long
+match), rrd_bytes_per_frame_long. `--long-frames 0` leaves it out.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import subprocess
 import sys
 import tempfile
 import time
@@ -22,6 +29,26 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _common import emit, peak_rss_mb  # noqa: E402
 
 
+def log_once(ws: str, path: str, out: str) -> None:
+    """Child process: log `path` with its labels from `ws` (the defaults), print peak RSS."""
+    from ventura_viz.io import open_recording
+    from ventura_viz.rerun_log import log_recording
+    from ventura_viz.store import Workspace
+
+    w = Workspace(ws)
+    row = w.store.find_recording(Path(path))
+    log_recording(open_recording(path), Path(out), store=w.store, recording_id=row.id)
+    print(json.dumps({"peak_rss_mb": peak_rss_mb()}))
+
+
+def log_in_child(ws: Path, path: Path, out: Path) -> float:
+    proc = subprocess.run([sys.executable, __file__, "--child-log", str(ws), str(path), str(out)],
+                          capture_output=True, text=True, check=False)
+    if proc.returncode:
+        raise SystemExit(f"logging {path} failed:\n{proc.stderr[-3000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])["peak_rss_mb"]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--json", action="store_true")
@@ -29,7 +56,13 @@ def main() -> None:
                     help="episode seed (8: the development episode the layers were designed "
                          "on; any other: a report figure)")
     ap.add_argument("--task", default="obstacle_avoidance")
+    ap.add_argument("--long-frames", type=int, default=1200,
+                    help="length of the looped recording for the memory check (0: skip it)")
+    ap.add_argument("--child-log", nargs=3, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.child_log:
+        log_once(*args.child_log)
+        return
     from ventura_viz.io import open_recording
     from ventura_viz.jobs.autolabel import AutolabelConfig, autolabel_recording
     from ventura_viz.rerun_log import log_recording
@@ -54,7 +87,20 @@ def main() -> None:
         log_recording(rec, full, store=ws.store, recording_id=row.id, all_crumbs=True,
                       filled_masks=True, crumb_trails=3)
         per_frame = out.stat().st_size / len(rec)
-        emit({"frames": len(rec), "fps_logged": round(len(rec) / dt, 1),
+        memory = {}
+        if args.long_frames:
+            from autolabel_speed import make_long
+
+            memory["peak_rss_mb_log_short"] = round(log_in_child(ws.root, ep, Path(tmp) / "s.rrd"), 1)
+            for key, n in (("mid", args.long_frames // 3), ("long", args.long_frames)):
+                path = Path(tmp) / f"{key}.mcap"
+                make_long(ep, path, n)
+                autolabel_recording(ws, path, AutolabelConfig())
+                rrd = Path(tmp) / f"{key}.rrd"
+                memory[f"peak_rss_mb_log_{key}"] = round(log_in_child(ws.root, path, rrd), 1)
+                memory[f"frames_{key}"] = n
+            memory["rrd_bytes_per_frame_long"] = round(rrd.stat().st_size / args.long_frames)
+        emit({**memory, "frames": len(rec), "fps_logged": round(len(rec) / dt, 1),
               "rrd_bytes_per_frame": round(per_frame), "jpeg_bytes_per_frame": round(jpeg),
               "bytes_ratio": round(per_frame / jpeg, 3),
               "bytes_ratio_images_only": round(plain.stat().st_size / len(rec) / jpeg, 3),
