@@ -143,8 +143,9 @@ def check_viewer(url: str, timeout: float = 5.0) -> str:
     """A viewer URL Rerun can stream to (rerun+http(s)://HOST:PORT/proxy), with something
     listening there: otherwise Rerun's sink retries for seconds and then fails the whole log
     with a traceback."""
-    import socket
     import urllib.parse
+
+    from ventura_viz.net import unreachable
 
     u = urllib.parse.urlsplit(url)
     if u.scheme not in ("rerun", "rerun+http", "rerun+https") or not u.hostname:
@@ -154,13 +155,10 @@ def check_viewer(url: str, timeout: float = 5.0) -> str:
         port = u.port or (443 if u.scheme == "rerun+https" else 9876)
     except ValueError:
         raise VenturaError(f"--url {url!r}: the port is not a number") from None
-    try:
-        with socket.create_connection((u.hostname, port), timeout=timeout):
-            pass
-    except OSError as exc:
-        reason = "timed out" if isinstance(exc, TimeoutError) else (exc.strerror or str(exc))
+    reason = unreachable(u.hostname, port, timeout)
+    if reason:
         raise VenturaError(f"--connect: no Rerun viewer at {url} ({reason}); start one with "
-                           "`rerun` (it listens on port 9876), or leave out --connect") from None
+                           "`rerun` (it listens on port 9876), or leave out --connect")
     return url
 
 

@@ -71,19 +71,16 @@ CONNECT_TIMEOUT_S = 10.0
 def probe(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
     """Fail at once when nothing listens at a HOST:PORT or ray://HOST:PORT address: Ray itself
     retries an unreachable cluster without end, printing a line every few seconds."""
-    import socket
+    from ventura_viz.net import unreachable
 
     hostport = address[len("ray://"):] if address.startswith("ray://") else address
     host, _, port = hostport.rpartition(":")
     if not port.isdigit():
         raise VenturaError(f"--ray {address!r}: the address needs a port (HOST:PORT)")
-    try:
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
-            pass
-    except OSError as exc:
-        reason = "timed out" if isinstance(exc, TimeoutError) else (exc.strerror or str(exc))
+    reason = unreachable(host, int(port), timeout)
+    if reason:
         raise VenturaError(f"cannot reach the Ray cluster at {address!r} ({reason}); is "
-                           "`ray start --head` running there, and is the port open?") from None
+                           "`ray start --head` running there, and is the port open?")
 
 
 def connect(address: str, num_cpus: int | None = None) -> bool:
@@ -209,10 +206,11 @@ def label_many_ray(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig,
     from tqdm import tqdm
 
     ray = require_ray()
+    address = check_address(address)
     if progress:   # starting a cluster takes seconds before the bar can move
         import sys
 
-        print("starting a local Ray cluster ..." if check_address(address) == LOCAL else
+        print("starting a local Ray cluster ..." if address == LOCAL else
               f"joining the Ray cluster at {address} ...", file=sys.stderr, flush=True)
     started_here = connect(address, num_cpus)
     ws = Workspace(ws_root, author="autolabel")

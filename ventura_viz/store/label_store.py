@@ -566,13 +566,11 @@ class LabelStore:
         with a StoreError. What dead runs left (incomplete sets and their staged labels) is
         dropped here; `interrupted_runs` before this call says whether there was any."""
         with self.transaction() as conn:
-            for r in conn.execute("SELECT id, owner, heartbeat FROM track_sets WHERE "
-                                  "recording_id = ? AND complete = 0", (recording_id,)).fetchall():
+            for r in conn.execute(_UNFINISHED_RUNS, (recording_id,)).fetchall():
                 if _run_alive(r["owner"], r["heartbeat"]):
                     raise StoreError(f"another run is labelling this recording ({r['owner']}); "
                                      "let it finish, or stop it first", self.path)
-            conn.execute("DELETE FROM track_sets WHERE recording_id = ? AND complete = 0",
-                         (recording_id,))
+            self._drop_dead_runs(conn, recording_id)
             cur = conn.execute("INSERT INTO track_sets(recording_id, tracker, params_json, data, "
                                "created_at, complete, owner, heartbeat) "
                                "VALUES (?, ?, ?, ?, ?, 0, ?, ?)",
@@ -583,8 +581,7 @@ class LabelStore:
     def interrupted_runs(self, recording_id: int) -> int:
         """Runs of the labeller on this recording that died before finishing (their output is
         invisible and is dropped by the next run)."""
-        rows = self.read("SELECT owner, heartbeat FROM track_sets WHERE recording_id = ? AND "
-                         "complete = 0", (recording_id,))
+        rows = self.read(_UNFINISHED_RUNS, (recording_id,))
         return sum(1 for r in rows if not _run_alive(r["owner"], r["heartbeat"]))
 
     def drop_dead_runs(self, recording_id: int) -> int:
@@ -592,17 +589,18 @@ class LabelStore:
         by cascade, their staged labels); a run still alive is left alone. Returns how many
         were dropped."""
         with self.transaction() as conn:
-            dead = [r["id"] for r in conn.execute(
-                "SELECT id, owner, heartbeat FROM track_sets WHERE recording_id = ? AND "
-                "complete = 0", (recording_id,)).fetchall()
+            return self._drop_dead_runs(conn, recording_id)
+
+    @staticmethod
+    def _drop_dead_runs(conn, recording_id: int) -> int:
+        dead = [r["id"] for r in conn.execute(_UNFINISHED_RUNS, (recording_id,)).fetchall()
                 if not _run_alive(r["owner"], r["heartbeat"])]
-            conn.executemany("DELETE FROM track_sets WHERE id = ?", [(i,) for i in dead])
+        conn.executemany("DELETE FROM track_sets WHERE id = ?", [(i,) for i in dead])
         return len(dead)
 
     def running_run(self, recording_id: int) -> str | None:
         """The owner (host:pid) of a labeller run on this recording that is running now."""
-        rows = self.read("SELECT owner, heartbeat FROM track_sets WHERE recording_id = ? AND "
-                         "complete = 0", (recording_id,))
+        rows = self.read(_UNFINISHED_RUNS, (recording_id,))
         return next((r["owner"] for r in rows if _run_alive(r["owner"], r["heartbeat"])), None)
 
     def append_track_chunk(self, track_set_id: int, first_crumb: int, crumbs) -> None:
@@ -1072,6 +1070,9 @@ def _plain(store: LabelStore):
 
 
 _OWNER = f"{socket.gethostname()}:{os.getpid()}"
+# A recording's labeller runs that have not switched over (running, or left by dead ones).
+_UNFINISHED_RUNS = ("SELECT id, owner, heartbeat FROM track_sets WHERE recording_id = ? AND "
+                    "complete = 0")
 STALE_RUN_S = 600.0  # a run on another host that has not written for this long is dead
 
 
