@@ -103,10 +103,11 @@ def test_every_hotkey(app, browser, labelled_workspace):
     time.sleep(1.0)
     assert frame_of(ui) == stopped, "a second Space pauses"
     k.press("prev"); k.press("prev")
-    # the arrow keys also orbit viser's camera: the view is put back flat at once
-    time.sleep(1.0)
-    assert np.abs(np.asarray(_png(page.screenshot()), float)
-                  - np.asarray(_png(shot0), float)).mean() < 40
+    # the arrow keys also orbit viser's camera: the view is put back flat once the orbit
+    # stops (a short debounce, slower on a loaded machine: poll rather than sleep a fixed time)
+    flat0 = np.asarray(_png(shot0), float)
+    wait_until(lambda: np.abs(np.asarray(_png(page.screenshot()), float) - flat0).mean() < 40,
+               timeout=15, what="the view put back flat after the arrow-key orbit")
 
     # review: accept and reject move on
     at = frame_of(ui)
