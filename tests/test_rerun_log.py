@@ -172,3 +172,62 @@ def test_log_connect_streams_to_a_viewer_and_fails_clearly_without_one(labelled_
     finally:
         viewer.terminate()
         viewer.wait(timeout=30)
+
+
+def test_log_serve_streams_to_its_own_web_viewer_on_loopback(labelled_workspace, episodes_dir,
+                                                             tmp_path):
+    """`--serve`: Rerun's web viewer is up (on 127.0.0.1) before the work, the recording
+    streams to it while the .rrd is written, and a viewer that connects afterwards still gets
+    every frame; Ctrl-C stops the server."""
+    import signal
+    import socket
+    import time
+    import urllib.parse
+    import urllib.request
+
+    from ventura_viz.app.server import free_port, rerun_binary
+
+    ws = labelled_workspace
+    rec_path = sorted(episodes_dir.glob("*.mcap"))[0]
+    out = tmp_path / "ep.rrd"
+    exe = Path(sys.executable).with_name("ventura-viz")
+    proc = subprocess.Popen([str(exe), "log", str(rec_path), "-w", str(ws.root), "-o", str(out),
+                             "--serve"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    client = None
+    try:
+        first = proc.stdout.readline()
+        assert first.startswith("serving on 127.0.0.1: http://127.0.0.1:"), first
+        web = first.split(": ", 1)[1].strip()
+        grpc = urllib.parse.unquote(web.split("?url=", 1)[1])
+        assert grpc.startswith("rerun+http://127.0.0.1:")
+        lines = [proc.stdout.readline() for _ in range(2)]
+        assert lines[0].startswith(f"wrote {out}") and "still serving" in lines[1], lines
+        assert urllib.request.urlopen(web.split("?")[0], timeout=10).status == 200
+        port = int(urllib.parse.urlsplit(web).port)
+        with socket.socket() as s:   # loopback only: not on the machine's other addresses
+            addr = socket.gethostbyname(socket.gethostname())
+            if not addr.startswith("127."):
+                assert s.connect_ex((addr, port)) != 0
+        # a viewer arriving late: the server kept the stream for it
+        copy = tmp_path / "copy.rrd"
+        client = subprocess.Popen([rerun_binary(), grpc, "--save", str(copy), "--bind",
+                                   "127.0.0.1", "--port", str(free_port())],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        col = "/world/robot/camera/image:EncodedImage:blob"
+        want = len(read_columns(out, ["/world/**"])[col].dropna())
+        got, deadline = 0, time.time() + 90
+        while time.time() < deadline and got < want:
+            time.sleep(2)
+            try:
+                got = len(read_columns(copy, ["/world/**"])[col].dropna())
+            except Exception:   # not written yet, or cut mid-chunk
+                got = 0
+        assert want > 0 and got == want, (got, want)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 0, proc.stderr.read()
+    finally:
+        for p in (proc, client):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()

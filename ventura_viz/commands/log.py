@@ -24,8 +24,8 @@ RERUN_HELP = {
     "headless": "write the .rrd only (the default here: nothing is spawned)",
     "connect": "also stream to a running Rerun viewer (`rerun`), at --url or "
                f"{DEFAULT_VIEWER_URL}",
-    "serve": "after writing, serve the .rrd with Rerun's web viewer on 127.0.0.1 and print "
-             "its address (Ctrl-C stops it)",
+    "serve": "serve Rerun's web viewer on 127.0.0.1 (its address is printed first), stream "
+             "the recording to it while the .rrd is written, and keep serving until Ctrl-C",
     "url": "the viewer --connect streams to",
     "save": "the .rrd to write (the same as --out)",
     "stdout": "write the .rrd to standard output as well (pipe it into `rerun -`); the "
@@ -77,6 +77,9 @@ def run(args: argparse.Namespace) -> int:
         out = save
     if sum(bool(x) for x in (args.serve, args.stdout)) > 1:
         raise VenturaError("--serve and --stdout exclude each other")
+    if args.serve and args.connect:
+        raise VenturaError("--serve starts a viewer of its own; --connect streams to one "
+                           "already running: give one of them")
     if args.url and not args.connect:
         raise VenturaError("--url needs --connect")
     if args.no_labels and (args.all_crumbs or args.crumb_trails or args.filled_masks):
@@ -108,18 +111,29 @@ def run(args: argparse.Namespace) -> int:
         rec = ws.open_recording(row.id)
         store, rid = ws.store, row.id
         out = out or ws.rerun_dir / f"{row.file_stem}.rrd"
+    say = sys.stderr if args.stdout else sys.stdout
+    server = None
+    if args.serve:   # up before the work, so the viewer fills in while the file is written
+        server = WebViewer(out).start()
+        viewer = server.grpc_url
     sinks = ()
-    if args.connect:
+    if viewer is not None:
         import rerun as rr
 
         try:
             sinks = (rr.GrpcSink(viewer),)
         except (RuntimeError, ValueError) as exc:
+            if server is not None:
+                server.stop()
             raise VenturaError(f"--url {viewer!r}: {exc}") from None
-    say = sys.stderr if args.stdout else sys.stdout
-    log_recording(rec, out, store=store, recording_id=rid, progress=True,
-                  all_crumbs=args.all_crumbs, crumb_trails=args.crumb_trails,
-                  filled_masks=args.filled_masks, extra_sinks=sinks)
+    try:
+        log_recording(rec, out, store=store, recording_id=rid, progress=True,
+                      all_crumbs=args.all_crumbs, crumb_trails=args.crumb_trails,
+                      filled_masks=args.filled_masks, extra_sinks=sinks)
+    except BaseException:
+        if server is not None:
+            server.stop()
+        raise
     if args.stdout:
         with open(out, "rb") as f:
             while chunk := f.read(1 << 20):
@@ -134,8 +148,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {out}  (open with: rerun {out})", file=say)
     if args.connect:
         print(f"streamed to the viewer at {args.url or DEFAULT_VIEWER_URL}", file=say)
-    if args.serve:
-        return serve(out)
+    if server is not None:
+        print(f"still serving it at {server.web_url}  (Ctrl-C stops)", file=say, flush=True)
+        return server.wait()
     return 0
 
 
@@ -162,34 +177,56 @@ def check_viewer(url: str, timeout: float = 5.0) -> str:
     return url
 
 
-def serve(rrd: Path) -> int:
-    """Rerun's own web viewer for `rrd`, bound to 127.0.0.1, until Ctrl-C."""
-    import subprocess
-    import urllib.parse
+class WebViewer:
+    """Rerun's own web viewer and gRPC server, bound to 127.0.0.1, that the SDK streams to
+    (`--serve`). The server keeps what it was sent for viewers that open the page later."""
 
-    from ventura_viz.app.server import free_port, rerun_binary, wait_for_port
-    from ventura_viz.procs import die_with_parent
+    def __init__(self, rrd: Path):
+        self.rrd = rrd
+        self.proc = None
 
-    web, grpc = free_port(), free_port()
-    proc = subprocess.Popen([rerun_binary(), "--serve-web", "--bind", "127.0.0.1",
-                             "--web-viewer-port", str(web), "--port", str(grpc), str(rrd)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            preexec_fn=die_with_parent)
-    try:
-        wait_for_port(web, proc)
-        if proc.poll() is not None:
-            raise VenturaError("Rerun's web viewer did not start", rrd)
-        source = urllib.parse.quote(f"rerun+http://127.0.0.1:{grpc}/proxy", safe="")
-        print(f"serving on 127.0.0.1: http://127.0.0.1:{web}/?url={source}  (Ctrl-C stops)",
-              flush=True)
-        proc.wait()
-    except KeyboardInterrupt:
-        pass
-    finally:
-        if proc.poll() is None:
-            proc.terminate()
+    def start(self) -> "WebViewer":
+        import subprocess
+        import urllib.parse
+
+        from ventura_viz.app.server import free_port, rerun_binary, wait_for_port
+        from ventura_viz.procs import die_with_parent
+
+        web, grpc = free_port(), free_port()
+        self.proc = subprocess.Popen([rerun_binary(), "--serve-web", "--bind", "127.0.0.1",
+                                      "--web-viewer-port", str(web), "--port", str(grpc)],
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                     preexec_fn=die_with_parent)
+        try:
+            wait_for_port(web, self.proc)
+            wait_for_port(grpc, self.proc)
+        except BaseException:
+            self.stop()
+            raise
+        if self.proc.poll() is not None:
+            raise VenturaError("Rerun's web viewer did not start (`rerun --serve-web`)",
+                               self.rrd)
+        self.grpc_url = f"rerun+http://127.0.0.1:{grpc}/proxy"
+        self.web_url = (f"http://127.0.0.1:{web}/?url="
+                        + urllib.parse.quote(self.grpc_url, safe=""))
+        print(f"serving on 127.0.0.1: {self.web_url}", flush=True)
+        return self
+
+    def wait(self) -> int:
+        try:
+            self.proc.wait()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.stop()
+        return 0
+
+    def stop(self) -> None:
+        import subprocess
+
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
             try:
-                proc.wait(timeout=5)
+                self.proc.wait(timeout=5)
             except subprocess.TimeoutExpired:
-                proc.kill()
-    return 0
+                self.proc.kill()
