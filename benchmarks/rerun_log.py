@@ -41,8 +41,33 @@ def log_once(ws: str, path: str, out: str) -> None:
     print(json.dumps({"peak_rss_mb": peak_rss_mb()}))
 
 
-def log_in_child(ws: Path, path: Path, out: Path) -> float:
-    proc = subprocess.run([sys.executable, __file__, "--child-log", str(ws), str(path), str(out)],
+def log_bare_rerun(path: str, out: str) -> None:
+    """Child process, the baseline: the recording's JPEGs and poses through a bare rerun
+    RecordingStream (defaults, file sink), print peak RSS."""
+    import numpy as np
+    import rerun as rr
+
+    from ventura_viz.io import open_recording
+
+    rec = open_recording(path)
+    stream = rr.RecordingStream("baseline")
+    stream.set_sinks(rr.FileSink(out))
+    for i in range(len(rec)):
+        stream.set_time("frame", sequence=i)
+        stream.set_time("log_time", timestamp=np.datetime64(int(rec.timestamps_ns[i]), "ns"))
+        stream.log("camera/image", rr.EncodedImage(contents=bytes(rec.encoded(i).data),
+                                                   media_type="image/jpeg"))
+        P = rec.poses[i]
+        stream.log("world/robot", rr.Transform3D(translation=P[:3, 3], mat3x3=P[:3, :3]))
+    stream.flush()
+    stream.disconnect()
+    print(json.dumps({"peak_rss_mb": peak_rss_mb()}))
+
+
+def log_in_child(ws: Path | None, path: Path, out: Path) -> float:
+    cmd = ["--child-log", str(ws), str(path), str(out)] if ws is not None else \
+        ["--child-bare", str(path), str(out)]
+    proc = subprocess.run([sys.executable, __file__, *cmd],
                           capture_output=True, text=True, check=False)
     if proc.returncode:
         raise SystemExit(f"logging {path} failed:\n{proc.stderr[-3000:]}")
@@ -59,9 +84,13 @@ def main() -> None:
     ap.add_argument("--long-frames", type=int, default=1200,
                     help="length of the looped recording for the memory check (0: skip it)")
     ap.add_argument("--child-log", nargs=3, help=argparse.SUPPRESS)
+    ap.add_argument("--child-bare", nargs=2, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child_log:
         log_once(*args.child_log)
+        return
+    if args.child_bare:
+        log_bare_rerun(*args.child_bare)
         return
     from ventura_viz.io import open_recording
     from ventura_viz.jobs.autolabel import AutolabelConfig, autolabel_recording
@@ -98,8 +127,17 @@ def main() -> None:
                 autolabel_recording(ws, path, AutolabelConfig())
                 rrd = Path(tmp) / f"{key}.rrd"
                 memory[f"peak_rss_mb_log_{key}"] = round(log_in_child(ws.root, path, rrd), 1)
+                memory[f"peak_rss_mb_rerun_alone_{key}"] = round(
+                    log_in_child(None, path, Path(tmp) / f"{key}_bare.rrd"), 1)
                 memory[f"frames_{key}"] = n
             memory["rrd_bytes_per_frame_long"] = round(rrd.stat().st_size / args.long_frames)
+            span = (args.long_frames - args.long_frames // 3) / 1000
+            for who in ("log", "rerun_alone"):
+                memory[f"growth_mb_per_1000_frames_{who}"] = round(
+                    (memory[f"peak_rss_mb_{who}_long"] - memory[f"peak_rss_mb_{who}_mid"])
+                    / span, 2)
+            memory["rss_ratio_log_to_rerun_alone_long"] = round(
+                memory["peak_rss_mb_log_long"] / memory["peak_rss_mb_rerun_alone_long"], 3)
         emit({**memory, "frames": len(rec), "fps_logged": round(len(rec) / dt, 1),
               "rrd_bytes_per_frame": round(per_frame), "jpeg_bytes_per_frame": round(jpeg),
               "bytes_ratio": round(per_frame / jpeg, 3),

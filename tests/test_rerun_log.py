@@ -231,3 +231,35 @@ def test_log_serve_streams_to_its_own_web_viewer_on_loopback(labelled_workspace,
             if p is not None and p.poll() is None:
                 p.kill()
                 p.wait()
+
+
+def test_crumbs_read_chunk_by_chunk_equal_the_whole_set(labelled_workspace):
+    """The logger reads a track set a chunk at a time (memory flat in the recording's length):
+    every frame sees the same crumbs, thinned the same way, as from the whole set, including
+    crumbs a person deleted; chunks behind the frame are let go."""
+    from ventura_viz.rerun_log import CrumbWindow, rerun_crumbs_at, thin_crumbs
+
+    store = labelled_workspace.store
+    row = max(store.recordings(), key=lambda r: r.frames)
+    whole = store.latest_track_set(row.id)
+    chunks = list(store.iter_track_chunks(row.id))
+    assert len(chunks) >= 2, "the test needs a set stored in several chunks"
+    disabled = whole.crumbs.disabled.copy()
+    disabled[::7] = True                     # as if deleted in the app
+    store.delete_crumbs_and_refit(row.id, whole.id, disabled, {})
+    whole = store.latest_track_set(row.id).crumbs
+    assert whole.disabled[::7].all()
+    for thin in (True, False):
+        keep_whole = thin_crumbs(whole) if thin else None
+        window = CrumbWindow(store.iter_track_chunks(row.id), thin=thin)
+        held, seen = [], 0
+        for f in range(row.frames):
+            visible, keep = window.at(f)
+            got = rerun_crumbs_at(visible, f, row.frames, keep=keep)
+            want = rerun_crumbs_at(whole, f, row.frames, keep=keep_whole)
+            np.testing.assert_array_equal(got[0], want[0])
+            np.testing.assert_array_equal(got[1], want[1])
+            held.append(len(visible.seed_frame))
+            seen += len(got[0])
+        assert seen > 0
+        assert held[-1] < len(whole.seed_frame)   # chunks behind the frame were let go

@@ -45,11 +45,13 @@ def crumb_time_classes(seed_frames: np.ndarray, n_frames: int) -> np.ndarray:
                                           CRUMB_TIME_BINS - 1)).astype(np.uint16)
 
 
-def thin_crumbs(crumbs, columns: int = 5, every_nth_drop: int = 2) -> np.ndarray:
+def thin_crumbs(crumbs, columns: int = 5, every_nth_drop: int = 2,
+                drop_offset: int = 0) -> np.ndarray:
     """Which crumbs Rerun shows by default: of each drop, `columns` crumbs evenly across the
     footprint (both edges included), of every `every_nth_drop`-th drop. A tracked recording
     has hundreds of crumbs in view a frame, which would cost more bytes than its images; the
-    kept ones trace the same path and its edges (`log --all-crumbs` logs every one)."""
+    kept ones trace the same path and its edges (`log --all-crumbs` logs every one).
+    `drop_offset`: how many drops came before these crumbs (a chunk of a longer set)."""
     seeds = np.asarray(crumbs.seed_frame)
     if len(seeds) == 0:
         return np.zeros(0, bool)
@@ -61,7 +63,7 @@ def thin_crumbs(crumbs, columns: int = 5, every_nth_drop: int = 2) -> np.ndarray
     keep_col = np.zeros(len(seeds), bool)
     for k in range(columns):    # evenly spaced column k of each drop's `per` columns
         keep_col |= col == np.round(k * (per - 1) / max(columns - 1, 1)).astype(int)
-    return keep_col & (drop % every_nth_drop == 0)
+    return keep_col & ((drop + drop_offset) % every_nth_drop == 0)
 
 
 def mask_outlines(mask: np.ndarray, epsilon_px: float = 1.0) -> list[np.ndarray]:
@@ -107,6 +109,52 @@ def blueprint():
         rrb.TimePanel(state="expanded"), collapse_panels=False)
 
 
+# Rerun's file sink stops for good on a full disk, and a flush then waits for ever: logging
+# stops first while less than this is free where the file is written (two batches' worth).
+MIN_FREE_BYTES = 8 << 20
+FULL_DISK_BYTES = 1 << 20        # a flush stuck while less than this is free: the disk is full
+# Streams whose file writer got stuck all the same (the disk filled from elsewhere): rerun
+# waits for ever when such a stream is dropped, so they are kept, and the CLI leaves with
+# os._exit (`commands.main`).
+ABANDONED_STREAMS: list = []
+
+
+def check_output(path: str | Path) -> Path:
+    """`path` can be written as a Rerun file: not a folder, its parent a folder (made if
+    missing) that can be written. Raises a VenturaError naming what is wrong, before any work."""
+    from ventura_viz.errors import os_error_reason
+
+    path = Path(path)
+    if path.suffix != ".rrd":
+        raise VenturaError("output must end in .rrd", path)
+    if path.is_dir():
+        raise VenturaError("is a folder; give a file name ending in .rrd", path)
+    parent = path.parent
+    for up in (parent, *parent.parents):     # the first part that exists must be a folder
+        if up.exists() or up.is_symlink():
+            if not up.is_dir():
+                raise VenturaError("not a folder (the output would go inside it)", up)
+            break
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        import tempfile
+
+        # unnamed where the system allows (O_TMPFILE): an interrupt here leaves nothing
+        tempfile.TemporaryFile(dir=parent).close()
+    except OSError as exc:
+        raise VenturaError(f"cannot write the output there ({os_error_reason(exc)})",
+                           parent) from None
+    return path
+
+
+def free_bytes(folder: Path) -> int:
+    try:
+        st = os.statvfs(folder)
+    except OSError:
+        return 1 << 62
+    return st.f_bavail * st.f_frsize
+
+
 class RerunFile:
     """A RecordingStream saved to `path`, published atomically when closed."""
 
@@ -115,8 +163,7 @@ class RerunFile:
                  extra_sinks: tuple = ()):
         import rerun as rr
 
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = check_output(path)
         # A short temp name: a long recording name plus a suffix may pass the file system's
         # 255-byte limit, where the final name does not.
         tag = hashlib.sha1(self.path.name.encode("utf-8", "surrogateescape")).hexdigest()[:12]
@@ -133,8 +180,13 @@ class RerunFile:
                                              flush_tick=1.0, flush_num_bytes=4 << 20,
                                              flush_num_rows=1 << 16))
         # The file, and where asked a viewer it streams to as well (`log --connect`).
-        self.stream.set_sinks(rr.FileSink(self._tmp), *extra_sinks,
-                              default_blueprint=blueprint())
+        self._check_space()
+        try:
+            self.stream.set_sinks(rr.FileSink(self._tmp), *extra_sinks,
+                                  default_blueprint=blueprint())
+        except RuntimeError as exc:
+            Path(self._tmp).unlink(missing_ok=True)
+            raise VenturaError(f"cannot write the Rerun recording ({exc})", self.path) from None
         self.stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         bins = drop_time_colours(np.arange(CRUMB_TIME_BINS) + 0.5, CRUMB_TIME_BINS + 1)
         self.stream.log(CAMERA, rr.AnnotationContext(
@@ -147,20 +199,61 @@ class RerunFile:
         self._styled: set[str] = set()
         self.filled_masks = filled_masks
 
+    def _check_space(self) -> None:
+        free = free_bytes(self.path.parent)
+        if free < MIN_FREE_BYTES:
+            raise VenturaError(f"no space left on the device ({free / 1e6:.1f} MB free; the "
+                               f"Rerun recording needs at least {MIN_FREE_BYTES >> 20} MB to "
+                               "go on); nothing was written", self.path)
+
+    def _flush(self) -> None:
+        """Flush every sink. Rerun's flush never returns once its file writer has stopped (a
+        full disk), so it waits in short steps and gives up when the file stopped growing
+        while the disk is full."""
+        size = -1
+        while True:
+            try:
+                self.stream.flush(timeout_sec=5.0)
+                return
+            except RuntimeError as exc:
+                if "timed out" not in str(exc):
+                    raise
+            now = Path(self._tmp).stat().st_size if Path(self._tmp).exists() else 0
+            if now == size and free_bytes(self.path.parent) < FULL_DISK_BYTES:
+                raise RuntimeError("no space left on the device")
+            size = now
+
     def close(self) -> Path:
         try:
-            self.stream.flush()
+            self._flush()
             self.stream.disconnect()
-        except RuntimeError as exc:   # a sink beside the file failed (a viewer went away)
-            self.abort()
+        except RuntimeError as exc:   # a sink failed: the disk, or a viewer went away
+            # A stuck file writer would make disconnect wait for ever too: the stream is let
+            # go (its own clean-up does not wait) and the temp file removed.
+            self.abort(disconnect=False)
             raise VenturaError(f"writing the Rerun recording failed ({exc}); nothing was "
                                "written", self.path) from None
-        os.replace(self._tmp, self.path)
+        try:
+            os.replace(self._tmp, self.path)
+        except OSError as exc:
+            from ventura_viz.errors import os_error_reason
+
+            Path(self._tmp).unlink(missing_ok=True)
+            raise VenturaError(f"cannot put the Rerun recording in place "
+                               f"({os_error_reason(exc)}); nothing was written",
+                               self.path) from None
         return self.path
 
-    def abort(self) -> None:
+    def abort(self, disconnect: bool = True) -> None:
+        """Drop the recording. On a full disk rerun's writer may have stopped, and a disconnect
+        (or releasing the stream) would then wait for ever: the stream is kept instead."""
+        if free_bytes(self.path.parent) < MIN_FREE_BYTES:
+            disconnect = False
         try:
-            self.stream.disconnect()
+            if disconnect:
+                self.stream.disconnect()
+            else:
+                ABANDONED_STREAMS.append(self.stream)
         finally:
             Path(self._tmp).unlink(missing_ok=True)
 
@@ -172,6 +265,7 @@ class RerunFile:
 
     # -- per-frame content ---------------------------------------------------------------------
     def set_frame(self, index: int, t_ns: int) -> None:
+        self._check_space()      # a statvfs: microseconds
         self.stream.set_time("frame", sequence=int(index))
         self.stream.set_time("log_time", timestamp=np.datetime64(int(t_ns), "ns"))
 
@@ -326,6 +420,65 @@ def rerun_crumbs_at(crumbs, frame: int, n_frames: int, trail: int = 0,
     return pos, classes, (crumbs.trails(idx, frame, trail) if trail > 0 else None)
 
 
+class CrumbWindow:
+    """The crumbs that frames in increasing order can see, read chunk by chunk in crumb (drop)
+    order: memory holds the chunks within one horizon of the frame, not the recording's whole
+    track set, so logging a long recording does not grow with its length. `thin` keeps what
+    `thin_crumbs` keeps of the whole set (the drops counted across chunks)."""
+
+    def __init__(self, chunks: Iterable, thin: bool, forget: bool = True):
+        self._chunks = iter(chunks)
+        self.thin, self.forget = thin, forget
+        self._horizon = 1
+        self._live: list = []          # (chunk, keep) in drop order
+        self._drops = 0                # drops in the chunks read so far
+        self._last_seed = -1
+        self._done = False
+        self._joined = None
+
+    def _read(self) -> bool:
+        chunk = next(self._chunks, None)
+        if chunk is None:
+            self._done = True
+            return False
+        seeds = np.asarray(chunk.seed_frame)
+        if len(seeds) == 0:
+            return True
+        if seeds[0] < self._last_seed or np.any(np.diff(seeds) < 0):
+            raise VenturaError("the stored crumbs are not in drop order; relabel the "
+                               "recording (`ventura-viz autolabel --force`)")
+        keep = None
+        if self.thin:
+            # drop parity continues across chunks (a drop can straddle two chunks)
+            offset = self._drops - (1 if seeds[0] == self._last_seed else 0)
+            keep = thin_crumbs(chunk, drop_offset=offset)
+            self._drops = offset + 1 + int(np.count_nonzero(np.diff(seeds)))
+        self._last_seed = int(seeds[-1])
+        self._horizon = chunk.horizon
+        self._live.append((chunk, keep))
+        self._joined = None
+        return True
+
+    def at(self, frame: int):
+        """(crumbs, keep): the crumbs that can be seen at `frame` (any earlier chunk dropped)
+        and which of them are kept (None: all)."""
+        from ventura_viz.labels.breadcrumbs import concat_tracks
+
+        while self.forget and self._live and int(self._live[0][0].seed_frame[-1]) <= frame:
+            self._live.pop(0)            # all its crumbs were dropped at or before `frame`
+            self._joined = None
+        while not self._done and (not self._live or self._last_seed < frame + self._horizon):
+            self._read()
+        if self._joined is None:
+            parts = [c for c, _ in self._live]
+            crumbs = concat_tracks(parts, self._horizon)
+            keep = np.concatenate([k for _, k in self._live]) if self.thin and parts else None
+            if self.thin and not parts:
+                keep = np.zeros(0, bool)
+            self._joined = (crumbs, keep)
+        return self._joined
+
+
 def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: int | None = None,
                   mount: CameraMount | None = None, frames: Iterable[int] | None = None,
                   progress: bool = False, on_progress=None, all_crumbs: bool = False,
@@ -348,15 +501,19 @@ def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: 
         mount = stored_mount(store.geometry(recording_id))
     mount = mount or CameraMount.for_recording(rec)
     frames = list(range(len(rec))) if frames is None else list(frames)
-    tracks = store.latest_track_set(recording_id) if store is not None else None
-    table = store.mask_table(recording_id) if store is not None else {}
+    crumbs = None
+    if store is not None and store.has_track_set(recording_id):
+        if all(b > a for a, b in zip(frames, frames[1:])):
+            crumbs = CrumbWindow(store.iter_track_chunks(recording_id), thin=not all_crumbs)
+        else:   # frames out of order: the whole set, kept
+            crumbs = CrumbWindow([store.latest_track_set(recording_id).crumbs],
+                                 thin=not all_crumbs, forget=False)
+    # which frames have which masks: arrays, a few bytes a frame (see `_has`)
+    table = store.mask_frames(recording_id) if store is not None else {}
     gt = rec.channels.get(GROUND_TRUTH_MASK_TOPIC)
     recorded_plan = rec.channels.get(PLAN_MASK_TOPIC)   # a closed-loop rollout's plans
     # Any file name, even one that is not UTF-8, as a valid recording id.
     rid = os.fsencode(rec.source.name).decode("utf-8", "backslashreplace")
-    keep = None
-    if tracks is not None and not all_crumbs:
-        keep = thin_crumbs(tracks.crumbs)
     with RerunFile(out, recording_id=rid, filled_masks=filled_masks,
                    extra_sinks=extra_sinks) as rf:
         rf.log_static_geometry(rec, mount)
@@ -379,7 +536,7 @@ def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: 
             if store is None:
                 continue
             for kind in ("auto", "edited", "propagated", "predicted"):
-                if i in table.get(kind, {}):
+                if _has(table, kind, i):
                     got = store.get_mask(recording_id, i, kind)
                     rf.log_mask(kind, got[0])
                     if kind == "auto":
@@ -387,11 +544,12 @@ def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: 
                         for key in ("visible_crumbs", "inside_fraction", "solidity"):
                             if key in q:
                                 rf.log_scalar(f"quality/{key}", q[key])
-                elif kind in ("edited", "propagated") and i - 1 in table.get(kind, {}):
+                elif kind in ("edited", "propagated") and _has(table, kind, i - 1):
                     rf.log_mask(kind, None)   # a run of them ended: clear the layer
-            if tracks is not None:
-                rf.log_crumbs(*rerun_crumbs_at(tracks.crumbs, i, len(rec),
-                                               trail=crumb_trails, keep=keep))
+            if crumbs is not None:
+                visible, keep = crumbs.at(i)
+                rf.log_crumbs(*rerun_crumbs_at(visible, i, len(rec), trail=crumb_trails,
+                                               keep=keep))
             wp = store.get_waypoints(recording_id, i)
             if wp is not None:
                 rf.log_waypoints(wp[0], rec, mount)
@@ -400,6 +558,15 @@ def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: 
                 rf.log_caption(caps)
                 last_caption = caps
     return Path(out)
+
+
+def _has(table: dict[str, np.ndarray], kind: str, frame: int) -> bool:
+    """`frame` in the sorted frames of `kind`."""
+    frames = table.get(kind)
+    if frames is None or len(frames) == 0:
+        return False
+    k = int(np.searchsorted(frames, frame))
+    return k < len(frames) and int(frames[k]) == frame
 
 
 def _recorded_plan_waypoints(rec: Recording, i: int) -> np.ndarray | None:

@@ -675,30 +675,67 @@ class LabelStore:
 
     def latest_track_set(self, recording_id: int) -> TrackSet | None:
         """The newest complete track set, its chunks joined in crumb order."""
-        from ventura_viz.labels.breadcrumbs import BandedTracks, concat_tracks
+        from ventura_viz.labels.breadcrumbs import concat_tracks
 
-        conn = self._conn()
-        r = conn.execute("SELECT * FROM track_sets WHERE recording_id = ? AND complete = 1 "
-                         "ORDER BY id DESC LIMIT 1", (recording_id,)).fetchone()
+        r = self._latest_track_set_row(recording_id)
         if r is None:
             return None
-        if r["data"]:  # schema v1: the whole set in one blob
-            parts = [np.load(io.BytesIO(r["data"]))]
-        else:
-            parts = [np.load(io.BytesIO(c["data"])) for c in conn.execute(
-                "SELECT data FROM track_chunks WHERE track_set_id = ? ORDER BY first_crumb",
-                (r["id"],))]
-        # One horizon per set (v1 sets are a single part): chunks join in crumb order.
-        chunks = [BandedTracks(tracks=z["tracks"].astype(np.float32), visibility=z["visibility"],
-                               seed_frame=z["seed_frame"], side=z["side"],
-                               disabled=z["disabled"] if "disabled" in z  # as the labeller wrote
-                               else np.zeros(z["seed_frame"].shape[0], bool)) for z in parts]
-        horizon = int(parts[0]["tracks"].shape[1]) if parts else 1
+        chunks = list(self._track_chunks(r))
+        horizon = chunks[0].horizon if chunks else 1
         crumbs = concat_tracks(chunks, horizon)
+        del chunks
         if r["disabled"] is not None:  # as a person left it
             crumbs.disabled = np.load(io.BytesIO(r["disabled"]))
         return TrackSet(id=r["id"], tracker=r["tracker"], params=json.loads(r["params_json"]),
                         crumbs=crumbs)
+
+    def iter_track_chunks(self, recording_id: int) -> Iterator["BandedTracks"]:
+        """The newest complete track set's chunks one at a time, in crumb order, with
+        `disabled` as a person left it: for reading a long recording's crumbs front to back
+        without holding them all (`latest_track_set` joins them). Nothing when the recording
+        has no complete set."""
+        r = self._latest_track_set_row(recording_id)
+        if r is None:
+            return
+        disabled = np.load(io.BytesIO(r["disabled"])) if r["disabled"] is not None else None
+        first = 0
+        for chunk in self._track_chunks(r):
+            n = len(chunk.seed_frame)
+            if disabled is not None:
+                chunk.disabled = disabled[first:first + n].copy()
+            first += n
+            yield chunk
+
+    def _latest_track_set_row(self, recording_id: int):
+        return self._conn().execute(
+            "SELECT * FROM track_sets WHERE recording_id = ? AND complete = 1 "
+            "ORDER BY id DESC LIMIT 1", (recording_id,)).fetchone()
+
+    def _track_chunks(self, r) -> Iterator["BandedTracks"]:
+        """A track set's stored parts in crumb order, decoded one at a time."""
+        from ventura_viz.labels.breadcrumbs import BandedTracks
+
+        if r["data"]:  # schema v1: the whole set in one blob
+            blobs = iter([(r["data"],)])
+        else:
+            # the keys first, then each blob on its own: no statement stays open (holding a
+            # read snapshot) while the caller works through the chunks
+            conn = self._conn()
+            firsts = [f for (f,) in conn.execute(
+                "SELECT first_crumb FROM track_chunks WHERE track_set_id = ? "
+                "ORDER BY first_crumb", (r["id"],))]
+            blobs = (conn.execute("SELECT data FROM track_chunks WHERE track_set_id = ? AND "
+                                  "first_crumb = ?", (r["id"], f)).fetchone() for f in firsts)
+        for data in blobs:
+            if data is None:   # a relabel replaced the set meanwhile
+                raise StoreError("the recording was relabelled while its crumbs were read; "
+                                 "run again")
+            z = np.load(io.BytesIO(data[0]))
+            yield BandedTracks(tracks=z["tracks"].astype(np.float32, copy=False),
+                               visibility=z["visibility"], seed_frame=z["seed_frame"],
+                               side=z["side"],
+                               disabled=z["disabled"] if "disabled" in z  # as the labeller wrote
+                               else np.zeros(z["seed_frame"].shape[0], bool))
 
     def delete_crumbs_and_refit(self, recording_id: int, track_set_id: int,
                                 disabled: np.ndarray,
@@ -861,6 +898,16 @@ class LabelStore:
                                                 "keyframe": bool(r["keyframe"]),
                                                 "quality": json.loads(r["quality_json"])}
         return out
+
+    def mask_frames(self, recording_id: int) -> dict[str, np.ndarray]:
+        """Per provenance: the sorted frames that have a mask (what `mask_table` holds, without
+        the quality of each: a few bytes a frame for readers of long recordings)."""
+        out = {p: [] for p in PROVENANCES}
+        for frame, prov in self._conn().execute(
+                "SELECT frame, provenance FROM masks WHERE recording_id = ? ORDER BY frame",
+                (recording_id,)):
+            out[prov].append(frame)
+        return {p: np.asarray(v, np.int64) for p, v in out.items()}
 
     # -- captions ------------------------------------------------------------------------------
     def add_caption(self, recording_id: int, text: str, frame_start: int, frame_end: int, *,
