@@ -41,6 +41,39 @@ def build_parser(verb_to_run: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def _exit_now_if_rerun_is_stuck(code: int) -> None:
+    """A Rerun stream whose file writer stopped (a full disk) blocks for ever when it is
+    released, as it would be at interpreter exit: leave without that."""
+    mod = sys.modules.get("ventura_viz.rerun_log")
+    if mod is not None and mod.ABANDONED_STREAMS:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (`kill`, `timeout`, a service manager), handled like Ctrl-C: the running job
+    stops the way it does on Ctrl-C, leaving no temp files and its outputs consistent."""
+
+
+def terminate_like_ctrl_c() -> None:
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+    me = os.getpid()
+
+    def on_term(signum, frame):
+        if os.getpid() != me:   # a forked worker: die as before, its parent cleans up
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            os.kill(os.getpid(), signal.SIGTERM)
+            return
+        raise Terminated()
+
+    signal.signal(signal.SIGTERM, on_term)
+
+
 def main(argv: list[str] | None = None) -> int:
     import sqlite3
 
@@ -53,22 +86,26 @@ def main(argv: list[str] | None = None) -> int:
     argv = normalise_argv(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser(next((a for a in argv if a in VERBS), ""))
     args = parser.parse_args(argv)
+    terminate_like_ctrl_c()
     try:
         return int(args._run(args) or 0)
     except VenturaError as exc:
         print(f"ventura-viz: error: {exc}", file=sys.stderr)
+        _exit_now_if_rerun_is_stuck(2)
         return 2
-    except KeyboardInterrupt:
-        print("ventura-viz: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        terminated = isinstance(exc, Terminated)
+        print(f"ventura-viz: {'terminated' if terminated else 'interrupted'}", file=sys.stderr)
         # Leave now: every write is already committed or rolled back, and interpreter exit
         # can hang joining a process pool whose workers were killed mid-message.
         sys.stdout.flush()
         sys.stderr.flush()
-        os._exit(130)
+        os._exit(143 if terminated else 130)
     except BrokenPipeError:
         return 0
     except OSError as exc:  # expected on a full disk, an unreadable file, a too-long name
         print(f"ventura-viz: error: {describe_os_error(exc)}", file=sys.stderr)
+        _exit_now_if_rerun_is_stuck(2)
         return 2
     except sqlite3.Error as exc:  # outside the store's own translation
         print(f"ventura-viz: error: label database: {exc}", file=sys.stderr)

@@ -21,7 +21,7 @@ DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"
 
 # rerun's standard script options (`rr.script_add_args`), with what they do here.
 RERUN_HELP = {
-    "headless": "write the .rrd only (the default here: nothing is spawned)",
+    "headless": "write the .rrd only (the default here: nothing is spawned or streamed to)",
     "connect": "also stream to a running Rerun viewer (`rerun`), at --url or "
                f"{DEFAULT_VIEWER_URL}",
     "serve": "serve Rerun's web viewer on 127.0.0.1 (its address is printed first), stream "
@@ -37,8 +37,11 @@ RERUN_HELP = {
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("path", type=Path, metavar="PATH", help="recording")
     add_workspace_arg(p)
-    p.add_argument("-o", "--out", type=Path, help="output .rrd (default: WS/rerun/NAME.rrd)")
-    p.add_argument("--no-labels", action="store_true", help="log the recording only")
+    p.add_argument("-o", "--out", type=Path,
+                   help="output .rrd (default: WS/rerun/NAME.rrd); missing folders are made")
+    p.add_argument("--no-labels", action="store_true",
+                   help="log the recording only, no workspace (needs --out, --save or "
+                        "--stdout)")
     p.add_argument("--all-crumbs", action="store_true",
                    help="log every breadcrumb (default: 5 across the footprint of every other "
                         "drop, which keeps the file about the size of the camera stream)")
@@ -64,7 +67,7 @@ def add_heavy_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ventura_viz.io import open_recording
-    from ventura_viz.rerun_log import log_recording
+    from ventura_viz.rerun_log import check_output, log_recording
 
     out = args.out
     for name in RERUN_HELP:   # when run without the heavy options (a library call)
@@ -82,6 +85,12 @@ def run(args: argparse.Namespace) -> int:
                            "already running: give one of them")
     if args.url and not args.connect:
         raise VenturaError("--url needs --connect")
+    if args.headless and (args.serve or args.connect):
+        raise VenturaError("--headless writes the .rrd only: leave it out to "
+                           f"{'serve' if args.serve else 'stream'} the recording")
+    if args.stdout and sys.stdout.isatty():
+        raise VenturaError("--stdout writes the binary recording to standard output: pipe it "
+                           "into `rerun -` or a file")
     if args.no_labels and (args.all_crumbs or args.crumb_trails or args.filled_masks):
         raise VenturaError("--no-labels logs no labels: --all-crumbs, --crumb-trails and "
                            "--filled-masks need labels")
@@ -97,20 +106,19 @@ def run(args: argparse.Namespace) -> int:
     store = rid = None
     if args.no_labels:
         if out is None:
-            raise VenturaError("--out (or --save) is required with --no-labels")
-        if out.suffix != ".rrd":
-            raise VenturaError("output must end in .rrd", out)
+            raise VenturaError("--no-labels needs --out, --save or --stdout")
+        check_output(out)
         rec = open_recording(args.path, **topic_kwargs(args))
     else:
         from ventura_viz.store.workspace import Workspace
 
-        if out is not None and out.suffix != ".rrd":
-            raise VenturaError("output must end in .rrd", out)
+        if out is not None:
+            check_output(out)
         ws = Workspace(args.workspace)
         row = ws.store.register_recording(args.path, topics=topic_kwargs(args))
         rec = ws.open_recording(row.id)
         store, rid = ws.store, row.id
-        out = out or ws.rerun_dir / f"{row.file_stem}.rrd"
+        out = check_output(out or ws.rerun_dir / f"{row.file_stem}.rrd")
     say = sys.stderr if args.stdout else sys.stdout
     server = None
     if args.serve:   # up before the work, so the viewer fills in while the file is written
@@ -135,15 +143,17 @@ def run(args: argparse.Namespace) -> int:
             server.stop()
         raise
     if args.stdout:
-        with open(out, "rb") as f:
-            while chunk := f.read(1 << 20):
-                sys.stdout.buffer.write(chunk)
-        sys.stdout.buffer.flush()
-        if tmp_for_stdout is not None:
-            tmp_for_stdout.unlink(missing_ok=True)
-            tmp_for_stdout.parent.rmdir()
-        else:
-            print(f"wrote {out}", file=say)
+        if tmp_for_stdout is None:
+            print(f"wrote {out}", file=say, flush=True)
+        try:
+            with open(out, "rb") as f:
+                while chunk := f.read(1 << 20):
+                    sys.stdout.buffer.write(chunk)
+            sys.stdout.buffer.flush()
+        finally:
+            if tmp_for_stdout is not None:
+                tmp_for_stdout.unlink(missing_ok=True)
+                tmp_for_stdout.parent.rmdir()
         return 0
     print(f"wrote {out}  (open with: rerun {out})", file=say)
     if args.connect:
