@@ -82,3 +82,18 @@ def test_sigterm_while_writing_cleans_up_like_ctrl_c(labelled_workspace, episode
     assert proc.returncode == 143, err
     assert "ventura-viz: terminated" in err and "Traceback" not in err
     assert not out.exists() and not _leftovers(tmp_path)
+
+
+def test_stdout_only_leaves_no_temp_folder_when_it_fails(tmp_path):
+    """`--no-labels --stdout` writes through a temp folder of its own: gone also when the
+    recording cannot be read."""
+    bad = tmp_path / "bad.mcap"
+    bad.write_text("not a recording")
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp)}
+    proc = subprocess.run(["bash", "-c", "set -o pipefail; \"$0\" log \"$1\" --no-labels "
+                           "--stdout | cat > /dev/null", str(VENTURA), str(bad)],
+                          capture_output=True, text=True, env=env, timeout=120)
+    assert_one_error(proc, "bad.mcap")
+    assert os.listdir(tmp) == []

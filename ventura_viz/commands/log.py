@@ -66,9 +66,6 @@ def add_heavy_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ventura_viz.io import open_recording
-    from ventura_viz.rerun_log import check_output, log_recording
-
     out = args.out
     for name in RERUN_HELP:   # when run without the heavy options (a library call)
         if not hasattr(args, name):
@@ -103,6 +100,21 @@ def run(args: argparse.Namespace) -> int:
 
         tmp_for_stdout = Path(tempfile.mkdtemp(prefix="ventura-log-")) / "out.rrd"
         out = tmp_for_stdout
+    if tmp_for_stdout is None:
+        return _log(args, out, viewer, None)
+    try:
+        return _log(args, out, viewer, tmp_for_stdout)
+    finally:   # whatever happened, the stand-in file for standard output goes
+        import shutil
+
+        shutil.rmtree(tmp_for_stdout.parent, ignore_errors=True)
+
+
+def _log(args: argparse.Namespace, out: Path | None, viewer: str | None,
+         tmp_for_stdout: Path | None) -> int:
+    from ventura_viz.io import open_recording
+    from ventura_viz.rerun_log import check_output, log_recording
+
     store = rid = None
     if args.no_labels:
         if out is None:
@@ -145,15 +157,10 @@ def run(args: argparse.Namespace) -> int:
     if args.stdout:
         if tmp_for_stdout is None:
             print(f"wrote {out}", file=say, flush=True)
-        try:
-            with open(out, "rb") as f:
-                while chunk := f.read(1 << 20):
-                    sys.stdout.buffer.write(chunk)
-            sys.stdout.buffer.flush()
-        finally:
-            if tmp_for_stdout is not None:
-                tmp_for_stdout.unlink(missing_ok=True)
-                tmp_for_stdout.parent.rmdir()
+        with open(out, "rb") as f:
+            while chunk := f.read(1 << 20):
+                sys.stdout.buffer.write(chunk)
+        sys.stdout.buffer.flush()
         return 0
     print(f"wrote {out}  (open with: rerun {out})", file=say)
     if args.connect:
@@ -162,6 +169,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"still serving it at {server.web_url}  (Ctrl-C stops)", file=say, flush=True)
         return server.wait()
     return 0
+
+
 
 
 def check_viewer(url: str, timeout: float = 5.0) -> str:
