@@ -181,12 +181,21 @@ class RerunFile:
                                              flush_num_rows=1 << 16))
         # The file, and where asked a viewer it streams to as well (`log --connect`).
         self._check_space()
+        self._styled: set[str] = set()
+        self.filled_masks = filled_masks
         try:
             self.stream.set_sinks(rr.FileSink(self._tmp), *extra_sinks,
                                   default_blueprint=blueprint())
+            self._log_static_styles()
         except RuntimeError as exc:
             Path(self._tmp).unlink(missing_ok=True)
             raise VenturaError(f"cannot write the Rerun recording ({exc})", self.path) from None
+        except BaseException:   # Ctrl-C / SIGTERM before the caller's `with` holds us
+            Path(self._tmp).unlink(missing_ok=True)
+            raise
+
+    def _log_static_styles(self) -> None:
+        rr = self.rr
         self.stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         bins = drop_time_colours(np.arange(CRUMB_TIME_BINS) + 0.5, CRUMB_TIME_BINS + 1)
         self.stream.log(CAMERA, rr.AnnotationContext(
@@ -196,8 +205,6 @@ class RerunFile:
               "parts of the recording", tuple(int(v) for v in bins[k]))
              for k in range(CRUMB_TIME_BINS)]),
             static=True)
-        self._styled: set[str] = set()
-        self.filled_masks = filled_masks
 
     def _check_space(self) -> None:
         free = free_bytes(self.path.parent)
