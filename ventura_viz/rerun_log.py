@@ -455,11 +455,9 @@ class CrumbWindow:
             raise VenturaError("the stored crumbs are not in drop order; relabel the "
                                "recording (`ventura-viz autolabel --force`)")
         keep = None
-        if self.thin:
-            # drop parity continues across chunks (a drop can straddle two chunks)
-            offset = self._drops - (1 if seeds[0] == self._last_seed else 0)
-            keep = thin_crumbs(chunk, drop_offset=offset)
-            self._drops = offset + 1 + int(np.count_nonzero(np.diff(seeds)))
+        if self.thin:   # a chunk is a tracking window's whole drops: parity goes on across
+            keep = thin_crumbs(chunk, drop_offset=self._drops)
+            self._drops += 1 + int(np.count_nonzero(np.diff(seeds)))
         self._last_seed = int(seeds[-1])
         self._horizon = chunk.horizon
         self._live.append((chunk, keep))
@@ -477,11 +475,9 @@ class CrumbWindow:
         while not self._done and (not self._live or self._last_seed < frame + self._horizon):
             self._read()
         if self._joined is None:
-            parts = [c for c, _ in self._live]
-            crumbs = concat_tracks(parts, self._horizon)
-            keep = np.concatenate([k for _, k in self._live]) if self.thin and parts else None
-            if self.thin and not parts:
-                keep = np.zeros(0, bool)
+            crumbs = concat_tracks([c for c, _ in self._live], self._horizon)
+            keep = np.concatenate([k for _, k in self._live] or [np.zeros(0, bool)]) \
+                if self.thin else None
             self._joined = (crumbs, keep)
         return self._joined
 
@@ -515,7 +511,6 @@ def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: 
         else:   # frames out of order: the whole set, kept
             crumbs = CrumbWindow([store.latest_track_set(recording_id).crumbs],
                                  thin=not all_crumbs, forget=False)
-    # which frames have which masks: arrays, a few bytes a frame (see `_has`)
     table = store.mask_frames(recording_id) if store is not None else {}
     gt = rec.channels.get(GROUND_TRUTH_MASK_TOPIC)
     recorded_plan = rec.channels.get(PLAN_MASK_TOPIC)   # a closed-loop rollout's plans
@@ -543,7 +538,7 @@ def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: 
             if store is None:
                 continue
             for kind in ("auto", "edited", "propagated", "predicted"):
-                if _has(table, kind, i):
+                if i in table.get(kind, ()):
                     got = store.get_mask(recording_id, i, kind)
                     rf.log_mask(kind, got[0])
                     if kind == "auto":
@@ -551,7 +546,7 @@ def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: 
                         for key in ("visible_crumbs", "inside_fraction", "solidity"):
                             if key in q:
                                 rf.log_scalar(f"quality/{key}", q[key])
-                elif kind in ("edited", "propagated") and _has(table, kind, i - 1):
+                elif kind in ("edited", "propagated") and i - 1 in table.get(kind, ()):
                     rf.log_mask(kind, None)   # a run of them ended: clear the layer
             if crumbs is not None:
                 visible, keep = crumbs.at(i)
@@ -565,15 +560,6 @@ def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: 
                 rf.log_caption(caps)
                 last_caption = caps
     return Path(out)
-
-
-def _has(table: dict[str, np.ndarray], kind: str, frame: int) -> bool:
-    """`frame` in the sorted frames of `kind`."""
-    frames = table.get(kind)
-    if frames is None or len(frames) == 0:
-        return False
-    k = int(np.searchsorted(frames, frame))
-    return k < len(frames) and int(frames[k]) == frame
 
 
 def _recorded_plan_waypoints(rec: Recording, i: int) -> np.ndarray | None:

@@ -100,14 +100,13 @@ def run(args: argparse.Namespace) -> int:
 
         tmp_for_stdout = Path(tempfile.mkdtemp(prefix="ventura-log-")) / "out.rrd"
         out = tmp_for_stdout
-    if tmp_for_stdout is None:
-        return _log(args, out, viewer, None)
     try:
         return _log(args, out, viewer, tmp_for_stdout)
     finally:   # whatever happened, the stand-in file for standard output goes
-        import shutil
+        if tmp_for_stdout is not None:
+            import shutil
 
-        shutil.rmtree(tmp_for_stdout.parent, ignore_errors=True)
+            shutil.rmtree(tmp_for_stdout.parent, ignore_errors=True)
 
 
 def _log(args: argparse.Namespace, out: Path | None, viewer: str | None,
@@ -169,8 +168,6 @@ def _log(args: argparse.Namespace, out: Path | None, viewer: str | None,
         print(f"still serving it at {server.web_url}  (Ctrl-C stops)", file=say, flush=True)
         return server.wait()
     return 0
-
-
 
 
 def check_viewer(url: str, timeout: float = 5.0) -> str:

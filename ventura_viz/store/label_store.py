@@ -683,7 +683,6 @@ class LabelStore:
         chunks = list(self._track_chunks(r))
         horizon = chunks[0].horizon if chunks else 1
         crumbs = concat_tracks(chunks, horizon)
-        del chunks
         if r["disabled"] is not None:  # as a person left it
             crumbs.disabled = np.load(io.BytesIO(r["disabled"]))
         return TrackSet(id=r["id"], tracker=r["tracker"], params=json.loads(r["params_json"]),
@@ -899,15 +898,14 @@ class LabelStore:
                                                 "quality": json.loads(r["quality_json"])}
         return out
 
-    def mask_frames(self, recording_id: int) -> dict[str, np.ndarray]:
-        """Per provenance: the sorted frames that have a mask (what `mask_table` holds, without
-        the quality of each: a few bytes a frame for readers of long recordings)."""
-        out = {p: [] for p in PROVENANCES}
+    def mask_frames(self, recording_id: int) -> dict[str, set[int]]:
+        """Per provenance: the frames that have a mask (`mask_table` without each mask's
+        parsed quality, which costs about a kilobyte a frame on a long recording)."""
+        out: dict[str, set[int]] = {p: set() for p in PROVENANCES}
         for frame, prov in self._conn().execute(
-                "SELECT frame, provenance FROM masks WHERE recording_id = ? ORDER BY frame",
-                (recording_id,)):
-            out[prov].append(frame)
-        return {p: np.asarray(v, np.int64) for p, v in out.items()}
+                "SELECT frame, provenance FROM masks WHERE recording_id = ?", (recording_id,)):
+            out[prov].add(frame)
+        return out
 
     # -- captions ------------------------------------------------------------------------------
     def add_caption(self, recording_id: int, text: str, frame_start: int, frame_end: int, *,
