@@ -94,6 +94,28 @@ def test_task_filter_and_edited_mask_wins(labelled_workspace, tmp_path):
     np.testing.assert_array_equal(m, edited)
 
 
+def test_min_mask_area_leaves_out_frames_whose_path_left_the_view(labelled_workspace, tmp_path):
+    ws = labelled_workspace
+    accept_all(ws)
+    rec = ws.store.recordings()[0]
+    sliver = np.zeros((120, 160), bool)
+    sliver[115:, :20] = True                  # 20 x 5 px: 0.5% of the image
+    ws.store.set_mask(rec.id, 0, sliver)
+    whole = export_dataset(ws, tmp_path / "all", ExportOptions(recordings=(rec.name,),
+                                                                fractions=(1, 0, 0)))
+    kept = export_dataset(ws, tmp_path / "kept", ExportOptions(
+        recordings=(rec.name,), fractions=(1, 0, 0), min_mask_area=0.01))
+    import pyarrow.parquet as pq
+
+    frames = {r["frame"] for r in pq.read_table(tmp_path / "kept" / "samples.parquet").to_pylist()}
+    assert 0 not in frames and 1 in frames
+    assert kept.samples < whole.samples
+    assert kept.left_out["with a mask under 1% of the image"] == whole.samples - kept.samples
+    proc = run_cli("export", "-w", ws.root, "--out", tmp_path / "bad", "--min-mask-area", "1")
+    assert proc.returncode == 2 and "minimum mask area" in proc.stderr
+    assert "Traceback" not in proc.stderr and not (tmp_path / "bad").exists()
+
+
 def test_gnm_and_mcap_exports(labelled_workspace, tmp_path):
     ws = labelled_workspace
     accept_all(ws)

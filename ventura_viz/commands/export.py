@@ -42,6 +42,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="label = the frame's label: edited, else propagated, else auto "
                         "(default); or one provenance")
     p.add_argument("--stride", type=positive_int, default=d.stride, help="export every n-th frame")
+    p.add_argument("--min-mask-area", type=nonnegative_float, default=d.min_mask_area,
+                   metavar="FRACTION",
+                   help="leave out frames whose mask covers less than this fraction of the "
+                        "image, e.g. 0.02 for closed-loop rollouts whose path left the view "
+                        f"(default {d.min_mask_area:g}: keep every frame)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing export")
 
 
@@ -54,7 +59,8 @@ def run(args: argparse.Namespace) -> int:
                          task_types=tuple(args.task_types) if args.task_types else None,
                          recordings=tuple(args.recordings) if args.recordings else None,
                          fractions=tuple(args.split), seed=args.seed,
-                         mask_source=args.mask_source, stride=args.stride)
+                         mask_source=args.mask_source, stride=args.stride,
+                         min_mask_area=args.min_mask_area)
     res = export_dataset(ws, args.out, opts, overwrite=args.overwrite, progress=True)
     for note in res.notes:
         print(f"note: {note}")

@@ -57,6 +57,9 @@ class ExportOptions:
         mask_source: `label` (edited, else auto), or one provenance
             (`auto`, `edited`, `predicted`, `ground_truth`).
         stride: export every n-th frame.
+        min_mask_area: leave out frames whose mask covers less than this fraction of the
+            image (a path that has left the view: closed-loop rollouts that went astray have
+            many, and a planner trained on them learns to draw nothing).
     """
 
     format: str = "ventura"
@@ -67,6 +70,7 @@ class ExportOptions:
     seed: int = 0
     mask_source: str = "label"
     stride: int = 1
+    min_mask_area: float = 0.0
 
     def validate(self) -> None:
         if self.format not in FORMATS:
@@ -80,6 +84,9 @@ class ExportOptions:
             raise VenturaError("split fractions must be three non-negative numbers summing to 1")
         if self.stride < 1:
             raise VenturaError("stride must be at least 1")
+        if not (math.isfinite(self.min_mask_area) and 0 <= self.min_mask_area < 1):
+            raise VenturaError("the minimum mask area must be a fraction of the image, "
+                               "at least 0 and under 1")
 
 
 @dataclass
@@ -291,6 +298,9 @@ def collect_samples(ws: Workspace, opts: ExportOptions, progress: Callable | Non
             mask, prov, quality = got
             if prov == "auto" and not table["auto"].get(f, {}).get("success", True):
                 leave("with a failed auto label")  # fix it by hand to export it
+                continue
+            if opts.min_mask_area and np.count_nonzero(mask) < opts.min_mask_area * mask.size:
+                leave(f"with a mask under {opts.min_mask_area:.0%} of the image")
                 continue
             caps = store.captions(row.id, f)
             task_type = next((c.task_type for c in caps if c.task_type),
