@@ -273,6 +273,7 @@ def run_rollout(world, policy: Policy, cfg: ClosedLoopConfig, group: str = "",
     every = ticks_per_plan(cfg)
     traj = [(0.0, pose.x, pose.y, pose.yaw)]
     plans, end, contact, step, idle_plans, plan_ms = [], "time limit", None, 0, 0, 0.0
+    gt_progress = 0   # where the robot is along the oracle route, for the recorded GT mask
     n_ticks = max(1, int(round(cfg.time_limit_s / dt)))
     for tick in range(n_ticks):
         t = tick * dt
@@ -281,10 +282,12 @@ def run_rollout(world, policy: Policy, cfg: ClosedLoopConfig, group: str = "",
             p = policy.plan(Observation(image, depth, pose, t, step))
             plan_ms += p.ms
             ctrl.set_plan(pose, p.waypoints)
+            if keep_frames:
+                _, gt_progress = world.route_ahead(pose, gt_progress)
             plans.append({"t": t, "pose": (pose.x, pose.y, pose.yaw),
                           "image": image if keep_frames else None,
-                          "gt_mask": world.ground_truth_mask(pose, depth) if keep_frames
-                          else None,
+                          "gt_mask": world.ground_truth_mask(pose, depth, gt_progress)
+                          if keep_frames else None,
                           "mask": p.mask if keep_frames else None,
                           "waypoints": None if p.waypoints is None
                           else np.asarray(p.waypoints, np.float32)})
