@@ -89,9 +89,9 @@ def test_scrub_layers_polygon_undo_review_caption_export(app, browser, labelled_
     ui.tab("Captions")
     text = "drive to the <b>orange</b> cone *now*"
     box = ui.textarea("Text")
-    # Typed, then saved; made again when nothing arrived in 10 s. CI saw one save store
-    # nothing on a loaded machine in the test's first minute: the tab's first refresh seems
-    # to have replaced the text typed just before it (see the stop 26 note).
+    # Typed, then saved; made again when nothing arrived in 10 s (a click viser's client lost).
+    # CI once saw the save store the old text: a refresh after the range accept wiped the text
+    # typed just before it. The panel now keeps typed edits through a refresh (the test below).
     for _attempt in range(3):
         box.fill(text)
         time.sleep(0.5)
@@ -246,3 +246,32 @@ def test_robot_geometry_shown_and_edited_in_the_app(app, browser, labelled_works
     assert geo["width_m"] == 0.61 and geo["source"]["width_m"] == "edited in the app"
     assert geo["height_m"] == stored["height_m"], "only the edited field changes"
     page.close()
+
+
+def test_a_store_change_from_elsewhere_keeps_a_caption_being_typed(labelled_workspace, browser):
+    ws = labelled_workspace
+    row = ws.store.recordings()[0]
+    app = AppProcess(ws.root).start()
+    try:
+        ui = Page(browser.new_page(viewport=VIEWPORT))
+        ui.goto(app.url)
+        ui.wait_text_input("Shown", "frame 0 /")
+        ui.tab("Captions")
+        before = len(ws.store.captions(row.id, 0))
+        ui.wait_text_input("Covering", f"{before} caption", timeout=15)
+        typed = "go to the red chair, slowly"
+        ui.textarea("Text").fill(typed)
+        time.sleep(1.0)   # the typed text has reached the server
+        # another process (a second labeller, a background job) changes the store on this frame
+        ws.store.add_caption(row.id, "someone else's caption", 0, 5, kind="human")
+        ui.wait_text_input("Covering", f"{before + 1} caption", timeout=15)
+        time.sleep(1.0)
+        assert ui.textarea("Text").input_value() == typed
+        ui.page.get_by_role("button", name="Save").click()
+        deadline = time.time() + 10
+        while time.time() < deadline and not any(c.text == typed
+                                                 for c in ws.store.captions(row.id, 0)):
+            time.sleep(0.2)
+        assert any(c.text == typed for c in ws.store.captions(row.id, 0))
+    finally:
+        app.stop()

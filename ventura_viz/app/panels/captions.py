@@ -32,6 +32,7 @@ class CaptionsPanel(Panel):
         self._ids: dict[str, int] = {}
         self._setting = False
         self._key = None
+        self._shown: dict = {}   # what _load last put in each field, to tell typed edits apart
         self.choice.on_update(lambda _: self._load())
         buttons.on_click(g(lambda e: {"Save": self.save, "Add new": self.add,
                                       "Delete": self.delete}[e.target.value]()))
@@ -53,31 +54,41 @@ class CaptionsPanel(Panel):
         # A new frame shows its first caption; a store change on the same frame keeps the choice.
         keep = (self.choice.value if key == self._key and self.choice.value in options
                 else options[0])
+        same_caption = key == self._key and keep == self.choice.value
         self._key = key
         self._setting = True
         set_if_changed(self.choice, tuple(options), "options")
         set_if_changed(self.choice, keep)
         self._setting = False
         set_if_changed(self.count, f"{len(caps)} caption(s) cover this frame")
-        self._load()
+        self._load(keep_edits=same_caption)
 
-    def _load(self) -> None:
+    def _show(self, field, value, keep_edits: bool) -> None:
+        """Put `value` in `field`, unless the user has typed there since the last load and this
+        is a refresh of the same caption (a store change from elsewhere, such as a review or a
+        background job, must not wipe an edit that is not saved yet)."""
+        if keep_edits and field.value != self._shown.get(id(field), field.value):
+            return
+        set_if_changed(field, value)
+        self._shown[id(field)] = value
+
+    def _load(self, keep_edits: bool = False) -> None:
         if self._setting:
             return
         cid = self._ids.get(self.choice.value)
         s = self.s
         if cid is None:
-            set_if_changed(self.text, "")
+            self._show(self.text, "", keep_edits)
             set_if_changed(self.kind, "new (human)")
-            set_if_changed(self.start, s.frame)
-            set_if_changed(self.end, s.row.frames - 1 if s.row else 0)
+            self._show(self.start, s.frame, keep_edits)
+            self._show(self.end, s.row.frames - 1 if s.row else 0, keep_edits)
             return
         c = s.store.caption(cid)
-        set_if_changed(self.text, c.text)
-        set_if_changed(self.task, c.task_type if c.task_type in TASK_TYPES else "(none)")
+        self._show(self.text, c.text, keep_edits)
+        self._show(self.task, c.task_type if c.task_type in TASK_TYPES else "(none)", keep_edits)
         set_if_changed(self.kind, f"{c.kind} by {c.author}")
-        set_if_changed(self.start, c.frame_start)
-        set_if_changed(self.end, c.frame_end)
+        self._show(self.start, c.frame_start, keep_edits)
+        self._show(self.end, c.frame_end, keep_edits)
 
     def _task(self):
         return None if self.task.value == "(none)" else self.task.value
@@ -88,6 +99,7 @@ class CaptionsPanel(Panel):
             return self.add()
         self.s.store.edit_caption(cid, text=self.text.value, task_type=self._task(),
                                   frame_start=int(self.start.value), frame_end=int(self.end.value))
+        self._shown = {id(f): f.value for f in (self.text, self.task, self.start, self.end)}
         self.s.notify("Caption saved", f"caption #{cid} updated")
         self.s.store_changed()
 
