@@ -168,13 +168,16 @@ def test_cli_closed_loop_with_the_bundled_planner(tmp_path):
     """The whole command with the bundled system, one scene, the JSON the benchmark reads."""
     proc = run_cli("eval", "closed-loop", "--episodes", "1", "--tasks", "obstacle_avoidance",
                    "--conditions", "system", "straight", "--time-limit", "20",
-                   "--out", tmp_path / "cl", "--json", check=True)
+                   "--ensemble", "2", "--out", tmp_path / "cl", "--json", check=True)
     res = json.loads(proc.stdout)
     for key in ("obstacle_avoidance_success", "obstacle_avoidance_collision_rate",
                 "obstacle_avoidance_collision_rate_straight", "episodes", "settings", "table"):
         assert key in res, key
     assert res["settings"]["guidance"] is None and res["settings"]["plan_hz"] == 2.0
+    assert res["settings"]["ensemble"] == 2
     assert len(list((tmp_path / "cl" / "rollouts").glob("*_system_*.mcap"))) == 1
     bad = run_cli("eval", "closed-loop", "--conditions", "psychic", "--out", tmp_path / "x")
     assert bad.returncode == 2 and "unknown condition" in bad.stderr and "Traceback" not in \
         bad.stderr
+    bad = run_cli("eval", "closed-loop", "--ensemble", "0", "--out", tmp_path / "x")
+    assert bad.returncode == 2 and "--ensemble" in bad.stderr and "Traceback" not in bad.stderr

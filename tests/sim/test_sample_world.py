@@ -168,6 +168,43 @@ def test_choice_scene_same_view_different_goal(tmp_path):
     assert max(ious) < 0.9, ious
 
 
+def test_terrain_choice_scene_same_view_different_path_in_view(tmp_path):
+    """Terrain choice scenes (`--goal-choices` on terrain_preference): "stay on the sidewalk"
+    and "drive over the grass" in the same scene give the same first images and different
+    paths, and a path to a sidewalk beside the robot stays in the camera's view (within
+    40 degrees of straight ahead) instead of turning square to it."""
+    from ventura_viz.sim.tasks import VIEW_CONE_DEG
+
+    side_scenes = 0
+    for seed in range(12):
+        (a, ra), (b, rb) = (build_task("terrain_preference", np.random.default_rng(seed),
+                                       goal_index=k) for k in (0, 1))
+        assert a.task["target"] == "sidewalk" and b.task["target"] == "grass"
+        assert [o.to_dict() for o in a.objects] == [o.to_dict() for o in b.objects]
+        assert [p.to_dict() for p in a.patches] == [p.to_dict() for p in b.patches]
+        assert b.task["success"]
+        walk = a.patches[0]
+        if walk.y0 > 0.5 or walk.y1 < -0.5:   # the sidewalk beside the robot
+            side_scenes += 1
+            near = ra[(np.hypot(ra[:, 0], ra[:, 1]) > 1.0) & (ra[:, 0] < 6.0)]
+            bearing = np.degrees(np.abs(np.arctan2(near[:, 1], near[:, 0])))
+            assert bearing.max() < VIEW_CONE_DEG + 3 < 40, (seed, bearing.max())
+            assert np.abs(rb[:, 1]).max() < np.abs(ra[:, 1]).max() - 1.0
+    assert side_scenes >= 3
+    frames, masks = [], []
+    for k in (0, 1):
+        out = tmp_path / f"t{k}.mcap"
+        generate_episode(EpisodeConfig(seed=5, task_type="terrain_preference", goal_index=k,
+                                       max_duration_s=0.2, **SMALL), out)
+        rec = open_recording(out)
+        frames.append(rec.frame(0))
+        masks.append(rec.channels[GROUND_TRUTH_MASK_TOPIC].get(0)[:, :, 0] > 127)
+    np.testing.assert_array_equal(frames[0], frames[1])
+    assert min(m.mean() for m in masks) > 0.05   # the path is in view, not a sliver
+    iou = np.logical_and(*masks).sum() / np.logical_or(*masks).sum()
+    assert iou < 0.6, iou
+
+
 def test_choice_objects_are_near_enough_to_tell_apart():
     """Choice-scene goal objects stand 4-8 m ahead, at least 2.2 m apart sideways (farther
     ones are a pixel or two at the planner's resolution)."""
@@ -183,10 +220,11 @@ def test_choice_objects_are_near_enough_to_tell_apart():
 
 
 def test_sample_cli_goal_choices(tmp_path):
-    run_cli("sample", "--out", tmp_path / "eps", "--episodes", "1", "--tasks", "object_goal",
-            "--goal-choices", "2", "--max-duration", "0.2", "--width", "64", "--height", "48",
-            "--jobs", "1", check=True)
+    run_cli("sample", "--out", tmp_path / "eps", "--episodes", "2", "--tasks", "object_goal",
+            "terrain_preference", "--goal-choices", "3", "--max-duration", "0.2",
+            "--width", "64", "--height", "48", "--jobs", "1", check=True)
     names = sorted(p.name for p in (tmp_path / "eps").glob("*.mcap"))
-    assert names == ["episode_000_object_goal_g0.mcap", "episode_000_object_goal_g1.mcap"]
+    assert names == [f"episode_000_object_goal_g{k}.mcap" for k in range(3)] + \
+        [f"episode_001_terrain_preference_g{k}.mcap" for k in range(2)]
     bad = run_cli("sample", "--out", tmp_path / "x", "--goal-choices", "1")
     assert bad.returncode == 2 and "--goal-choices" in bad.stderr

@@ -90,6 +90,9 @@ def _model_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--planner", type=Path, help="planner folder (default: bundled)")
     p.add_argument("--grounding", type=Path, help="grounding folder (default: bundled)")
     p.add_argument("--steps", type=positive_int, default=4, help="denoising steps (default 4)")
+    p.add_argument("--ensemble", type=positive_int, default=1,
+                   help="masks drawn per plan from different noise, averaged (default 1, as "
+                        "the app)")
     p.add_argument("--guidance", type=nonnegative_float,
                    help="classifier-free guidance (default: the planner's recorded default, "
                         "what the app runs)")
@@ -106,7 +109,8 @@ def _open_loop(args: argparse.Namespace) -> int:
 
     system = load_system(args.planner, args.grounding)
     res = evaluate(args.data, system, split=args.split, num_steps=args.steps,
-                   guidance=args.guidance, max_samples=args.max_samples, seed=args.seed)
+                   guidance=args.guidance, ensemble=args.ensemble,
+                   max_samples=args.max_samples, seed=args.seed)
     if args.json:
         print(json.dumps(res))
         return 0
@@ -131,7 +135,7 @@ def _closed_loop(args: argparse.Namespace) -> int:
     cfg = ClosedLoopConfig(
         episodes=args.episodes, tasks=tuple(args.tasks), conditions=tuple(args.conditions),
         seed=args.seed, plan_hz=args.plan_hz, time_limit_s=args.time_limit,
-        num_steps=args.steps, guidance=args.guidance,
+        num_steps=args.steps, guidance=args.guidance, ensemble=args.ensemble,
         record="none" if args.no_recordings else
         "failures" if args.record_failures_only else "all")
     res = evaluate_closed_loop(cfg, planner_dir=args.planner, grounding_dir=args.grounding,

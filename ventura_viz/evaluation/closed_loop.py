@@ -65,6 +65,8 @@ class ClosedLoopConfig:
         time_limit_s: a rollout that has not arrived by then fails.
         num_steps, guidance: the planner's denoising steps and classifier-free guidance (None:
             the planner's recorded default, what the app runs).
+        ensemble: masks drawn per plan from different noise and averaged before grounding
+            (the app's Ensemble slider).
         width, height: the rendered camera image.
         record: "all" rollouts as MCAP recordings, "failures" only, or "none".
     """
@@ -78,6 +80,7 @@ class ClosedLoopConfig:
     time_limit_s: float = 40.0
     num_steps: int = 4
     guidance: float | None = None
+    ensemble: int = 1
     width: int = 160
     height: int = 120
     record: str = "all"
@@ -93,6 +96,8 @@ class ClosedLoopConfig:
             raise VenturaError(f"unknown condition(s) {bad}; choose from {', '.join(CONDITIONS)}")
         if self.episodes < 1:
             raise VenturaError("--episodes must be at least 1")
+        if self.ensemble < 1:
+            raise VenturaError("--ensemble must be at least 1")
         if not 0 < self.plan_hz <= self.control_hz:
             raise VenturaError(f"--plan-hz must be positive and at most the control rate "
                                f"({self.control_hz:g} Hz)")
@@ -176,16 +181,17 @@ class SystemPolicy(Policy):
     """The planner, then the grounding policy: the system as the app runs it."""
 
     def __init__(self, system, *, empty_prompt: bool = False, num_steps: int = 4,
-                 guidance: float | None = None, seed: int = 0):
+                 guidance: float | None = None, ensemble: int = 1, seed: int = 0):
         self.system, self.empty_prompt = system, empty_prompt
         self.num_steps, self.guidance, self.seed = num_steps, guidance, seed
+        self.ensemble = ensemble
         self.name = "empty_prompt" if empty_prompt else "system"
 
     def plan(self, obs: Observation) -> PlanStep:
         t0 = time.perf_counter()
         text = "" if self.empty_prompt else self.world.instruction
         out = self.system.plan(obs.image, text, num_steps=self.num_steps,
-                               guidance=self.guidance,
+                               guidance=self.guidance, ensemble=self.ensemble,
                                seed=self.seed * 100_003 + self.world.seed * 1009 + obs.step)
         return PlanStep(out.waypoints, out.likelihood, (time.perf_counter() - t0) * 1000)
 
@@ -413,10 +419,10 @@ def make_policies(cfg: ClosedLoopConfig, system) -> list[Policy]:
         else WaypointSpec()
     made = {
         "system": lambda: SystemPolicy(system, num_steps=cfg.num_steps, guidance=cfg.guidance,
-                                       seed=cfg.seed),
+                                       ensemble=cfg.ensemble, seed=cfg.seed),
         "empty_prompt": lambda: SystemPolicy(system, empty_prompt=True,
                                              num_steps=cfg.num_steps, guidance=cfg.guidance,
-                                             seed=cfg.seed),
+                                             ensemble=cfg.ensemble, seed=cfg.seed),
         "gt_mask": lambda: GroundTruthMaskPolicy(system.grounding),
         "oracle": lambda: OraclePolicy(spec),
         "straight": lambda: StraightPolicy(spec),

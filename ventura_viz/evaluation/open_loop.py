@@ -14,7 +14,7 @@ from ventura_viz.metrics import hausdorff, mask_iou, mean_l2, straight_ahead
 
 
 def evaluate(data, system, *, split: str = "test", num_steps: int = 4,
-             guidance: float | None = None, max_samples: int | None = None, seed: int = 0,
+             guidance: float | None = None, ensemble: int = 1, max_samples: int | None = None, seed: int = 0,
              progress: bool = True) -> dict:
     """Evaluate `system` (a `ventura_viz.system.PlanningSystem`) on an export's `split`.
     `guidance` None is the planner's recorded default (what the app runs). The result states
@@ -45,8 +45,9 @@ def evaluate(data, system, *, split: str = "test", num_steps: int = 4,
         label = ds.load_mask(i) > 0.5
         gen = lambda: torch.Generator().manual_seed(seed + i)  # noqa: E731
         out = system.planner(img, r["caption"], num_steps=num_steps, guidance=guidance,
-                             generator=gen())
-        empty = system.planner(img, "", num_steps=num_steps, guidance=guidance, generator=gen())
+                             ensemble=ensemble, generator=gen())
+        empty = system.planner(img, "", num_steps=num_steps, guidance=guidance,
+                               ensemble=ensemble, generator=gen())
         rec = {"task_type": r["task_type"], "unseen": bool(r["unseen"]),
                "mask_iou": mask_iou(out.mask, label),
                "baseline_empty_prompt_mask_iou": mask_iou(empty.mask, label)}
@@ -81,7 +82,7 @@ def evaluate(data, system, *, split: str = "test", num_steps: int = 4,
     result["per_task"] = {k: summarise(v) for k, v in sorted(by_task.items())}
     result["seen_unseen"] = {k: summarise(v) for k, v in sorted(by_seen.items())}
     result["split"] = split
-    result["settings"] = {"guidance": guidance, "num_steps": num_steps,
+    result["settings"] = {"guidance": guidance, "num_steps": num_steps, "ensemble": ensemble,
                           "resolution": list(system.planner.resolution),
                           "waypoints": spec.to_dict(), "max_samples": max_samples, "seed": seed,
                           "split": split}

@@ -51,7 +51,7 @@ class EpisodeConfig:
     accel_mps2: float = 0.6
     hold_s: float = 1.5
     jpeg_quality: int = 90
-    goal_index: int | None = None  # object_goal: name the k-th object of a choice scene
+    goal_index: int | None = None  # choice scene: the k-th object / terrain is named
     goal_choices: int = 3
     max_duration_s: float | None = None  # stop recording early (the masks still see the route)
     realism: bool = True     # see the module docstring

@@ -113,6 +113,39 @@ def _choice_objects(rng: np.random.Generator, n: int) -> list[SceneObject]:
     return objs
 
 
+VIEW_CONE_DEG = 32.0
+"""Terrain choice scenes: how far from straight ahead the route to a sidewalk beside the robot
+may head (the camera sees 40 degrees either side)."""
+
+
+def _terrain_choice(rng: np.random.Generator, scene: Scene, goal_y: float, goal_index: int
+                    ) -> tuple[str, tuple[float, float], np.ndarray, list]:
+    """A terrain choice scene (training data): one scene in which "stay on the sidewalk"
+    (even `goal_index`) and "drive over the grass" (odd) lead different ways from the same
+    start image, as naming one object of several does for object goals.
+
+    Half the scenes put the sidewalk straight ahead (grass: leave it to the side), half keep
+    `base_scene`'s sidewalk 2-4 m to the side (sidewalk: join it; grass: drive on). Joining a
+    sidewalk beside the robot is priced so the route stays within `VIEW_CONE_DEG` of straight
+    ahead until it meets it: the evaluation's oracle (4x the cost off the sidewalk) turns
+    almost square to it, which leaves the 80-degree camera's view at once, and a label that is
+    a sliver at the image edge teaches the planner nothing it can see."""
+    ahead = bool(rng.random() < 0.5)
+    walk = scene.patches[0]
+    if ahead:
+        scene.patches[0] = walk = Patch("sidewalk", 1.0, 20, -0.8, 0.8)
+    walk_y = (walk.y0 + walk.y1) / 2
+    goal_x = float(rng.uniform(13, 16))
+    goals = [(goal_x, walk_y), (goal_x, 0.0 if ahead else goal_y)]
+    if goal_index % 2 == 0:
+        extra = _terrain_extra(scene, lambda n: n != "sidewalk", 4.0 if ahead else 0.4)
+        if not ahead:   # stay inside the camera's view until the sidewalk is reached
+            extra = extra + _grid_extra(scene, lambda X, Y: np.where(
+                np.abs(Y) > np.tan(np.radians(VIEW_CONE_DEG)) * X + 0.2, 3.0, 0.0))
+        return "sidewalk", goals[0], extra, goals
+    return "grass", goals[1], _terrain_extra(scene, lambda n: n != "grass", 6.0), goals
+
+
 def straight_start(route: np.ndarray, straight_m: float = 0.8, blend_m: float = 1.6
                    ) -> np.ndarray:
     """The route with its lateral offset faded to exactly 0 before `straight_m` (smoothstep up
@@ -135,8 +168,9 @@ def build_task(task_type: str, rng: np.random.Generator, goal_index: int | None 
     seed still gives one deterministic episode (and every goal index of a choice scene the
     same scene, since whether a draw fails does not depend on the index).
 
-    `goal_index` (object_goal only): a choice scene with `goal_choices` goal objects of
-    different kinds, of which the `goal_index`-th is named. The scene depends on the rng only,
+    `goal_index` (object_goal): a choice scene with `goal_choices` goal objects of
+    different kinds, of which the `goal_index`-th is named; (terrain_preference) a terrain
+    choice scene, see `_terrain_choice`. The scene depends on the rng only,
     so the same seed with each index gives the same images with different instructions and
     routes: the contrast that makes a planner read the instruction.
     """
@@ -218,6 +252,14 @@ def _build_task_once(task_type: str, rng: np.random.Generator, goal_index: int |
         _scatter(rng, scene, 2, [(0, 0, 1.5), (target.x, target.y, 3.0), (*goal, 1.0)],
                  FLAT_KINDS)
         caption = str(rng.choice(CAPTIONS["obstacle_avoidance"])).format(name=target.name)
+    elif task_type == "terrain_preference" and goal_index is not None:
+        variant, goal, extra, goals = _terrain_choice(rng, scene, goal_y, goal_index)
+        # both goals kept clear, so the scene is the same whichever instruction is given
+        _scatter(rng, scene, 2, [(0, 0, 1.5)] + [(*g, 1.0) for g in goals], FLAT_KINDS,
+                 (4, 18), (-7, 7))
+        route = straight_start(plan_route(scene, goal, extra))  # same first heading
+        target = variant
+        caption = str(rng.choice(CAPTIONS[f"terrain_{variant}"]))
     elif task_type == "terrain_preference":
         variant = str(rng.choice(["sidewalk", "grass", "gravel"]))
         if variant == "sidewalk":
