@@ -3,6 +3,7 @@ reload and restart, review ranges, export from the UI."""
 
 from __future__ import annotations
 
+import re
 import time
 
 import numpy as np
@@ -267,11 +268,38 @@ def test_a_store_change_from_elsewhere_keeps_a_caption_being_typed(labelled_work
         ui.wait_text_input("Covering", f"{before + 1} caption", timeout=15)
         time.sleep(1.0)
         assert ui.textarea("Text").input_value() == typed
-        ui.page.get_by_role("button", name="Save").click()
+        save_until_stored(ui, ws.store, row.id, typed)
+        # Edit the other caption, which is not the frame's first: saving renames its entry in
+        # the list (the entry shows the first 40 characters), and the panel must stay on it
+        # rather than fall back to the first caption.
+        ui.input("Caption").click()
+        ui.page.get_by_role("option", name=re.compile("someone else")).click()
         deadline = time.time() + 10
-        while time.time() < deadline and not any(c.text == typed
-                                                 for c in ws.store.captions(row.id, 0)):
+        while time.time() < deadline and \
+                ui.textarea("Text").input_value() != "someone else's caption":
             time.sleep(0.2)
-        assert any(c.text == typed for c in ws.store.captions(row.id, 0))
+        assert ui.textarea("Text").input_value() == "someone else's caption"
+        edited = "pass to the left of the bench"
+        save_until_stored(ui, ws.store, row.id, edited)
+        time.sleep(1.5)   # the store change has come back to the panel
+        assert ui.textarea("Text").input_value() == edited
+        assert edited in ui.value("Caption")
     finally:
         app.stop()
+
+
+def save_until_stored(ui, store, recording_id: int, text: str) -> None:
+    """Type `text` in the caption box and save; again when nothing reached the store in 10 s
+    (a click viser's client lost under load)."""
+    for _attempt in range(3):
+        if ui.textarea("Text").input_value() != text:
+            ui.textarea("Text").fill(text)
+            time.sleep(0.5)
+        ui.page.get_by_role("button", name="Save").click()
+        deadline = time.time() + 10
+        while time.time() < deadline and not any(c.text == text
+                                                 for c in store.captions(recording_id, 0)):
+            time.sleep(0.2)
+        if any(c.text == text for c in store.captions(recording_id, 0)):
+            return
+    raise AssertionError(f"the caption {text!r} never reached the store")

@@ -47,14 +47,19 @@ class CaptionsPanel(Panel):
         self.start.max = self.end.max = n
 
     def on_frame(self) -> None:
+        chosen = self._ids.get(self.choice.value)   # None: the "new caption" entry
         caps = self._caps()
         self._ids = {f"#{c.id} [{c.kind}] {c.text[:40]}": c.id for c in caps}
         options = list(self._ids) + [NEW]
         key = (self.s.row.id if self.s.row else None, self.s.frame)
-        # A new frame shows its first caption; a store change on the same frame keeps the choice.
-        keep = (self.choice.value if key == self._key and self.choice.value in options
-                else options[0])
-        same_caption = key == self._key and keep == self.choice.value
+        # A new frame shows its first caption; a store change on the same frame keeps the choice,
+        # found by id: a saved edit of its first 40 characters renames its entry.
+        keep = options[0]
+        if key == self._key:
+            keep = next((label for label, cid in self._ids.items() if cid == chosen), None) \
+                if chosen is not None else NEW if self.choice.value == NEW else None
+            keep = keep or options[0]
+        same_caption = key == self._key and self._ids.get(keep) == chosen
         self._key = key
         self._setting = True
         set_if_changed(self.choice, tuple(options), "options")
