@@ -89,20 +89,9 @@ def test_scrub_layers_polygon_undo_review_caption_export(app, browser, labelled_
     # edit a caption, see it after a reload
     ui.tab("Captions")
     text = "drive to the <b>orange</b> cone *now*"
-    box = ui.textarea("Text")
-    # Typed, then saved; made again when nothing arrived in 10 s (a click viser's client lost).
     # CI once saw the save store the old text: a refresh after the range accept wiped the text
     # typed just before it. The panel now keeps typed edits through a refresh (the test below).
-    for _attempt in range(3):
-        box.fill(text)
-        time.sleep(0.5)
-        page.get_by_role("button", name="Save").click()
-        deadline = time.time() + 10
-        while time.time() < deadline and not any(c.text == text
-                                                 for c in store.captions(row.id, 40)):
-            time.sleep(0.2)
-        if any(c.text == text for c in store.captions(row.id, 40)):
-            break
+    save_until_stored(ui, store, row.id, text, frame=40)
     assert any(c.text == text for c in store.captions(row.id, 40))
     page.reload()   # the app reopens where it was
     ui.wait_text_input("Shown", "frame 40 /")
@@ -288,9 +277,9 @@ def test_a_store_change_from_elsewhere_keeps_a_caption_being_typed(labelled_work
         app.stop()
 
 
-def save_until_stored(ui, store, recording_id: int, text: str) -> None:
+def save_until_stored(ui, store, recording_id: int, text: str, frame: int = 0) -> None:
     """Type `text` in the caption box and save; again when nothing reached the store in 10 s
-    (a click viser's client lost under load)."""
+    (a click viser's client lost under load), retyping it if a refresh replaced it."""
     for _attempt in range(3):
         if ui.textarea("Text").input_value() != text:
             ui.textarea("Text").fill(text)
@@ -298,8 +287,8 @@ def save_until_stored(ui, store, recording_id: int, text: str) -> None:
         ui.page.get_by_role("button", name="Save").click()
         deadline = time.time() + 10
         while time.time() < deadline and not any(c.text == text
-                                                 for c in store.captions(recording_id, 0)):
+                                                 for c in store.captions(recording_id, frame)):
             time.sleep(0.2)
-        if any(c.text == text for c in store.captions(recording_id, 0)):
+        if any(c.text == text for c in store.captions(recording_id, frame)):
             return
     raise AssertionError(f"the caption {text!r} never reached the store")

@@ -14,8 +14,8 @@ from ventura_viz.metrics import hausdorff, mask_iou, mean_l2, straight_ahead
 
 
 def evaluate(data, system, *, split: str = "test", num_steps: int = 4,
-             guidance: float | None = None, ensemble: int = 1, max_samples: int | None = None, seed: int = 0,
-             progress: bool = True) -> dict:
+             guidance: float | None = None, ensemble: int = 1,
+             max_samples: int | None = None, seed: int = 0, progress: bool = True) -> dict:
     """Evaluate `system` (a `ventura_viz.system.PlanningSystem`) on an export's `split`.
     `guidance` None is the planner's recorded default (what the app runs). The result states
     the settings it ran with (`settings`)."""

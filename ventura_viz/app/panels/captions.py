@@ -55,10 +55,10 @@ class CaptionsPanel(Panel):
         # A new frame shows its first caption; a store change on the same frame keeps the choice,
         # found by id: a saved edit of its first 40 characters renames its entry.
         keep = options[0]
-        if key == self._key:
-            keep = next((label for label, cid in self._ids.items() if cid == chosen), None) \
-                if chosen is not None else NEW if self.choice.value == NEW else None
-            keep = keep or options[0]
+        if key == self._key and self.choice.value == NEW:
+            keep = NEW
+        elif key == self._key:
+            keep = next((label for label, cid in self._ids.items() if cid == chosen), keep)
         same_caption = key == self._key and self._ids.get(keep) == chosen
         self._key = key
         self._setting = True
