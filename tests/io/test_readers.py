@@ -150,3 +150,17 @@ def test_long_recording_index_is_exact(tmp_path):
     np.testing.assert_allclose(rec.poses[499, :3, 3], pose_at(499)[0], atol=1e-9)
     np.testing.assert_allclose(rec.intrinsics.K, K)
     np.testing.assert_array_equal(rec.timestamps_ns, np.arange(500) * DT_NS)
+
+
+def test_mp4_strided_reads_decode_on_instead_of_seeking(make_mp4):
+    """A read ahead of the decoder with no keyframe between decodes on (filtered or strided
+    exports used to seek, and decode a keyframe's worth of frames, for every frame)."""
+    path = make_mp4(n=30)   # a keyframe every 8 frames
+    sequential = [f for _, f in open_recording(path).iter_frames()]
+    rec = open_recording(path)
+    strided = list(range(0, 30, 3)) + [29, 5, 6]   # ahead, then back (must seek), then on
+    for i in strided:
+        np.testing.assert_array_equal(rec.frame(i), sequential[i], err_msg=f"frame {i}")
+    # Seeks: 0 (the first read), 9 (keyframe 8 is past the decoder's next frame, 7), 24
+    # (after 21) and the jump back to 5. 18 decodes on: its keyframe 16 is the next frame.
+    assert rec.images.seeks == 4

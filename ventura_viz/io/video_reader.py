@@ -25,20 +25,25 @@ VIDEO_SUFFIXES = {".mp4", ".mkv", ".webm", ".avi", ".mov"}
 
 
 class VideoSource(ImageSource):
-    """Frame-accurate random access: seek to the keyframe before, decode forward. Sequential
-    reads continue the running decoder, so playback costs one decode per frame."""
+    """Frame-accurate random access: seek to the keyframe before, decode forward. A read ahead
+    of the running decoder continues it when no keyframe lies between (a seek would land no
+    later), so playback, strides and filtered exports cost one decode per frame, not a seek
+    and a keyframe's worth of decodes each."""
 
-    def __init__(self, path: Path, pts: list[int]):
+    def __init__(self, path: Path, pts: list[int], key_pts: list[int] | None = None):
         import av
 
         self._path = path
         self._pts = pts
+        # Keyframe times, sorted; unknown (None) means only strictly sequential reads continue.
+        self._key_pts = sorted(key_pts) if key_pts else None
         self._container = av.open(str(path))
         self._stream = self._container.streams.video[0]
         self._stream.thread_type = "AUTO"
         self._lock = threading.Lock()
         self._iter = None
         self._next_index = None
+        self.seeks = 0   # how often a read had to seek (for tests and diagnostics)
 
     def __len__(self) -> int:
         return len(self._pts)
@@ -51,9 +56,10 @@ class VideoSource(ImageSource):
     def encoded(self, index: int) -> EncodedImage:
         with self._lock:
             target = self._pts[index]
-            if self._next_index != index or self._iter is None:
+            if self._iter is None or not self._continues(index):
                 self._container.seek(target, stream=self._stream, backward=True,
                                      any_frame=False)
+                self.seeks += 1
                 self._iter = self._frames()
             for frame in self._iter:
                 if frame.pts is None or frame.pts < target:
@@ -62,6 +68,21 @@ class VideoSource(ImageSource):
                 return EncodedImage("raw", frame.to_ndarray(format="rgb24"))
             self._iter = None
             raise FrameDecodeError(f"frame {index} could not be decoded", self._path)
+
+    def _continues(self, index: int) -> bool:
+        """Whether decoding on from the running decoder reaches `index` at least as cheaply
+        as a seek: it is ahead, and the last keyframe before it is not past the decoder."""
+        nxt = self._next_index
+        if nxt is None or index < nxt:
+            return False
+        if index == nxt:
+            return True
+        if self._key_pts is None:
+            return False
+        from bisect import bisect_right
+
+        k = bisect_right(self._key_pts, self._pts[index]) - 1
+        return k < 0 or self._key_pts[k] <= self._pts[nxt]
 
 
 def find_sidecar(path: Path) -> Path | None:
@@ -114,7 +135,10 @@ def read_video(path: Path, **_: Any) -> Recording:
         if not container.streams.video:
             raise RecordingError("no video stream", path)
         stream = container.streams.video[0]
-        pts = sorted(p.pts for p in container.demux(stream) if p.pts is not None and p.size)
+        packets = [(p.pts, p.is_keyframe) for p in container.demux(stream)
+                   if p.pts is not None and p.size]
+        pts = sorted(t for t, _ in packets)
+        key_pts = [t for t, key in packets if key]
         tb = float(stream.time_base)
         width, height = stream.codec_context.width, stream.codec_context.height
         codec = stream.codec_context.name
@@ -126,7 +150,7 @@ def read_video(path: Path, **_: Any) -> Recording:
     times = start_ns + np.round((np.asarray(pts, np.float64) - pts[0]) * tb * 1e9).astype(np.int64)
     intr, pose = sidecar_geometry(data, start_ns, sidecar)
     return Recording(source=path, format="video", timestamps_ns=times,
-                     images=VideoSource(path, pts), intrinsics=intr, pose_track=pose,
+                     images=VideoSource(path, pts, key_pts), intrinsics=intr, pose_track=pose,
                      metadata={"codec": codec, "image_size": (width, height),
                                "sidecar": str(sidecar) if sidecar else None,
                                "image_topic": None, "pose_topic": None})
