@@ -19,6 +19,19 @@ def die_with_parent() -> None:
         pass
 
 
+def pool_worker_init() -> None:
+    """A process pool's initializer: the worker dies with its parent, and its progress bars
+    take a lock of their own: tqdm's default lock is shared between processes, and a worker
+    killed while holding it (Ctrl-C terminates workers) would leave the parent waiting for it
+    forever."""
+    import threading
+
+    from tqdm import tqdm
+
+    die_with_parent()
+    tqdm.set_lock(threading.RLock())
+
+
 def pid_alive(pid: int) -> bool:
     """Is a process with this id running (leftovers of dead ones may be cleaned up)?"""
     import os

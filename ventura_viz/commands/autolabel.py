@@ -20,6 +20,7 @@ from ventura_viz.errors import VenturaError
 from ventura_viz.vocab import TRACKERS
 
 NAME = "autolabel"
+AFTER_THE_RECORDINGS = "; put --ray after the recordings (`autolabel PATH... --ray`)"
 HELP = "auto-label recordings: breadcrumb tracks, path masks, waypoints, captions"
 
 
@@ -91,9 +92,9 @@ def run(args: argparse.Namespace) -> int:
                                "(`autolabel PATH... --ray`)")
         raise VenturaError("give the recordings to label (autolabel PATH... -w WS)")
     if args.ray is not None:
-        from ventura_viz.jobs.distributed import check_address
+        from ventura_viz.cluster import check_address
 
-        check_address(args.ray)
+        check_address(args.ray, AFTER_THE_RECORDINGS)
     paths = expand_paths(args.paths)
     if not paths:
         raise VenturaError("no recordings found in the given paths")

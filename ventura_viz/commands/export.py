@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 from ventura_viz.commands._args import (
@@ -48,12 +49,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "image, e.g. 0.02 for closed-loop rollouts whose path left the view "
                         f"(default {d.min_mask_area:g}: keep every frame)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing export")
+    p.add_argument("--jobs", type=positive_int, default=None,
+                   help="ventura and gnm formats: re-encode images (video and raw sources) in "
+                        "this many worker processes (default 1: in this process; with --ray "
+                        "local: the local cluster's workers, default one per core). Same files")
+    p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
+                   help="re-encode images on a Ray cluster: 'local' (the default when no "
+                        "ADDRESS is given), 'auto', HOST:PORT or ray://HOST:PORT; the "
+                        "recordings must be reachable from every node. Only this process "
+                        "writes the export")
 
 
 def run(args: argparse.Namespace) -> int:
     from ventura_viz.datasets.export import ExportOptions, export_dataset
     from ventura_viz.store.workspace import Workspace
 
+    ray_address = None
+    if args.ray is not None:
+        from ventura_viz.cluster import check_address
+
+        ray_address = check_address(args.ray)
     ws = Workspace(args.workspace, create=False)
     opts = ExportOptions(format=args.format, statuses=tuple(args.status),
                          task_types=tuple(args.task_types) if args.task_types else None,
@@ -61,7 +76,9 @@ def run(args: argparse.Namespace) -> int:
                          fractions=tuple(args.split), seed=args.seed,
                          mask_source=args.mask_source, stride=args.stride,
                          min_mask_area=args.min_mask_area)
-    res = export_dataset(ws, args.out, opts, overwrite=args.overwrite, progress=True)
+    jobs = args.jobs or ((os.cpu_count() or 1) if ray_address == "local" else 1)
+    res = export_dataset(ws, args.out, opts, overwrite=args.overwrite, progress=True,
+                         jobs=jobs, ray_address=ray_address)
     for note in res.notes:
         print(f"note: {note}")
     print(f"exported {res.samples} samples ({res.format}) to {res.path}")

@@ -16,6 +16,7 @@ import math
 import os
 import pickle
 import shutil
+import sys
 import tempfile
 import time
 from dataclasses import asdict, dataclass, field
@@ -26,10 +27,10 @@ import numpy as np
 
 from ventura_viz import __version__
 from ventura_viz.errors import VenturaError, os_error_reason
-from ventura_viz.io.codecs import encode_jpeg
 from ventura_viz.io.safe_pickle import load_data_pickle
 from ventura_viz.procs import pid_alive
 from ventura_viz.vocab import GROUND_TRUTH_TASK_TOPIC, REVIEW_STATUSES, WaypointSpec
+from ventura_viz.datasets.images import SerialImages, image_workers
 from ventura_viz.datasets.schema import (
     FORMAT_VERSION,
     FORMATS,
@@ -41,6 +42,9 @@ from ventura_viz.datasets.schema import (
 from ventura_viz.store.label_store import encode_mask, file_stem
 from ventura_viz.store.workspace import Workspace
 
+# Formats whose images are files of their own, which workers can re-encode (mcap copies the
+# recording whole; lerobot encodes one video stream).
+PARALLEL_FORMATS = ("ventura", "gnm")
 
 
 @dataclass
@@ -259,6 +263,18 @@ def waypoint_spec_of(params: dict) -> WaypointSpec:
     return WaypointSpec()
 
 
+def export_plan(ws: Workspace, opts: ExportOptions, rows) -> list:
+    """(row, frames, review status) per recording with frames of the chosen review statuses
+    (every `stride`-th), in `rows`' order: what the export will look at."""
+    plan = []
+    for row in rows:
+        status = ws.store.review_status(row.id, row.frames)
+        frames = [f for f in range(0, row.frames, opts.stride) if status[f] in opts.statuses]
+        if frames:
+            plan.append((row, frames, status))
+    return plan
+
+
 def collect_samples(ws: Workspace, opts: ExportOptions, progress: Callable | None = None,
                     left_out: dict | None = None, spec: WaypointSpec | None = None, *,
                     order_by_split: bool = False):
@@ -276,11 +292,7 @@ def collect_samples(ws: Workspace, opts: ExportOptions, progress: Callable | Non
     splits = split_recordings([r.name for r in rows], opts.fractions, opts.seed)
     if order_by_split:
         rows = sorted(rows, key=lambda r: SPLITS.index(splits[r.name]))
-    for row in rows:
-        status = store.review_status(row.id, row.frames)
-        frames = [f for f in range(0, row.frames, opts.stride) if status[f] in opts.statuses]
-        if not frames:
-            continue
+    for row, frames, status in export_plan(ws, opts, rows):
         rec = ws.open_recording(row.id)
         task = _recording_task(rec)
         table = store.mask_table(row.id)
@@ -325,8 +337,11 @@ def collect_samples(ws: Workspace, opts: ExportOptions, progress: Callable | Non
 
 def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
                    overwrite: bool = False, progress: bool = False,
-                   on_progress: Callable[[int, int], None] | None = None) -> ExportResult:
-    """Build, validate and atomically publish an export at `out`."""
+                   on_progress: Callable[[int, int], None] | None = None,
+                   jobs: int = 1, ray_address: str | None = None) -> ExportResult:
+    """Build, validate and atomically publish an export at `out`. `jobs` > 1 or a
+    `ray_address` re-encode the images of the ventura and gnm formats in worker processes or
+    on a Ray cluster (`datasets.images`); the result is the same."""
     from tqdm import tqdm
 
     opts.validate()
@@ -345,9 +360,25 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
         tmp.chmod(0o777 & ~umask)  # mkdtemp makes it private; an export is for sharing
     except OSError as exc:
         raise VenturaError(f"cannot create the export ({os_error_reason(exc)})", out) from exc
-    total = sum(sum(1 for f in range(0, r.frames, opts.stride)
-                    if ws.store.review_status(r.id, r.frames)[f] in opts.statuses)
-                for r in rows)
+    plan = export_plan(ws, opts, rows)
+    total = sum(len(frames) for _, frames, _ in plan)
+    notes = list(notes)
+    parallel = jobs > 1 or ray_address is not None
+    if parallel and opts.format not in PARALLEL_FORMATS:
+        notes.append(f"--jobs / --ray re-encode images for the {' and '.join(PARALLEL_FORMATS)} "
+                     f"formats; the {opts.format} export ran in this process")
+        parallel = False
+    if parallel and progress and ray_address is not None:
+        print("starting a local Ray cluster ..." if ray_address == "local" else
+              f"joining the Ray cluster at {ray_address} ...", file=sys.stderr, flush=True)
+    try:
+        images = image_workers([(r.id, str(ws.store.resolve_path(r.id)), ws.store.topics(r.id),
+                                 frames) for r, frames, _ in plan],
+                               jobs=jobs, ray_address=ray_address) if parallel \
+            else SerialImages()
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     bar = tqdm(total=total, desc="export", unit="frame", disable=not progress)
     done = [0]
     left_out: dict[str, int] = {}
@@ -359,7 +390,12 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
             on_progress(done[0], total)
 
     try:
-        samples = list(_write(ws, tmp, opts, tick, left_out, spec))
+        try:
+            samples = list(_write(ws, tmp, opts, tick, left_out, spec, images))
+        except BaseException:
+            images.close(abort=True)
+            raise
+        images.close()
         bar.close()
         if not samples:
             raise VenturaError(
@@ -420,21 +456,17 @@ def _counts(samples: list[Sample]) -> dict:
     return c
 
 
-def _image_bytes(rec, frame: int) -> bytes:
-    enc = rec.encoded(frame)
-    if enc.kind == "jpeg":
-        return bytes(enc.data)  # as logged: no re-encoding
-    return encode_jpeg(rec.frame(frame), 95)
-
-
 def _write(ws: Workspace, root: Path, opts: ExportOptions, tick, left_out: dict,
-           spec: WaypointSpec):
-    writer = {"ventura": _write_ventura, "gnm": _write_gnm, "mcap": _write_mcap,
-              "lerobot": _write_lerobot}[opts.format]
-    yield from writer(ws, root, opts, tick, left_out, spec)
+           spec: WaypointSpec, images):
+    if opts.format in PARALLEL_FORMATS:
+        writer = {"ventura": _write_ventura, "gnm": _write_gnm}[opts.format]
+        yield from writer(ws, root, opts, tick, left_out, spec, images)
+    else:
+        writer = {"mcap": _write_mcap, "lerobot": _write_lerobot}[opts.format]
+        yield from writer(ws, root, opts, tick, left_out, spec)
 
 
-def _write_ventura(ws, root: Path, opts, tick, left_out, spec):
+def _write_ventura(ws, root: Path, opts, tick, left_out, spec, images):
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -445,7 +477,7 @@ def _write_ventura(ws, root: Path, opts, tick, left_out, spec):
         stem = f"{file_stem(s.recording)}_{s.frame:06d}"
         s.image_path = f"images/{stem}.jpg"
         s.mask_path = f"masks/{stem}.png"
-        (root / s.image_path).write_bytes(_image_bytes(rec, s.frame))
+        (root / s.image_path).write_bytes(images.get(s.recording_id, rec, s.frame))
         (root / s.mask_path).write_bytes(encode_mask(mask))
         samples.append(s)
     if samples:
@@ -454,7 +486,7 @@ def _write_ventura(ws, root: Path, opts, tick, left_out, spec):
     yield from samples
 
 
-def _write_gnm(ws, root: Path, opts, tick, left_out, spec):
+def _write_gnm(ws, root: Path, opts, tick, left_out, spec, images):
     by_rec: dict[str, list] = {}
     dataset = ws.root.resolve().name or "ventura"
     samples = []
@@ -468,7 +500,7 @@ def _write_gnm(ws, root: Path, opts, tick, left_out, spec):
         if not items:
             traj.mkdir()
         s.image_path = f"{traj.name}/{len(items)}.jpg"
-        (root / s.image_path).write_bytes(_image_bytes(rec, s.frame))
+        (root / s.image_path).write_bytes(images.get(s.recording_id, rec, s.frame))
         pose = rec.poses[s.frame]
         items.append((pose[:2, 3].copy(), float(np.arctan2(pose[1, 0], pose[0, 0])), s))
         samples.append(s)
@@ -530,8 +562,12 @@ def validate_export(root: Path, fmt: str, expected: int) -> None:
         table = pq.read_table(root / SAMPLES_NAME)
         if table.num_rows != expected:
             raise VenturaError(f"export check: {table.num_rows} rows, expected {expected}", root)
-        for rel in table.column("image_path").to_pylist() + table.column("mask_path").to_pylist():
-            if cv2.imread(str(root / rel), cv2.IMREAD_UNCHANGED) is None:
+        # Images decode at an eighth of their size (libjpeg scales in its inverse DCT, so
+        # every byte is still read): a third of a serial export's time went to this check.
+        for rel, flag in [(r, cv2.IMREAD_REDUCED_GRAYSCALE_8)
+                          for r in table.column("image_path").to_pylist()] + \
+                [(r, cv2.IMREAD_UNCHANGED) for r in table.column("mask_path").to_pylist()]:
+            if cv2.imread(str(root / rel), flag) is None:
                 raise VenturaError(f"export check: {rel} is unreadable", root)
     elif fmt == "lerobot":
         from ventura_viz.datasets.lerobot import validate

@@ -31,6 +31,7 @@ from ventura_viz.labels.captions import ChatEndpoint, caption_variants
 from ventura_viz.labels.masks import MaskFitConfig, fit_path_mask
 from ventura_viz.labels.waypoints import waypoints_from_poses
 from ventura_viz.metrics import mask_iou
+from ventura_viz.procs import pool_worker_init
 from ventura_viz.vocab import WaypointSpec
 from ventura_viz.store.workspace import Workspace
 from ventura_viz.tracking import make_tracker
@@ -470,20 +471,6 @@ def _label_one(job: tuple) -> dict:
         ws.store.close()
 
 
-def _worker_init() -> None:
-    """A worker dies with its parent, and its progress bars take a lock of their own: tqdm's
-    default lock is shared between processes, and a worker killed while holding it (Ctrl-C
-    terminates workers) would leave the parent waiting for it forever."""
-    import threading
-
-    from tqdm import tqdm
-
-    from ventura_viz.procs import die_with_parent
-
-    die_with_parent()
-    tqdm.set_lock(threading.RLock())
-
-
 def label_many(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig, *,
                topics: dict | None = None, force: bool = False,
                endpoint: ChatEndpoint | None = None, jobs: int = 1,
@@ -509,7 +496,7 @@ def label_many(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig, *,
                 if results[-1].get("fatal"):
                     break
         else:
-            pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init)
+            pool = ProcessPoolExecutor(max_workers=jobs, initializer=pool_worker_init)
             try:
                 futures = [pool.submit(_label_one, j) for j in work]
                 for fut in as_completed(futures):

@@ -20,6 +20,14 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from ventura_viz.cluster import (
+    LOCAL,
+    TASK_RETRIES,
+    check_address,
+    connect,
+    require_ray,
+    task_error,
+)
 from ventura_viz.errors import VenturaError
 from ventura_viz.jobs.autolabel import (
     AutolabelConfig,
@@ -34,75 +42,7 @@ from ventura_viz.jobs.autolabel import (
 )
 from ventura_viz.store.workspace import Workspace
 
-LOCAL = "local"
 DEFAULT_PIECE_FRAMES = 3000     # frames per task for long recordings (5 min at 10 fps)
-TASK_RETRIES = 3                # a task whose worker dies (killed, out of memory) runs again
-
-
-def require_ray():
-    try:
-        import ray
-    except ImportError as exc:
-        raise VenturaError("--ray needs the Ray package: pip install 'ventura-viz[ray]' "
-                           f"({exc})") from None
-    return ray
-
-
-def check_address(address: str) -> str:
-    """`local`, `auto`, `ray://host:port` or `host:port`; anything else is a mistake (most
-    often a recording typed right after `--ray`)."""
-    a = address.strip()
-    if a in (LOCAL, "auto"):
-        return a
-    if a.startswith("ray://") and a[len("ray://"):].rpartition(":")[2].isdigit():
-        return a
-    host, sep, port = a.rpartition(":")
-    if sep and host and port.isdigit():
-        return a
-    raise VenturaError(f"--ray {address!r}: give 'local' (a Ray cluster on this machine), "
-                       "'auto' (the cluster this machine belongs to), HOST:PORT or ray://HOST:PORT; "
-                       "put --ray "
-                       "after the recordings (`autolabel PATH... --ray`)")
-
-
-CONNECT_TIMEOUT_S = 10.0
-
-
-def probe(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
-    """Fail at once when nothing listens at a HOST:PORT or ray://HOST:PORT address: Ray itself
-    retries an unreachable cluster without end, printing a line every few seconds."""
-    from ventura_viz.net import unreachable
-
-    hostport = address[len("ray://"):] if address.startswith("ray://") else address
-    host, _, port = hostport.rpartition(":")
-    if not port.isdigit():
-        raise VenturaError(f"--ray {address!r}: the address needs a port (HOST:PORT)")
-    reason = unreachable(host, int(port), timeout)
-    if reason:
-        raise VenturaError(f"cannot reach the Ray cluster at {address!r} ({reason}); is "
-                           "`ray start --head` running there, and is the port open?")
-
-
-def connect(address: str, num_cpus: int | None = None) -> bool:
-    """Join the Ray cluster at `address`, or start one on this machine for `local` (with
-    `num_cpus` workers). True when this call started it (the caller shuts it down)."""
-    ray = require_ray()
-    address = check_address(address)
-    if ray.is_initialized():
-        return False
-    try:
-        if address == LOCAL:
-            # Tasks run with one CPU each, so `num_cpus` is also how many run at once.
-            ray.init(num_cpus=num_cpus, include_dashboard=False, configure_logging=False,
-                     logging_level="warning", log_to_driver=True,
-                     object_store_memory=256 * 1024 * 1024)
-        else:
-            if address != "auto":
-                probe(address)
-            ray.init(address=address, configure_logging=False, logging_level="warning")
-    except (ConnectionError, RuntimeError, ValueError) as exc:
-        raise VenturaError(f"cannot reach the Ray cluster at {address!r}: {exc}") from None
-    return address == LOCAL
 
 
 @dataclass
@@ -279,7 +219,7 @@ def label_many_ray(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig,
                     piece = ray.get(ref)
                 except Exception as exc:   # the task failed (its error) or its retries ran out
                     if not r.failed:
-                        r.failed = _task_error(exc)
+                        r.failed = task_error(exc)
                         results[r.index] = {"recording": r.result.recording, "status": "error",
                                             "error": f"{r.result.recording}: {r.failed}",
                                             "fatal": False, "warnings": r.result.warnings}
@@ -339,16 +279,6 @@ def _finish(store, r: _Recording, cfg, endpoint, retries: dict, ri: int) -> dict
         out["warnings"].append(f"{n} task(s) ran again after their worker died")
     r.rec = None     # the driver keeps no frames of finished recordings
     return out
-
-
-def _task_error(exc: BaseException) -> str:
-    cause = getattr(exc, "cause", None)
-    if isinstance(cause, VenturaError):
-        return str(cause)
-    if cause is not None:
-        return f"{type(cause).__name__}: {cause}"
-    return f"its task failed {TASK_RETRIES + 1} times ({type(exc).__name__}: " \
-           f"{str(exc).splitlines()[0] if str(exc) else ''})"
 
 
 def _error(path, exc: VenturaError) -> dict:
