@@ -327,7 +327,8 @@ class RerunFile:
             self.stream.log(f"{CAMERA}/image", rr.EncodedImage(
                 contents=bytes(enc.data), media_type=f"image/{enc.kind}"))
         else:
-            self.stream.log(f"{CAMERA}/image", rr.Image(rec.frame(i)).compress(jpeg_quality=90))
+            self.stream.log(f"{CAMERA}/image",
+                            rr.Image(rec.frame_from(i, enc)).compress(jpeg_quality=90))
         if rec.poses is not None:
             P = rec.poses[i]
             self.stream.log("world/robot", rr.Transform3D(translation=P[:3, 3], mat3x3=P[:3, :3]))

@@ -17,8 +17,8 @@ from __future__ import annotations
 
 from collections import deque
 
-from ventura_viz.errors import FrameDecodeError, VenturaError
-from ventura_viz.io.codecs import decode_encoded, encode_jpeg
+from ventura_viz.errors import VenturaError
+from ventura_viz.io.codecs import encode_jpeg
 
 EXPORT_JPEG_QUALITY = 95
 PIECE_FRAMES = 200    # frames per task: a video seeks once per piece
@@ -30,11 +30,7 @@ def image_bytes(rec, frame: int) -> bytes:
     enc = rec.encoded(frame)
     if enc.kind == "jpeg":
         return bytes(enc.data)  # as logged: no re-encoding
-    try:
-        rgb = decode_encoded(enc)  # decoded once: rec.frame would read and decode it again
-    except FrameDecodeError as exc:
-        raise FrameDecodeError(f"frame {frame}: {exc}", rec.source) from exc
-    return encode_jpeg(rgb, EXPORT_JPEG_QUALITY)
+    return encode_jpeg(rec.frame_from(frame, enc), EXPORT_JPEG_QUALITY)
 
 
 def encode_piece(path: str, topics: dict, frames: list[int]) -> list[bytes] | None:

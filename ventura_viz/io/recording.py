@@ -221,9 +221,16 @@ class Recording:
         index = self._check_index(index)
         return self._cache.get_or_make(index, lambda: self._decode(index))
 
-    def _decode(self, index: int) -> np.ndarray:
+    def frame_from(self, index: int, enc: EncodedImage) -> np.ndarray:
+        """Frame `index` decoded from `enc`, the bytes `encoded(index)` gave, through the
+        frame cache: a caller that needed the bytes first does not read the frame again (for
+        a video, a second read of one frame seeks back to its keyframe)."""
+        index = self._check_index(index)
+        return self._cache.get_or_make(index, lambda: self._decode(index, enc))
+
+    def _decode(self, index: int, enc: EncodedImage | None = None) -> np.ndarray:
         try:
-            return self.images.decode(index)
+            return decode_encoded(enc) if enc is not None else self.images.decode(index)
         except FrameDecodeError as exc:
             if exc.path is not None:
                 raise
