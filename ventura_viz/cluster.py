@@ -24,10 +24,15 @@ def check_address(address: str, hint: str = "") -> str:
     a = address.strip()
     if a in (LOCAL, "auto"):
         return a
-    if a.startswith("ray://") and a[len("ray://"):].rpartition(":")[2].isdigit():
-        return a
-    host, sep, port = a.rpartition(":")
+    rest = a[len("ray://"):] if a.startswith("ray://") else a
+    if "://" in rest:   # e.g. the dashboard's http:// address, pasted
+        raise VenturaError(f"--ray {address!r}: give the cluster's HOST:PORT (the GCS port, "
+                           "6379 by default) or ray://HOST:PORT (Ray Client, 10001), not a "
+                           "web address")
+    host, sep, port = rest.rpartition(":")
     if sep and host and port.isdigit():
+        if not 0 < int(port) < 65536:
+            raise VenturaError(f"--ray {address!r}: port {port} is not a port (1-65535)")
         return a
     raise VenturaError(f"--ray {address!r}: give 'local' (a Ray cluster on this machine), "
                        "'auto' (the cluster this machine belongs to), HOST:PORT or "

@@ -95,6 +95,8 @@ def test_cli_export_on_a_local_ray_cluster(video_workspace, tmp_path):
                    "--jobs", "2", check=True)
     assert "ran in this process" in proc.stdout
     # a mistyped address is one line, before anything starts
-    proc = run_cli("export", "-w", ws.root, "--out", tmp_path / "x", "--ray", "nohost")
-    assert proc.returncode == 2 and "--ray 'nohost'" in proc.stderr
-    assert "Traceback" not in proc.stderr and not (tmp_path / "x").exists()
+    for address, says in (("nohost", "--ray 'nohost'"), ("http://127.0.0.1:8265", "web address"),
+                          ("127.0.0.1:99999", "not a port")):
+        proc = run_cli("export", "-w", ws.root, "--out", tmp_path / "x", "--ray", address)
+        assert proc.returncode == 2 and says in proc.stderr, (address, proc.stderr)
+        assert "Traceback" not in proc.stderr and not (tmp_path / "x").exists()

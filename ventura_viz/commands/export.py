@@ -50,9 +50,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         f"(default {d.min_mask_area:g}: keep every frame)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing export")
     p.add_argument("--jobs", type=positive_int, default=None,
-                   help="ventura and gnm formats: re-encode images (video and raw sources) in "
-                        "this many worker processes (default 1: in this process; with --ray "
-                        "local: the local cluster's workers, default one per core). Same files")
+                   help="ventura and gnm formats: re-encode images (video, raw and PNG "
+                        "sources; logged JPEG is copied) in this many worker processes "
+                        "(default 1: in this process). With --ray local: the local cluster's "
+                        "workers (default one per core); with another --ray ADDRESS the "
+                        "cluster's CPUs decide. Same files either way")
     p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
                    help="re-encode images on a Ray cluster: 'local' (the default when no "
                         "ADDRESS is given), 'auto', HOST:PORT or ray://HOST:PORT; the "

@@ -59,17 +59,26 @@ class SerialImages:
         pass
 
 
+def _worker_init() -> None:
+    """Ctrl-C reaches the whole process group: a worker leaves it to the exporting process,
+    which stops the workers itself (else each printed a traceback of where it was waiting)."""
+    import signal
+
+    from ventura_viz.procs import pool_worker_init
+
+    pool_worker_init()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 class _ProcessEngine:
     def __init__(self, jobs: int):
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        from ventura_viz.procs import pool_worker_init
-
         self.workers = jobs
         # Spawned, not forked: the exporting process may hold decoder threads (PyAV) whose
         # locks a forked child would inherit taken, and hang on.
-        self._pool = ProcessPoolExecutor(max_workers=jobs, initializer=pool_worker_init,
+        self._pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init,
                                          mp_context=multiprocessing.get_context("spawn"))
 
     def submit(self, *args):
