@@ -3,12 +3,17 @@
 # sample-world data (contrastive object-goal scenes + every other task), ground-truth masks,
 # a `ventura` export, the training runs, and half-precision packing. Run from the repository
 # root after `make setup`. About 2.5 hours on 2 CPU cores; DATA defaults to ./train_data.
+# A trial: TERRAIN_CHOICE=300 DATA=/somewhere DEST=/somewhere/models scripts/train_bundled.sh
 set -euo pipefail
 V=.venv/bin/ventura-viz
 DATA=${DATA:-train_data}
 STEPS=${STEPS:-8000}
 ROUNDS=${ROUNDS:-1}
 GUIDANCE=${GUIDANCE:-5}   # the classifier-free guidance the planner is validated and served with
+# Terrain choice scenes (`sample --goal-choices 2` on terrain_preference: one scene, "stay on the
+# sidewalk" and "drive over the grass") in the first stages and in the closed-loop round, half as
+# many there. 0 (the default) is the recipe of the bundled models; a trial recipe sets e.g. 300.
+TERRAIN_CHOICE=${TERRAIN_CHOICE:-0}
 mkdir -p "$DATA"
 # 1. Episodes. Each object-goal "choice" scene has 2 or 3 goal objects of different kinds, 4-8 m
 #    ahead, and is rendered once per object, naming each in turn. Only the first 1.4 s are
@@ -23,10 +28,17 @@ mkdir -p "$DATA"
 [ -f "$DATA/mixed_eps/episodes.json" ] || $V sample --out "$DATA/mixed_eps" --episodes 70 \
     --seed 23 --width 160 --height 120 --jobs 2 --tasks task_agnostic object_goal \
     obstacle_avoidance terrain_preference spatial terrain_preference spatial
+TERRAIN=()
+if [ "$TERRAIN_CHOICE" -gt 0 ]; then
+    [ -f "$DATA/tchoice/episodes.json" ] || $V sample --out "$DATA/tchoice" \
+        --episodes "$TERRAIN_CHOICE" --seed 81 --width 160 --height 120 --jobs 2 \
+        --tasks terrain_preference --goal-choices 2 --max-duration 1.4
+    TERRAIN=("$DATA/tchoice")
+fi
 # 2. Labels: the ground-truth masks, seed captions and paraphrases are what training uses; the
 #    geometric tracker is the fastest way through the auto-labeller.
-$V autolabel "$DATA/choice2" "$DATA/choice3" "$DATA/mixed_eps" --workspace "$DATA/ws" \
-    --tracker geometric --jobs 2
+$V autolabel "$DATA/choice2" "$DATA/choice3" "$DATA/mixed_eps" "${TERRAIN[@]}" \
+    --workspace "$DATA/ws" --tracker geometric --jobs 2
 # 3. Export (ground-truth masks, every 3rd frame, split by recording).
 [ -d "$DATA/export" ] || $V export --workspace "$DATA/ws" --out "$DATA/export" \
     --mask-source ground_truth --status unreviewed accepted --stride 3 --split 0.9 0.1 0
@@ -64,7 +76,15 @@ $V autolabel "$DATA/round2_eps" --workspace "$DATA/ws_round2" --tracker geometri
 [ -d "$DATA/export_grounding" ] || $V export --workspace "$DATA/ws_round2" \
     --out "$DATA/export_grounding" --mask-source ground_truth --status unreviewed accepted \
     --stride 2 --split 0.85 0.15 0
-$V autolabel "$DATA/round2_choice" --workspace "$DATA/ws_round2" --tracker geometric --jobs 2
+TERRAIN2=()
+if [ "$TERRAIN_CHOICE" -gt 0 ]; then
+    [ -f "$DATA/round2_tchoice/episodes.json" ] || $V sample --out "$DATA/round2_tchoice" \
+        --episodes $((TERRAIN_CHOICE / 2)) --seed 87 --width 160 --height 120 --jobs 2 \
+        --tasks terrain_preference --goal-choices 2 --max-duration 1.4
+    TERRAIN2=("$DATA/round2_tchoice")
+fi
+$V autolabel "$DATA/round2_choice" "${TERRAIN2[@]}" --workspace "$DATA/ws_round2" \
+    --tracker geometric --jobs 2
 [ -d "$DATA/export_round2" ] || $V export --workspace "$DATA/ws_round2" \
     --out "$DATA/export_round2" --mask-source ground_truth --status unreviewed accepted \
     --stride 2 --split 0.9 0.1 0
@@ -78,5 +98,8 @@ $V autolabel "$DATA/round2_choice" --workspace "$DATA/ws_round2" --tracker geome
     --out "$DATA/planner_r2" --init-from "$PREV" --steps 1500 --lr 3e-4 --batch-size 8 \
     --contrast-weight 5 --contrast-fraction 0.25 --val-every 1500 --seed 2
 PLANNER="$DATA/planner_r2"
-# 6. Half precision into ventura_viz/models/.
-.venv/bin/ventura-viz pack-models "$PLANNER" "$DATA/grounding" --guidance "$GUIDANCE"
+# 6. Half precision into ventura_viz/models/ (or into $DEST: a trial recipe is packed beside the
+#    bundle, to be evaluated before it replaces anything).
+DEST=${DEST:-ventura_viz/models}
+.venv/bin/ventura-viz pack-models "$PLANNER" "$DATA/grounding" --guidance "$GUIDANCE" \
+    --dest "$DEST"

@@ -368,9 +368,10 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
         notes.append(f"--jobs / --ray re-encode images for the {' and '.join(PARALLEL_FORMATS)} "
                      f"formats; the {opts.format} export ran in this process")
         parallel = False
-    if parallel and progress and ray_address is not None:
+    if parallel and progress:   # seconds pass before the first image is back
         print("starting a local Ray cluster ..." if ray_address == "local" else
-              f"joining the Ray cluster at {ray_address} ...", file=sys.stderr, flush=True)
+              f"joining the Ray cluster at {ray_address} ..." if ray_address else
+              f"starting {jobs} worker processes ...", file=sys.stderr, flush=True)
     try:
         images = image_workers([(r.id, str(ws.store.resolve_path(r.id)), ws.store.topics(r.id),
                                  frames) for r, frames, _ in plan],
