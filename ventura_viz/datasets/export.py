@@ -39,7 +39,7 @@ from ventura_viz.datasets.schema import (
     SPLITS,
     Sample,
 )
-from ventura_viz.store.label_store import encode_mask, file_stem
+from ventura_viz.store.label_store import StoredMask, file_stem
 from ventura_viz.store.workspace import Workspace
 
 # Formats whose images are files of their own, which workers can re-encode (mcap copies the
@@ -278,9 +278,9 @@ def export_plan(ws: Workspace, opts: ExportOptions, rows) -> list:
 def collect_samples(ws: Workspace, opts: ExportOptions, progress: Callable | None = None,
                     left_out: dict | None = None, spec: WaypointSpec | None = None, *,
                     order_by_split: bool = False):
-    """Yield (Sample, recording, mask) for every frame that passes the filters, recording by
-    recording (train first, then val, then test with `order_by_split`). Frames of the chosen
-    review statuses that cannot be exported are counted in `left_out` by reason."""
+    """Yield (Sample, recording, StoredMask) for every frame that passes the filters,
+    recording by recording (train first, then val, then test with `order_by_split`). Frames of
+    the chosen review statuses that cannot be exported are counted in `left_out` by reason."""
     left_out = {} if left_out is None else left_out
 
     def leave(why: str) -> None:
@@ -301,17 +301,18 @@ def collect_samples(ws: Workspace, opts: ExportOptions, progress: Callable | Non
             if progress:
                 progress()
             if opts.mask_source == "label":
-                got = store.get_mask(row.id, f)
+                got = store.get_mask_png(row.id, f)
             else:
-                got = store.get_mask(row.id, f, opts.mask_source)
+                got = store.get_mask_png(row.id, f, opts.mask_source)
             if got is None:
                 leave("without a mask")
                 continue
-            mask, prov, quality = got
+            mask, prov, quality = StoredMask(got[0]), got[1], got[2]
             if prov == "auto" and not table["auto"].get(f, {}).get("success", True):
                 leave("with a failed auto label")  # fix it by hand to export it
                 continue
-            if opts.min_mask_area and np.count_nonzero(mask) < opts.min_mask_area * mask.size:
+            if opts.min_mask_area and \
+                    np.count_nonzero(mask.array) < opts.min_mask_area * mask.array.size:
                 leave(f"with a mask under {opts.min_mask_area:.0%} of the image")
                 continue
             caps = store.captions(row.id, f)
@@ -479,7 +480,7 @@ def _write_ventura(ws, root: Path, opts, tick, left_out, spec, images):
         s.image_path = f"images/{stem}.jpg"
         s.mask_path = f"masks/{stem}.png"
         (root / s.image_path).write_bytes(images.get(s.recording_id, rec, s.frame))
-        (root / s.mask_path).write_bytes(encode_mask(mask))
+        (root / s.mask_path).write_bytes(mask.png)   # as stored: encode_mask's PNG
         samples.append(s)
     if samples:
         table = pa.Table.from_pylist([asdict(s) for s in samples])
@@ -543,7 +544,7 @@ def _write_mcap(ws, root: Path, opts, tick, left_out, spec):
             copy_recording(w, recs[rid])
             for s, mask in items:
                 t = s.timestamp_ns
-                w.mono_png("/ventura/path_mask", t, mask.astype(np.uint8) * 255)
+                w.mono_png("/ventura/path_mask", t, mask.array.astype(np.uint8) * 255)
                 w.string("/ventura/caption", t, json.dumps(
                     {"caption": s.caption, "variants": s.caption_variants,
                      "task_type": s.task_type}))

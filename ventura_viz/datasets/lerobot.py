@@ -114,13 +114,12 @@ def episode_splits(episodes: list[dict]) -> dict[str, str]:
 
 def write_lerobot(root: Path, items, spec, stride: int = 1,
                   robot_type: str | None = None) -> list:
-    """Write `items` ((Sample, recording, mask) in recording order, as `collect_samples` yields
-    them) as a LeRobot v3.0 dataset under `root`. Returns the samples written."""
+    """Write `items` ((Sample, recording, StoredMask) in recording order, as
+    `collect_samples` yields them) as a LeRobot v3.0 dataset under `root`. Returns the samples
+    written."""
     import av
     import pyarrow as pa
     import pyarrow.parquet as pq
-
-    from ventura_viz.store.label_store import encode_mask
 
     data_file = root / DATA_PATH.format(chunk_index=0, file_index=0)
     video_file = root / VIDEO_PATH.format(video_key=CAMERA, chunk_index=0, file_index=0)
@@ -193,7 +192,7 @@ def write_lerobot(root: Path, items, spec, stride: int = 1,
             cam[2] = np.minimum(cam[2], small.min(0))
             cam[3] = np.maximum(cam[3], small.max(0))
             cam[4] += len(small)
-            m = (np.asarray(mask) > 0).astype(np.float64)
+            m = mask.array.astype(np.float64)
             msk[0] += m.sum()
             msk[1] += (m ** 2).sum()
             msk[2] = np.minimum(msk[2], m.min())
@@ -201,7 +200,7 @@ def write_lerobot(root: Path, items, spec, stride: int = 1,
             msk[4] += m.size
             action = np.asarray(s.waypoints, np.float32)
             rows.append({"action": action.tolist(),
-                         MASK: {"bytes": encode_mask(mask), "path": None},
+                         MASK: {"bytes": mask.png, "path": None},
                          "observation.timestamp_ns": int(s.timestamp_ns),
                          "timestamp": float(ep["length"] / fps), "frame_index": ep["length"],
                          "episode_index": ep["episode_index"], "index": index,

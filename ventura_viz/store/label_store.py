@@ -145,6 +145,24 @@ def decode_mask(data: bytes) -> np.ndarray:
     return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE) > 127
 
 
+class StoredMask:
+    """A mask as the store holds it (the PNG `encode_mask` wrote), decoded only when asked:
+    an export copies the PNG, and only a filter or a format that needs pixels decodes it."""
+
+    __slots__ = ("png", "_array")
+
+    def __init__(self, png: bytes):
+        self.png = png
+        self._array: np.ndarray | None = None
+
+    @property
+    def array(self) -> np.ndarray:
+        """bool H x W."""
+        if self._array is None:
+            self._array = decode_mask(self.png)
+        return self._array
+
+
 def encode_track_chunk(crumbs) -> bytes:
     """A BandedTracks slice as stored in `track_chunks` (`append_track_chunk` takes either)."""
     return _npz(tracks=crumbs.tracks.astype(np.float32), visibility=crumbs.visibility,
@@ -877,6 +895,13 @@ class LabelStore:
                  ) -> tuple[np.ndarray, str, dict] | None:
         """(mask bool H x W, provenance, quality). Without `provenance`: the label (edited, else
         auto)."""
+        got = self.get_mask_png(recording_id, frame, provenance)
+        return None if got is None else (decode_mask(got[0]), got[1], got[2])
+
+    def get_mask_png(self, recording_id: int, frame: int, provenance: str | None = None
+                     ) -> tuple[bytes, str, dict] | None:
+        """`get_mask` without decoding: the mask as stored, a PNG that `encode_mask` wrote
+        (every mask enters the store through it), so an export can copy it."""
         conn = self._conn()
         for prov in ([provenance] if provenance else LABEL_PRIORITY):
             r = conn.execute("SELECT png, quality_json, success FROM masks WHERE recording_id = ? "
@@ -885,7 +910,7 @@ class LabelStore:
             if r is not None:
                 q = json.loads(r["quality_json"])
                 q["success"] = bool(r["success"])
-                return decode_mask(r["png"]), prov, q
+                return bytes(r["png"]), prov, q
         return None
 
     def mask_table(self, recording_id: int) -> dict[str, dict[int, dict]]:
