@@ -64,6 +64,30 @@ def test_pieces_come_back_in_order_whatever_the_writer_skips(video_workspace):
         images.close()
 
 
+def test_a_killed_worker_process_is_a_clear_error(video_workspace, tmp_path):
+    import os
+    import signal
+
+    from ventura_viz.errors import VenturaError
+
+    ws = video_workspace
+    row = sorted(ws.store.recordings(), key=lambda r: r.name)[0]
+    plan = [(row.id, str(ws.store.resolve_path(row.id)), ws.store.topics(row.id),
+             list(range(row.frames)))]
+    engine = make_engine(jobs=2)
+    images = ParallelImages(engine, plan, ahead=1, piece_frames=4)
+    rec = ws.open_recording(row.id)
+    try:
+        assert images.get(row.id, rec, 0) == SerialImages().get(row.id, rec, 0)
+        for pid in list(engine._pool._processes):   # as the OOM killer would
+            os.kill(pid, signal.SIGKILL)
+        with pytest.raises(VenturaError, match="worker process re-encoding images died"):
+            for f in range(4, row.frames):
+                images.get(row.id, rec, f)
+    finally:
+        images.close(abort=True)
+
+
 def test_jpeg_sources_are_copied_as_logged_with_workers(labelled_workspace, tmp_path):
     ws = labelled_workspace
     rows = sorted(ws.store.recordings(), key=lambda r: r.name)[:2]

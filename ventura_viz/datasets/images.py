@@ -85,7 +85,13 @@ class _ProcessEngine:
         return self._pool.submit(encode_piece, *args)
 
     def result(self, handle):
-        return handle.result()
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            return handle.result()
+        except BrokenProcessPool:
+            raise VenturaError("a worker process re-encoding images died (killed, or out of "
+                               "memory); nothing was published: run the export again") from None
 
     def cancel(self, handle) -> None:
         handle.cancel()
