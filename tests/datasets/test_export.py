@@ -224,3 +224,24 @@ def test_lerobot_export_round_trip(labelled_workspace, tmp_path):
                   "--stride", "4")
     assert bad.returncode == 2 and "2.5 fps" in bad.stderr and "1, 2, 5, 10" in bad.stderr
     assert "Traceback" not in bad.stderr and not (tmp_path / "lr4").exists()
+
+
+def test_the_read_back_check_catches_truncated_and_missing_files(labelled_workspace, tmp_path):
+    from ventura_viz.datasets.export import validate_export
+
+    ws = labelled_workspace
+    accept_all(ws)
+    row = sorted(ws.store.recordings(), key=lambda r: r.name)[0]
+    res = export_dataset(ws, tmp_path / "ds", ExportOptions(recordings=(row.name,)))
+    validate_export(res.path, "ventura", res.samples)   # as published: whole
+    masks = sorted((res.path / "masks").iterdir())
+    images = sorted((res.path / "images").iterdir())
+    for victim in (masks[1], images[1]):                # not a sampled one: every file counts
+        data = victim.read_bytes()
+        victim.write_bytes(data[: len(data) // 2])
+        with pytest.raises(VenturaError, match=f"{victim.name} is unreadable"):
+            validate_export(res.path, "ventura", res.samples)
+        victim.write_bytes(data)
+    masks[2].unlink()
+    with pytest.raises(VenturaError, match=f"{masks[2].name} is unreadable"):
+        validate_export(res.path, "ventura", res.samples)

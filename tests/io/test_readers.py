@@ -164,3 +164,23 @@ def test_mp4_strided_reads_decode_on_instead_of_seeking(make_mp4):
     # Seeks: 0 (the first read), 9 (keyframe 8 is past the decoder's next frame, 7), 24
     # (after 21) and the jump back to 5. 18 decodes on: its keyframe 16 is the next frame.
     assert rec.images.seeks == 4
+
+
+def test_png_bytes_named_jpg_are_read_as_png(tmp_path):
+    """The bytes decide the encoding, not the name (a real RC-car folder holds PNGs named
+    .jpg): an export re-encodes them as the JPEG its images/*.jpg promise."""
+    import cv2
+
+    from ventura_viz.datasets.images import image_bytes
+
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for i in range(3):
+        cv2.imwrite(str(folder / f"{i}.png"), synthetic_frame(i)[:, :, ::-1])
+        (folder / f"{i}.png").rename(folder / f"{i}.jpg")
+    rec = open_recording(folder)
+    assert rec.encoded(1).kind == "png"
+    np.testing.assert_array_equal(rec.frame(1), synthetic_frame(1))   # PNG: lossless
+    jpeg = image_bytes(rec, 1)
+    assert jpeg.startswith(b"\xff\xd8") and cv2.imdecode(
+        np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR).shape == (H, W, 3)

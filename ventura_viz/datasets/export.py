@@ -554,6 +554,30 @@ def _write_mcap(ws, root: Path, opts, tick, left_out, spec):
     yield from samples
 
 
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+PNG_END = b"\x00\x00\x00\x00IEND\xaeB`\x82"   # the IEND chunk every PNG ends with
+
+
+def _png_intact(path: Path) -> bool:
+    """A whole PNG file: its signature first, its end chunk last (a truncated or empty file
+    fails)."""
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return False
+    return data.startswith(PNG_SIGNATURE) and data.endswith(PNG_END)
+
+
+def _jpeg_intact(path: Path) -> bool:
+    """A whole JPEG file: start of image first, end of image last (a few padding bytes after
+    it, as some cameras write, are allowed)."""
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return False
+    return data.startswith(b"\xff\xd8") and b"\xff\xd9" in data[-32:]
+
+
 def validate_export(root: Path, fmt: str, expected: int) -> None:
     """Read the export back; raise if anything is missing or unreadable."""
     import cv2
@@ -564,12 +588,22 @@ def validate_export(root: Path, fmt: str, expected: int) -> None:
         table = pq.read_table(root / SAMPLES_NAME)
         if table.num_rows != expected:
             raise VenturaError(f"export check: {table.num_rows} rows, expected {expected}", root)
-        # Images decode at an eighth of their size (libjpeg scales in its inverse DCT, so
-        # every byte is still read): a third of a serial export's time went to this check.
-        for rel, flag in [(r, cv2.IMREAD_REDUCED_GRAYSCALE_8)
-                          for r in table.column("image_path").to_pylist()] + \
-                [(r, cv2.IMREAD_UNCHANGED) for r in table.column("mask_path").to_pylist()]:
-            if cv2.imread(str(root / rel), flag) is None:
+        # Images may be a log's own JPEG bytes, so each is decoded, at an eighth of its size
+        # (libjpeg scales in its inverse DCT, so every byte is still read). Masks are the
+        # store's PNGs copied as they are: each is checked whole (signature, end chunk) and a
+        # few are decoded; decoding every one took about half of a serial export's time.
+        for rel in table.column("image_path").to_pylist():
+            if not _jpeg_intact(root / rel):   # libjpeg decodes a truncated file, in grey
+                raise VenturaError(f"export check: {rel} is unreadable (truncated: no end of "
+                                   "image); if the log's own frame is damaged, mark that frame "
+                                   "rejected to leave it out", root)
+            if cv2.imread(str(root / rel), cv2.IMREAD_REDUCED_GRAYSCALE_8) is None:
+                raise VenturaError(f"export check: {rel} is unreadable", root)
+        masks = table.column("mask_path").to_pylist()
+        for k, rel in enumerate(masks):
+            if not _png_intact(root / rel) or (k in (0, len(masks) // 2, len(masks) - 1) and
+                                               cv2.imread(str(root / rel),
+                                                          cv2.IMREAD_UNCHANGED) is None):
                 raise VenturaError(f"export check: {rel} is unreadable", root)
     elif fmt == "lerobot":
         from ventura_viz.datasets.lerobot import validate

@@ -23,16 +23,19 @@ PNG_MAGIC = b"\x89PNG"
 
 
 def compressed_kind(fmt: str, data: bytes) -> str:
-    """'jpeg' or 'png' from a CompressedImage `format` string, falling back to magic bytes."""
-    f = (fmt or "").lower()
-    if "jpeg" in f or "jpg" in f:
-        return "jpeg"
-    if "png" in f:
-        return "png"
+    """'jpeg' or 'png' from the magic bytes, else from a CompressedImage `format` string (or a
+    file's suffix). The bytes win: logs and folders hold PNGs named .jpg (a real RC-car
+    folder does), and calling them JPEG would put PNG bytes in an export's images/*.jpg and
+    give Rerun the wrong media type."""
     head = bytes(data[:4])
     if head.startswith(JPEG_MAGIC):
         return "jpeg"
     if head.startswith(PNG_MAGIC):
+        return "png"
+    f = (fmt or "").lower()
+    if "jpeg" in f or "jpg" in f:
+        return "jpeg"
+    if "png" in f:
         return "png"
     raise ValueError(f"unknown image encoding {fmt!r}")
 
