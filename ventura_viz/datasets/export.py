@@ -29,7 +29,12 @@ from ventura_viz import __version__
 from ventura_viz.errors import VenturaError, os_error_reason
 from ventura_viz.io.safe_pickle import load_data_pickle
 from ventura_viz.procs import pid_alive
-from ventura_viz.vocab import GROUND_TRUTH_TASK_TOPIC, REVIEW_STATUSES, WaypointSpec
+from ventura_viz.vocab import (
+    GROUND_TRUTH_TASK_TOPIC,
+    LABEL_PRIORITY,
+    REVIEW_STATUSES,
+    WaypointSpec,
+)
 from ventura_viz.datasets.images import SerialImages, image_workers
 from ventura_viz.datasets.schema import (
     FORMAT_VERSION,
@@ -275,6 +280,21 @@ def export_plan(ws: Workspace, opts: ExportOptions, rows) -> list:
     return plan
 
 
+def _with_usable_masks(ws: Workspace, opts: ExportOptions, row, frames: list[int]) -> list[int]:
+    """The frames `collect_samples` will not leave out for their mask (none, or a failed auto
+    label), read from the mask table without decoding: what workers re-encode ahead. (Frames
+    left out for other reasons are encoded and dropped; one this misses is encoded by the
+    writer itself: either way the files are the same.)"""
+    table = ws.store.mask_table(row.id)
+    order = LABEL_PRIORITY if opts.mask_source == "label" else (opts.mask_source,)
+    keep = []
+    for f in frames:
+        prov = next((p for p in order if f in table[p]), None)
+        if prov is not None and (prov != "auto" or table["auto"][f]["success"]):
+            keep.append(f)
+    return keep
+
+
 def collect_samples(ws: Workspace, opts: ExportOptions, progress: Callable | None = None,
                     left_out: dict | None = None, spec: WaypointSpec | None = None, *,
                     order_by_split: bool = False):
@@ -375,7 +395,8 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
               f"starting {jobs} worker processes ...", file=sys.stderr, flush=True)
     try:
         images = image_workers([(r.id, str(ws.store.resolve_path(r.id)), ws.store.topics(r.id),
-                                 frames) for r, frames, _ in plan],
+                                 _with_usable_masks(ws, opts, r, frames))
+                                for r, frames, _ in plan],
                                jobs=jobs, ray_address=ray_address) if parallel \
             else SerialImages()
     except BaseException:
@@ -418,7 +439,9 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
                              if r.name in {s.recording for s in samples}},
                 "workspace": str(ws.root.resolve())}
         (tmp / META_NAME).write_text(json.dumps(meta, indent=1))
-        validate_export(tmp, opts.format, len(samples))
+        validate_export(tmp, opts.format, len(samples),
+                        encoded_here={s.image_path for s in samples
+                                      if (s.recording_id, s.frame) in images.encoded_here})
         (tmp / VALIDATED_MARK).touch()
         if out.exists() and any(out.iterdir()) and not overwrite:
             raise VenturaError("another export of that name was published while this one "
@@ -578,8 +601,10 @@ def _jpeg_intact(path: Path) -> bool:
     return data.startswith(b"\xff\xd8") and b"\xff\xd9" in data[-32:]
 
 
-def validate_export(root: Path, fmt: str, expected: int) -> None:
-    """Read the export back; raise if anything is missing or unreadable."""
+def validate_export(root: Path, fmt: str, expected: int,
+                    encoded_here: set[str] = frozenset()) -> None:
+    """Read the export back; raise if anything is missing or unreadable. `encoded_here`:
+    images this export encoded from pixels itself, checked whole but not decoded again."""
     import cv2
 
     if fmt == "ventura":
@@ -588,8 +613,8 @@ def validate_export(root: Path, fmt: str, expected: int) -> None:
         table = pq.read_table(root / SAMPLES_NAME)
         if table.num_rows != expected:
             raise VenturaError(f"export check: {table.num_rows} rows, expected {expected}", root)
-        # Images may be a log's own JPEG bytes, so each is decoded, at an eighth of its size
-        # (libjpeg scales in its inverse DCT, so every byte is still read). Masks are the
+        # Every image is checked whole; a log's own JPEG bytes are also decoded, at an eighth
+        # of their size (libjpeg scales in its inverse DCT, so every byte is read). Masks are the
         # store's PNGs copied as they are: each is checked whole (signature, end chunk) and a
         # few are decoded; decoding every one took about half of a serial export's time.
         for rel in table.column("image_path").to_pylist():
@@ -597,7 +622,8 @@ def validate_export(root: Path, fmt: str, expected: int) -> None:
                 raise VenturaError(f"export check: {rel} is unreadable (truncated: no end of "
                                    "image); if the log's own frame is damaged, mark that frame "
                                    "rejected to leave it out", root)
-            if cv2.imread(str(root / rel), cv2.IMREAD_REDUCED_GRAYSCALE_8) is None:
+            if rel not in encoded_here and \
+                    cv2.imread(str(root / rel), cv2.IMREAD_REDUCED_GRAYSCALE_8) is None:
                 raise VenturaError(f"export check: {rel} is unreadable", root)
         masks = table.column("mask_path").to_pylist()
         for k, rel in enumerate(masks):

@@ -25,12 +25,18 @@ PIECE_FRAMES = 200    # frames per task: a video seeks once per piece
 MAX_AHEAD = 32
 
 
-def image_bytes(rec, frame: int) -> bytes:
-    """The frame as a JPEG file: as logged when it is JPEG, else decoded once and encoded."""
+def jpeg_file(rec, frame: int) -> tuple[bytes, bool]:
+    """The frame as a JPEG file, and whether it was encoded here: as logged when it is JPEG
+    (False), else decoded once and encoded (True: known to decode)."""
     enc = rec.encoded(frame)
     if enc.kind == "jpeg":
-        return bytes(enc.data)  # as logged: no re-encoding
-    return encode_jpeg(rec.frame_from(frame, enc), EXPORT_JPEG_QUALITY)
+        return bytes(enc.data), False  # as logged: no re-encoding
+    return encode_jpeg(rec.frame_from(frame, enc), EXPORT_JPEG_QUALITY), True
+
+
+def image_bytes(rec, frame: int) -> bytes:
+    """The frame as a JPEG file (`jpeg_file` without the flag)."""
+    return jpeg_file(rec, frame)[0]
 
 
 def encode_piece(path: str, topics: dict, frames: list[int]) -> list[bytes] | None:
@@ -48,12 +54,20 @@ def encode_piece(path: str, topics: dict, frames: list[int]) -> list[bytes] | No
 
 
 class SerialImages:
-    """Every image encoded in this process, when it is written (the default)."""
+    """Every image encoded in this process, when it is written (the default). `encoded_here`:
+    the (recording id, frame)s whose JPEG was encoded from pixels rather than copied, which the
+    export's read-back check need not decode."""
 
     workers = 0
 
+    def __init__(self):
+        self.encoded_here: set[tuple[int, int]] = set()
+
     def get(self, recording_id: int, rec, frame: int) -> bytes:
-        return image_bytes(rec, frame)
+        data, made = jpeg_file(rec, frame)
+        if made:
+            self.encoded_here.add((recording_id, frame))
+        return data
 
     def close(self, abort: bool = False) -> None:
         pass
@@ -151,6 +165,8 @@ class ParallelImages:
                  piece_frames: int = PIECE_FRAMES):
         self._engine = engine
         self.workers = engine.workers
+        self._serial = SerialImages()   # frames the writer copies or encodes itself
+        self.encoded_here = self._serial.encoded_here
         self._todo = deque((rid, path, topics, frames[i:i + piece_frames])
                            for rid, path, topics, frames in plan
                            for i in range(0, len(frames), piece_frames))
@@ -169,11 +185,12 @@ class ParallelImages:
             if self._current is not None and self._current[0] == recording_id:
                 got = self._current[1]
                 if got is None:          # logged as JPEG: copy it here
-                    return image_bytes(rec, frame)
+                    return self._serial.get(recording_id, rec, frame)
                 if frame in got:
+                    self.encoded_here.add((recording_id, frame))
                     return got.pop(frame)
-            if not self._flight:         # not planned (cannot happen): encode it here
-                return image_bytes(rec, frame)
+            if not self._flight:         # not planned (left out early): encode it here
+                return self._serial.get(recording_id, rec, frame)
             rid, frames, handle = self._flight.popleft()
             self._top_up()
             if rid != recording_id or (frame not in frames and frames[-1] < frame):
