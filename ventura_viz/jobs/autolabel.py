@@ -510,9 +510,12 @@ def label_many(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig, *,
                 # No pool.shutdown() here: Ctrl-C can land inside submit(), which holds the
                 # pool's shutdown lock, and shutdown() would then wait for it forever. The CLI
                 # exits at once after this (os._exit), so nothing is left running.
+                # SIGKILL, not SIGTERM: a forked worker's SIGTERM handler is Python code, which
+                # never runs while the worker is stuck in C (a lock taken at fork time); such a
+                # worker kept the output pipes open after the CLI exited (seen once in CI).
                 for proc in list((getattr(pool, "_processes", None) or {}).values()):
                     with contextlib.suppress(Exception):
-                        proc.terminate()
+                        proc.kill()
                 raise
             pool.shutdown(wait=True, cancel_futures=True)
     finally:
