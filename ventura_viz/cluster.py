@@ -39,6 +39,14 @@ def check_address(address: str, hint: str = "") -> str:
                        f"ray://HOST:PORT{hint}")
 
 
+def announce(address: str) -> None:
+    """Say so on stderr before `connect`: starting or joining a cluster takes seconds."""
+    import sys
+
+    print("starting a local Ray cluster ..." if address == LOCAL else
+          f"joining the Ray cluster at {address} ...", file=sys.stderr, flush=True)
+
+
 CONNECT_TIMEOUT_S = 10.0
 
 

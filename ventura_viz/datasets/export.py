@@ -26,7 +26,9 @@ from typing import Callable
 import numpy as np
 
 from ventura_viz import __version__
+from ventura_viz.cluster import announce
 from ventura_viz.errors import VenturaError, os_error_reason
+from ventura_viz.io.codecs import complete_file
 from ventura_viz.io.safe_pickle import load_data_pickle
 from ventura_viz.procs import pid_alive
 from ventura_viz.vocab import (
@@ -390,9 +392,10 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
                      f"formats; the {opts.format} export ran in this process")
         parallel = False
     if parallel and progress:   # seconds pass before the first image is back
-        print("starting a local Ray cluster ..." if ray_address == "local" else
-              f"joining the Ray cluster at {ray_address} ..." if ray_address else
-              f"starting {jobs} worker processes ...", file=sys.stderr, flush=True)
+        if ray_address is not None:
+            announce(ray_address)
+        else:
+            print(f"starting {jobs} worker processes ...", file=sys.stderr, flush=True)
     try:
         images = image_workers([(r.id, str(ws.store.resolve_path(r.id)), ws.store.topics(r.id),
                                  _with_usable_masks(ws, opts, r, frames))
@@ -483,12 +486,9 @@ def _counts(samples: list[Sample]) -> dict:
 
 def _write(ws: Workspace, root: Path, opts: ExportOptions, tick, left_out: dict,
            spec: WaypointSpec, images):
-    if opts.format in PARALLEL_FORMATS:
-        writer = {"ventura": _write_ventura, "gnm": _write_gnm}[opts.format]
-        yield from writer(ws, root, opts, tick, left_out, spec, images)
-    else:
-        writer = {"mcap": _write_mcap, "lerobot": _write_lerobot}[opts.format]
-        yield from writer(ws, root, opts, tick, left_out, spec)
+    writer = {"ventura": _write_ventura, "gnm": _write_gnm, "mcap": _write_mcap,
+              "lerobot": _write_lerobot}[opts.format]
+    yield from writer(ws, root, opts, tick, left_out, spec, images)
 
 
 def _write_ventura(ws, root: Path, opts, tick, left_out, spec, images):
@@ -544,7 +544,7 @@ def _write_gnm(ws, root: Path, opts, tick, left_out, spec, images):
     yield from samples
 
 
-def _write_lerobot(ws, root: Path, opts, tick, left_out, spec):
+def _write_lerobot(ws, root: Path, opts, tick, left_out, spec, _images):
     from ventura_viz.datasets.lerobot import write_lerobot
 
     yield from write_lerobot(root, collect_samples(ws, opts, tick, left_out, spec,
@@ -552,7 +552,7 @@ def _write_lerobot(ws, root: Path, opts, tick, left_out, spec):
                              stride=opts.stride)
 
 
-def _write_mcap(ws, root: Path, opts, tick, left_out, spec):
+def _write_mcap(ws, root: Path, opts, tick, left_out, spec, _images):
     from ventura_viz.io.mcap_writer import Ros2McapWriter, copy_recording
 
     by_rec: dict[int, list] = {}
@@ -577,28 +577,11 @@ def _write_mcap(ws, root: Path, opts, tick, left_out, spec):
     yield from samples
 
 
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-PNG_END = b"\x00\x00\x00\x00IEND\xaeB`\x82"   # the IEND chunk every PNG ends with
-
-
-def _png_intact(path: Path) -> bool:
-    """A whole PNG file: its signature first, its end chunk last (a truncated or empty file
-    fails)."""
+def _complete(path: Path, kind: str) -> bool:
     try:
-        data = path.read_bytes()
+        return complete_file(kind, path.read_bytes())
     except OSError:
         return False
-    return data.startswith(PNG_SIGNATURE) and data.endswith(PNG_END)
-
-
-def _jpeg_intact(path: Path) -> bool:
-    """A whole JPEG file: start of image first, end of image last (a few padding bytes after
-    it, as some cameras write, are allowed)."""
-    try:
-        data = path.read_bytes()
-    except OSError:
-        return False
-    return data.startswith(b"\xff\xd8") and b"\xff\xd9" in data[-32:]
 
 
 def validate_export(root: Path, fmt: str, expected: int,
@@ -618,7 +601,7 @@ def validate_export(root: Path, fmt: str, expected: int,
         # store's PNGs copied as they are: each is checked whole (signature, end chunk) and a
         # few are decoded; decoding every one took about half of a serial export's time.
         for rel in table.column("image_path").to_pylist():
-            if not _jpeg_intact(root / rel):   # libjpeg decodes a truncated file, in grey
+            if not _complete(root / rel, "jpeg"):   # libjpeg decodes a truncated file, in grey
                 raise VenturaError(f"export check: {rel} is unreadable (truncated: no end of "
                                    "image); if the log's own frame is damaged, mark that frame "
                                    "rejected to leave it out", root)
@@ -627,7 +610,7 @@ def validate_export(root: Path, fmt: str, expected: int,
                 raise VenturaError(f"export check: {rel} is unreadable", root)
         masks = table.column("mask_path").to_pylist()
         for k, rel in enumerate(masks):
-            if not _png_intact(root / rel) or (k in (0, len(masks) // 2, len(masks) - 1) and
+            if not _complete(root / rel, "png") or (k in (0, len(masks) // 2, len(masks) - 1) and
                                                cv2.imread(str(root / rel),
                                                           cv2.IMREAD_UNCHANGED) is None):
                 raise VenturaError(f"export check: {rel} is unreadable", root)

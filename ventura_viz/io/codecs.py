@@ -40,6 +40,21 @@ def compressed_kind(fmt: str, data: bytes) -> str:
     raise ValueError(f"unknown image encoding {fmt!r}")
 
 
+PNG_END = b"\x00\x00\x00\x00IEND\xaeB`\x82"   # the IEND chunk every PNG ends with
+JPEG_END = b"\xff\xd9"
+
+
+def complete_file(kind: str, data: bytes) -> bool:
+    """Whole bytes of a `kind` image: its magic first and its end marker last (JPEG: within
+    the last 32 bytes, for cameras that pad). A truncated file fails; libjpeg would still
+    "decode" one, in grey."""
+    if kind == "jpeg":
+        return data.startswith(JPEG_MAGIC) and JPEG_END in data[-32:]
+    if kind == "png":
+        return data.startswith(PNG_MAGIC) and data.endswith(PNG_END)
+    raise ValueError(f"unknown image encoding {kind!r}")
+
+
 def looks_valid(kind: str, data: bytes) -> bool:
     """Cheap check of magic bytes, so garbage frames are skipped at open time, not mid-scrub."""
     head = bytes(data[:4])

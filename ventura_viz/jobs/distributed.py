@@ -23,6 +23,7 @@ from pathlib import Path
 from ventura_viz.cluster import (
     LOCAL,
     TASK_RETRIES,
+    announce,
     check_address,
     connect,
     require_ray,
@@ -148,10 +149,7 @@ def label_many_ray(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig,
     ray = require_ray()
     address = check_address(address)
     if progress:   # starting a cluster takes seconds before the bar can move
-        import sys
-
-        print("starting a local Ray cluster ..." if address == LOCAL else
-              f"joining the Ray cluster at {address} ...", file=sys.stderr, flush=True)
+        announce(address)
     started_here = connect(address, num_cpus)
     ws = Workspace(ws_root, author="autolabel")
     store = ws.store
