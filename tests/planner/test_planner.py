@@ -9,8 +9,9 @@ import torch
 
 from ventura_viz.errors import VenturaError
 from ventura_viz.planner import PathPlanPipeline
-from ventura_viz.planner.model import make_scheduler, tiny_unet, widen_conv_in
-from ventura_viz.planner.train import contrast_weights, diffusion_loss, random_crops
+from ventura_viz.planner.model import make_scheduler, tiny_unet, tiny_vae, widen_conv_in
+from ventura_viz.planner.train import (contrast_weights, diffusion_loss, random_crops,
+                                       train_vae)
 
 
 @pytest.fixture(scope="module")
@@ -135,6 +136,45 @@ def test_random_crops_come_from_the_images():
         y0 = int((c[i, 0, 0, 0] - x[i, 0, 0, 0]) // 10)
         x0 = int((c[i, 0, 0, 0] - x[i, 0, 0, 0]) % 10)
         torch.testing.assert_close(c[i], x[i, :, y0:y0 + 4, x0:x0 + 5])
+
+
+def test_an_interrupted_vae_stage_resumes_to_the_weights_of_one_pass(tmp_path):
+    g = torch.Generator().manual_seed(3)
+    images = torch.rand(6, 3, 24, 32, generator=g) * 2 - 1
+    masks = (torch.rand(6, 1, 24, 32, generator=g) > 0.5).float()
+
+    def fresh_vae():
+        torch.manual_seed(0)
+        return tiny_vae()
+
+    def interrupt_at(n):
+        def progress(step, loss):
+            if step == n:
+                raise KeyboardInterrupt
+        return progress
+
+    torch.manual_seed(11)
+    one_pass = fresh_vae()
+    scale = train_vae(one_pass, images, masks, 6, batch=2, checkpoint=tmp_path / "a.pt",
+                      checkpoint_every=2)
+    state = tmp_path / "b.pt"
+    torch.manual_seed(11)
+    with pytest.raises(KeyboardInterrupt):
+        train_vae(fresh_vae(), images, masks, 6, batch=2, checkpoint=state, checkpoint_every=2,
+                  progress=interrupt_at(3))
+    assert torch.load(state, weights_only=False)["step"] == 2
+    torch.manual_seed(99)   # the global RNG is restored from the checkpoint, not reused
+    resumed = fresh_vae()
+    assert train_vae(resumed, images, masks, 6, batch=2, checkpoint=state,
+                     checkpoint_every=2) == scale
+    for a, b in zip(one_pass.state_dict().values(), resumed.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    # a checkpoint of another schedule (--vae-steps) is not resumed from
+    other = fresh_vae()
+    seen = []
+    train_vae(other, images, masks, 3, batch=2, checkpoint=state, checkpoint_every=2,
+              progress=lambda step, loss: seen.append(loss))
+    assert len(seen) == 3 and all(v == v for v in seen)
 
 
 def test_pooled_instruction_reaches_the_unet():

@@ -21,7 +21,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     pl = sub.add_parser("planner", help="the diffusion planner (pi_plan)",
                         description="Train the diffusion planner on a `ventura` export. "
                                     "A run into an --out that holds a checkpoint resumes "
-                                    "it (up to --steps in all). Several processes: "
+                                    "it (up to --steps in all; the VAE stage resumes "
+                                    "too). Several processes: "
                                     "`accelerate launch --multi_gpu --num_processes N "
                                     "\"$(which ventura-viz)\" train planner ...` (see the "
                                     "README).")

@@ -9,6 +9,7 @@ loss curves and sample predictions in `OUT/training.rrd`. Runs under `accelerate
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import asdict
 from pathlib import Path
 
@@ -137,22 +138,40 @@ def random_crops(x: torch.Tensor, size: tuple[int, int], generator=None) -> torc
 
 def train_vae(vae, images: torch.Tensor, masks: torch.Tensor, steps: int, *, batch: int = 8,
               lr: float = 1e-3, crop: tuple[int, int] | None = None, detail: float = 20.0,
-              progress=None, log=None) -> float:
+              progress=None, log=None, checkpoint: Path | None = None,
+              checkpoint_every: int = 500) -> float:
     """Fit the tiny VAE to the export's images and (3-channel) masks; returns the latent
     scaling factor (1 / std of the latents), stored in the VAE config. Image pixels are
     weighted by `detail_weights`, so small objects keep their colour and shape in the latent
     (the planner only sees the image through it). With `crop` (h, w) each step trains on one
     random crop per sample: about (H W) / (h w) times more steps for the same compute, which
     is what the VAE needs to keep colour (measured: 1200 full-frame steps turn every object
-    dark and drop cones and balls)."""
+    dark and drop cones and balls).
+
+    With `checkpoint` (a file) the stage saves its whole state there every `checkpoint_every`
+    steps and, when the file exists, picks up from it: an interrupted stage (a quarter of an
+    hour in the bundled recipe) resumes where it stopped, with the same result as one pass."""
     vae.requires_grad_(True)
     opt = torch.optim.Adam(vae.parameters(), lr=lr)
     data = torch.cat([images, (masks * 2 - 1).repeat(1, 3, 1, 1)])
     g = torch.Generator().manual_seed(0)
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda k: min(1.0, (k + 1) / 50) * 0.1 ** (k / max(steps, 1)))
+    start = 0
+    if checkpoint is not None and checkpoint.exists():
+        state = torch.load(checkpoint, map_location="cpu", weights_only=False)
+        if state.get("steps") == steps:   # another --vae-steps is another schedule: start over
+            vae.load_state_dict(state["vae"])
+            opt.load_state_dict(state["opt"])
+            sched.load_state_dict(state["sched"])
+            g.set_state(state["generator"])
+            torch.set_rng_state(state["torch_rng"])   # the posterior samples draw from it
+            start = int(state["step"])
+    if progress:
+        for step in range(start):
+            progress(step, float("nan"))
     vae.train()
-    for step in range(steps):
+    for step in range(start, steps):
         idx = torch.randint(0, len(data), (batch,), generator=g)
         x = data[idx]
         if crop:
@@ -171,6 +190,13 @@ def train_vae(vae, images: torch.Tensor, masks: torch.Tensor, steps: int, *, bat
             progress(step, float(loss.detach()))
         if log and step % 25 == 0:
             log("train/vae_loss", float(loss.detach()), step)
+        if checkpoint is not None and (step + 1) % checkpoint_every == 0 and step + 1 < steps:
+            checkpoint.parent.mkdir(parents=True, exist_ok=True)
+            tmp = checkpoint.with_name(checkpoint.name + ".partial")
+            torch.save({"vae": vae.state_dict(), "opt": opt.state_dict(),
+                        "sched": sched.state_dict(), "generator": g.get_state(),
+                        "torch_rng": torch.get_rng_state(), "step": step + 1, "steps": steps}, tmp)
+            tmp.replace(checkpoint)
     vae.requires_grad_(False).eval()
     with torch.no_grad():
         sample = data[torch.randperm(len(data), generator=g)[:2048]]
@@ -266,12 +292,20 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
 
             def p(step, loss):
                 bar.update(1)
-                bar.set_postfix(loss=f"{loss:.4f}")
+                if loss == loss:   # steps restored from a checkpoint report nan
+                    bar.set_postfix(loss=f"{loss:.4f}")
 
+            vae_state = ckpt / "vae_state.pt"
             train_vae(pipe.vae, images.to(device), masks.to(device), cfg.vae_steps,
-                      crop=tuple(cfg.vae_crop) if cfg.vae_crop else None, progress=p, log=log)
+                      crop=tuple(cfg.vae_crop) if cfg.vae_crop else None, progress=p, log=log,
+                      checkpoint=vae_state, checkpoint_every=cfg.checkpoint_every)
             bar.close()
-            pipe.vae.save_pretrained(vae_dir)
+            # whole or not at all: a half-written folder would be loaded as the VAE next time
+            partial = vae_dir.with_name("vae.partial")
+            shutil.rmtree(partial, ignore_errors=True)
+            pipe.vae.save_pretrained(partial)
+            partial.replace(vae_dir)
+            vae_state.unlink(missing_ok=True)
             if acc.num_processes > 1:
                 acc.wait_for_everyone()
         pipe.vae.requires_grad_(False).eval()
