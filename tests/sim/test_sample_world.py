@@ -205,6 +205,37 @@ def test_terrain_choice_scene_same_view_different_path_in_view(tmp_path):
     assert iou < 0.6, iou
 
 
+def test_spatial_choice_scene_same_view_passes_on_each_side(tmp_path):
+    """Spatial choice scenes: "pass on the left" and "on the right" of the object ahead in
+    the same scene give the same scene and first images, and routes that pass the object on
+    the named side (judged by the task's own criterion); evaluation scenes are unchanged."""
+    for seed in range(10):
+        (a, ra), (b, rb) = (build_task("spatial", np.random.default_rng(seed), goal_index=k)
+                            for k in (0, 1))
+        assert (a.task["side"], b.task["side"]) == ("left", "right")
+        assert [o.to_dict() for o in a.objects] == [o.to_dict() for o in b.objects]
+        assert a.task["success"] and b.task["success"], seed
+        obj = a.task["target_object"]
+        beside = lambda r: r[np.argmin(np.abs(r[:, 0] - obj["x"])), 1] - obj["y"]  # noqa: E731
+        assert beside(ra) > 0 > beside(rb), seed
+        np.testing.assert_array_equal(ra[ra[:, 0] < 0.8, 1], 0.0)   # the same first heading
+        np.testing.assert_array_equal(rb[rb[:, 0] < 0.8, 1], 0.0)
+    # an evaluation scene (no goal index) draws its side as before: seeds give both sides
+    sides = {build_task("spatial", np.random.default_rng(s))[0].task["side"] for s in range(8)}
+    assert sides == {"left", "right"}
+    frames, masks = [], []
+    for k in (0, 1):
+        out = tmp_path / f"s{k}.mcap"
+        generate_episode(EpisodeConfig(seed=3, task_type="spatial", goal_index=k,
+                                       max_duration_s=0.2, **SMALL), out)
+        rec = open_recording(out)
+        frames.append(rec.frame(0))
+        masks.append(rec.channels[GROUND_TRUTH_MASK_TOPIC].get(0)[:, :, 0] > 127)
+    np.testing.assert_array_equal(frames[0], frames[1])
+    iou = np.logical_and(*masks).sum() / np.logical_or(*masks).sum()
+    assert iou < 0.8, iou
+
+
 def test_choice_objects_are_near_enough_to_tell_apart():
     """Choice-scene goal objects stand 4-8 m ahead, at least 2.2 m apart sideways (farther
     ones are a pixel or two at the planner's resolution)."""
@@ -220,11 +251,12 @@ def test_choice_objects_are_near_enough_to_tell_apart():
 
 
 def test_sample_cli_goal_choices(tmp_path):
-    run_cli("sample", "--out", tmp_path / "eps", "--episodes", "2", "--tasks", "object_goal",
-            "terrain_preference", "--goal-choices", "3", "--max-duration", "0.2",
+    run_cli("sample", "--out", tmp_path / "eps", "--episodes", "3", "--tasks", "object_goal",
+            "terrain_preference", "spatial", "--goal-choices", "3", "--max-duration", "0.2",
             "--width", "64", "--height", "48", "--jobs", "1", check=True)
     names = sorted(p.name for p in (tmp_path / "eps").glob("*.mcap"))
     assert names == [f"episode_000_object_goal_g{k}.mcap" for k in range(3)] + \
-        [f"episode_001_terrain_preference_g{k}.mcap" for k in range(2)]
+        [f"episode_001_terrain_preference_g{k}.mcap" for k in range(2)] + \
+        [f"episode_002_spatial_g{k}.mcap" for k in range(2)]
     bad = run_cli("sample", "--out", tmp_path / "x", "--goal-choices", "1")
     assert bad.returncode == 2 and "--goal-choices" in bad.stderr

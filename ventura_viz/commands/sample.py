@@ -31,8 +31,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="task types to cycle through (default: all)")
     p.add_argument("--goal-choices", type=positive_int, default=d.goal_choices, metavar="K",
                    help="object_goal scenes with K goal objects of different kinds, rendered K "
-                        "times naming each in turn, and terrain scenes rendered twice (stay on "
-                        "the sidewalk / drive over the grass): contrastive training data; "
+                        "times naming each in turn; terrain scenes rendered twice (stay on "
+                        "the sidewalk / drive over the grass) and spatial scenes twice (pass "
+                        "the object on the left / on the right): contrastive training data; "
                         "default off")
     p.add_argument("--max-duration", type=positive_float, default=d.max_duration_s, metavar="S",
                    help="stop each episode after S seconds (default: drive to the goal)")

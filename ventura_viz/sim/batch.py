@@ -23,8 +23,9 @@ class SampleConfig:
         rate_hz: frame rate.
         tasks: task types to cycle through.
         goal_choices: K >= 2 renders each object-goal scene K times, naming each of its K goal
-            objects in turn, and each terrain scene twice, "stay on the sidewalk" and "drive
-            over the grass" (contrastive data); 0 is off.
+            objects in turn, each terrain scene twice, "stay on the sidewalk" and "drive
+            over the grass", and each spatial scene twice, passing the object on the left and
+            on the right (contrastive data); 0 is off.
         max_duration_s: stop each episode after this long (None: drive to the goal).
     """
 
@@ -51,17 +52,21 @@ class SampleConfig:
             raise VenturaError(f"unknown task type(s) {bad}; choose from {', '.join(TASK_TYPES)}")
 
 
+CHOICE_TASKS = ("object_goal", "terrain_preference", "spatial")
+"""The task types `goal_choices` renders as choice scenes (one scene, several instructions)."""
+
+
 def episode_plan(episodes: int, seed: int, tasks, goal_choices: int = 0
                  ) -> list[tuple[int, str, str, int | None]]:
     """(seed, task type, file name, goal index) per episode; task types cycle so every type
     appears. With `goal_choices` K >= 2 each object_goal scene is rendered K times, naming each
-    of its K objects in turn (files ..._g0, ..._g1, ...), and each terrain_preference scene
-    twice (sidewalk, grass)."""
+    of its K objects in turn (files ..._g0, ..._g1, ...), each terrain_preference scene
+    twice (sidewalk, grass) and each spatial scene twice (left, right)."""
     plan = []
     for i in range(episodes):
         task = tasks[i % len(tasks)]
-        if task in ("object_goal", "terrain_preference") and goal_choices >= 2:
-            # a terrain choice scene has two instructions (sidewalk, grass) whatever K is
+        if task in CHOICE_TASKS and goal_choices >= 2:
+            # terrain and spatial choice scenes have two instructions whatever K is
             k_choices = goal_choices if task == "object_goal" else 2
             plan += [(seed * 1000 + i, task, f"episode_{i:03d}_{task}_g{k}.mcap", k)
                      for k in range(k_choices)]

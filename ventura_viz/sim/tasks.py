@@ -170,7 +170,8 @@ def build_task(task_type: str, rng: np.random.Generator, goal_index: int | None 
 
     `goal_index` (object_goal): a choice scene with `goal_choices` goal objects of
     different kinds, of which the `goal_index`-th is named; (terrain_preference) a terrain
-    choice scene, see `_terrain_choice`. The scene depends on the rng only,
+    choice scene, see `_terrain_choice`; (spatial) one object ahead, passed on the left (even
+    index) or on the right (odd). The scene depends on the rng only,
     so the same seed with each index gives the same images with different instructions and
     routes: the contrast that makes a planner read the instruction.
     """
@@ -284,13 +285,26 @@ def _build_task_once(task_type: str, rng: np.random.Generator, goal_index: int |
         tx = float(rng.uniform(5, 9))
         target = SceneObject(kind, colour, tx, float(goal_y * tx / goal[0]), 0.0)
         scene.objects.append(target)
-        side = str(rng.choice(["left", "right"]))
-        sign = 1.0 if side == "left" else -1.0
+        # A choice scene (training data) names each side in turn (`goal_index` even: left)
+        # from the same rng, so both see the same scene.
+        side = str(rng.choice(["left", "right"])) if goal_index is None else \
+            ("left", "right")[goal_index % 2]
+
+        def wrong_side_blocked(side: str) -> np.ndarray:
+            sign = 1.0 if side == "left" else -1.0
+            return _grid_extra(scene, lambda X, Y: np.where(
+                (np.abs(X - target.x) < target.radius + 0.8) & (sign * (Y - target.y) < 0),
+                1e3, 0.0))
+
         # Block the wrong side of the object so A* must pass on the named side.
-        extra = _grid_extra(scene, lambda X, Y: np.where(
-            (np.abs(X - target.x) < target.radius + 0.8) & (sign * (Y - target.y) < 0), 1e3, 0.0))
+        extra = wrong_side_blocked(side)
         _scatter(rng, scene, 2, [(0, 0, 1.5), (target.x, target.y, 3.0), (*goal, 1.0)],
                  FLAT_KINDS)
+        if goal_index is not None:
+            # Both sides are planned whichever is named, so a scene with no route on one side
+            # is drawn again for both; and the same first heading for both.
+            routes = {s: plan_route(scene, goal, wrong_side_blocked(s)) for s in ("left", "right")}
+            route = straight_start(routes[side])
         caption = str(rng.choice(CAPTIONS[f"spatial_{side}"])).format(name=target.name)
         target_side = side
     else:
