@@ -3,7 +3,8 @@
 # sample-world data (contrastive object-goal scenes + every other task), ground-truth masks,
 # a `ventura` export, the training runs, and half-precision packing. Run from the repository
 # root after `make setup`. About 2.5 hours on 2 CPU cores; DATA defaults to ./train_data.
-# A trial: TERRAIN_CHOICE=300 DATA=/somewhere DEST=/somewhere/models scripts/train_bundled.sh
+# A trial: TERRAIN_CHOICE=300 SPATIAL_CHOICE=300 DATA=/somewhere DEST=/somewhere/models \
+#   scripts/train_bundled.sh
 set -euo pipefail
 V=.venv/bin/ventura-viz
 DATA=${DATA:-train_data}
@@ -14,6 +15,8 @@ GUIDANCE=${GUIDANCE:-5}   # the classifier-free guidance the planner is validate
 # sidewalk" and "drive over the grass") in the first stages and in the closed-loop round, half as
 # many there. 0 (the default) is the recipe of the bundled models; a trial recipe sets e.g. 300.
 TERRAIN_CHOICE=${TERRAIN_CHOICE:-0}
+# Spatial choice scenes likewise ("pass the X on the left" / "on the right", one scene).
+SPATIAL_CHOICE=${SPATIAL_CHOICE:-0}
 mkdir -p "$DATA"
 # 1. Episodes. Each object-goal "choice" scene has 2 or 3 goal objects of different kinds, 4-8 m
 #    ahead, and is rendered once per object, naming each in turn. Only the first 1.4 s are
@@ -28,16 +31,22 @@ mkdir -p "$DATA"
 [ -f "$DATA/mixed_eps/episodes.json" ] || $V sample --out "$DATA/mixed_eps" --episodes 70 \
     --seed 23 --width 160 --height 120 --jobs 2 --tasks task_agnostic object_goal \
     obstacle_avoidance terrain_preference spatial terrain_preference spatial
-TERRAIN=()
+CHOICE_SCENES=()
 if [ "$TERRAIN_CHOICE" -gt 0 ]; then
     [ -f "$DATA/tchoice/episodes.json" ] || $V sample --out "$DATA/tchoice" \
         --episodes "$TERRAIN_CHOICE" --seed 81 --width 160 --height 120 --jobs 2 \
         --tasks terrain_preference --goal-choices 2 --max-duration 1.4
-    TERRAIN=("$DATA/tchoice")
+    CHOICE_SCENES=("$DATA/tchoice")
+fi
+if [ "$SPATIAL_CHOICE" -gt 0 ]; then
+    [ -f "$DATA/schoice/episodes.json" ] || $V sample --out "$DATA/schoice" \
+        --episodes "$SPATIAL_CHOICE" --seed 85 --width 160 --height 120 --jobs 2 \
+        --tasks spatial --goal-choices 2 --max-duration 1.4
+    CHOICE_SCENES+=("$DATA/schoice")
 fi
 # 2. Labels: the ground-truth masks, seed captions and paraphrases are what training uses; the
 #    geometric tracker is the fastest way through the auto-labeller.
-$V autolabel "$DATA/choice2" "$DATA/choice3" "$DATA/mixed_eps" "${TERRAIN[@]}" \
+$V autolabel "$DATA/choice2" "$DATA/choice3" "$DATA/mixed_eps" "${CHOICE_SCENES[@]}" \
     --workspace "$DATA/ws" --tracker geometric --jobs 2
 # 3. Export (ground-truth masks, every 3rd frame, split by recording).
 [ -d "$DATA/export" ] || $V export --workspace "$DATA/ws" --out "$DATA/export" \
@@ -76,14 +85,20 @@ $V autolabel "$DATA/round2_eps" --workspace "$DATA/ws_round2" --tracker geometri
 [ -d "$DATA/export_grounding" ] || $V export --workspace "$DATA/ws_round2" \
     --out "$DATA/export_grounding" --mask-source ground_truth --status unreviewed accepted \
     --stride 2 --split 0.85 0.15 0
-TERRAIN2=()
+CHOICE_SCENES2=()
 if [ "$TERRAIN_CHOICE" -gt 0 ]; then
     [ -f "$DATA/round2_tchoice/episodes.json" ] || $V sample --out "$DATA/round2_tchoice" \
         --episodes $((TERRAIN_CHOICE / 2)) --seed 87 --width 160 --height 120 --jobs 2 \
         --tasks terrain_preference --goal-choices 2 --max-duration 1.4
-    TERRAIN2=("$DATA/round2_tchoice")
+    CHOICE_SCENES2=("$DATA/round2_tchoice")
 fi
-$V autolabel "$DATA/round2_choice" "${TERRAIN2[@]}" --workspace "$DATA/ws_round2" \
+if [ "$SPATIAL_CHOICE" -gt 0 ]; then
+    [ -f "$DATA/round2_schoice/episodes.json" ] || $V sample --out "$DATA/round2_schoice" \
+        --episodes $((SPATIAL_CHOICE / 2)) --seed 89 --width 160 --height 120 --jobs 2 \
+        --tasks spatial --goal-choices 2 --max-duration 1.4
+    CHOICE_SCENES2+=("$DATA/round2_schoice")
+fi
+$V autolabel "$DATA/round2_choice" "${CHOICE_SCENES2[@]}" --workspace "$DATA/ws_round2" \
     --tracker geometric --jobs 2
 [ -d "$DATA/export_round2" ] || $V export --workspace "$DATA/ws_round2" \
     --out "$DATA/export_round2" --mask-source ground_truth --status unreviewed accepted \
