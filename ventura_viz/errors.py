@@ -37,3 +37,10 @@ def describe_os_error(exc: OSError) -> str:
     name = exc.filename
     what = os_error_reason(exc)
     return f"{os.fsdecode(name)}: {what}" if name is not None else what
+
+
+def check_output_folder(out: Path) -> None:
+    """An output folder (`--out` of training) must be a folder or not exist yet: one line,
+    before any work."""
+    if out.exists() and not out.is_dir():
+        raise VenturaError("--out is a file; give a folder", out)

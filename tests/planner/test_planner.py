@@ -229,6 +229,13 @@ def test_train_planner_and_grounding_end_to_end(labelled_workspace, tmp_path):
             "--contrast-fraction", "0.5", check=True)
     assert (tmp_path / "planner" / "training.rrd").exists()
     assert (tmp_path / "planner" / "checkpoint" / "state.pt").exists()
+    import os
+
+    umask = os.umask(0)
+    os.umask(umask)
+    weights = list((tmp_path / "planner").rglob("*.safetensors"))
+    assert len(weights) == 3   # unet, vae and the checkpoint's vae: as readable as any file
+    assert {f.stat().st_mode & 0o777 for f in weights} == {0o666 & ~umask}
     run_cli("train", "grounding", "--data", tmp_path / "ds", "--planner", tmp_path / "planner",
             "--out", tmp_path / "gnd", "--steps", "5", "--max-samples", "4", check=True)
     proc = run_cli("eval", "--data", tmp_path / "ds", "--planner", tmp_path / "planner",
@@ -243,15 +250,28 @@ def test_train_planner_and_grounding_end_to_end(labelled_workspace, tmp_path):
     assert res["samples"] == 4 and "per_task" in res and "seen_unseen" in res
     assert res["settings"]["guidance"] == 1.0  # a new planner's recorded default
     assert res["settings"]["waypoints"] == {"count": 8, "spacing_m": 0.4}
-    # resuming a finished run does no more steps but still writes the model
-    before = (tmp_path / "planner" / "unet" / "diffusion_pytorch_model.safetensors").stat()
+    # a finished run given again does nothing and leaves the model and its record as they are
+    kept = ["unet/diffusion_pytorch_model.safetensors", "training_summary.json", "training.rrd"]
+    before = {name: (tmp_path / "planner" / name).read_bytes() for name in kept}
     resumed = run_cli("train", "planner", "--data", tmp_path / "ds", "--out",
                       tmp_path / "planner", "--steps", "6", "--vae-steps", "4", "--batch-size",
                       "2", "--resolution", "48", "64", check=True)
     summary = json.loads(resumed.stdout.strip().splitlines()[0])
     assert summary["resumed_from_step"] == 6 and summary["steps_this_run"] == 0
-    after = (tmp_path / "planner" / "unet" / "diffusion_pytorch_model.safetensors").stat()
-    assert after.st_mtime_ns >= before.st_mtime_ns
+    assert "nothing to do" in resumed.stdout and "saved to" not in resumed.stdout
+    assert {name: (tmp_path / "planner" / name).read_bytes() for name in kept} == before
+    # inputs that are not what they should be: one line, and no --out folder made
+    for data, why in ((tmp_path / "nowhere", "no such folder"),
+                      (labelled_workspace.root, "not an export")):
+        bad = run_cli("train", "planner", "--data", data, "--out", tmp_path / "p_bad")
+        assert bad.returncode == 2 and why in bad.stderr, bad.stderr
+        bad = run_cli("train", "grounding", "--data", data, "--out", tmp_path / "g_bad",
+                      "--plans", "labels")
+        assert bad.returncode == 2 and why in bad.stderr, bad.stderr
+    assert not (tmp_path / "p_bad").exists() and not (tmp_path / "g_bad").exists()
+    (tmp_path / "a_file").write_text("x")
+    bad = run_cli("train", "planner", "--data", tmp_path / "ds", "--out", tmp_path / "a_file")
+    assert bad.returncode == 2 and "--out is a file" in bad.stderr, bad.stderr
     # flags of the other model are refused, not silently ignored
     wrong = run_cli("train", "grounding", "--data", tmp_path / "ds", "--out", tmp_path / "g2",
                     "--resolution", "48", "64")
@@ -270,6 +290,30 @@ def test_train_planner_and_grounding_end_to_end(labelled_workspace, tmp_path):
     bad = run_cli("train", "planner", "--data", tmp_path / "ds", "--out", tmp_path / "ft2",
                   "--init-from", tmp_path / "ds")
     assert bad.returncode == 2 and "--init-from" in bad.stderr
+    assert not (tmp_path / "ft2").exists()
+    # Ctrl-C in the VAE stage: exit 130 and one line; the training record so far is published
+    # whole, and no temp file stays behind
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    out = tmp_path / "p_int"
+    proc = subprocess.Popen([str(Path(sys.executable).with_name("ventura-viz")), "train",
+                             "planner", "--data", str(tmp_path / "ds"), "--out", str(out),
+                             "--steps", "2", "--vae-steps", "100000", "--batch-size", "2",
+                             "--resolution", "48", "64"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 240
+    while not list(out.glob(".rrd-*.partial")) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(3.0)   # well into the VAE stage
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
+    assert (out / "training.rrd").exists() and not list(out.glob("*.partial")) and \
+        not list(out.glob(".*.partial"))
 
 
 def test_planner_training_under_accelerate_launch_with_two_processes(labelled_workspace,

@@ -143,9 +143,10 @@ def run(args: argparse.Namespace) -> int:
     print(json.dumps({k: v for k, v in summary.items() if k != "config"}, default=str))
     start = summary.get("resumed_from_step") or 0
     if start and not summary.get("steps_this_run"):
-        print(f"{args.out} was already trained to {start} steps: nothing to do (raise --steps "
-              "to go on, or give another --out)")
-    elif start:
+        print(f"{args.out} was already trained to {start} steps: nothing to do, left as it "
+              "is (raise --steps to go on, or give another --out)")
+        return 0
+    if start:
         print(f"resumed from step {start} (the checkpoint in {args.out})")
     print(f"saved to {args.out}")
     return 0

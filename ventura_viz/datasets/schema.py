@@ -63,6 +63,8 @@ def read_meta(root: str | Path, want_format: str | None = None) -> dict:
     before it was recorded used the default)."""
     root = Path(root)
     path = root / META_NAME
+    if not root.exists():
+        raise VenturaError("no such folder", root)
     try:
         meta = json.loads(path.read_text())
     except FileNotFoundError:

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ventura_viz.errors import VenturaError
+from ventura_viz.errors import VenturaError, check_output_folder
 from ventura_viz.grounding.config import GroundingTrainConfig
 
 
@@ -84,7 +84,7 @@ def train_grounding(data: str | Path, planner_dir: str | Path | None, out: str |
     from ventura_viz.rerun_log import RerunFile
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    check_output_folder(out)
     torch.manual_seed(cfg.seed)
     pipe = None
     if cfg.plans == "predicted":
@@ -93,6 +93,7 @@ def train_grounding(data: str | Path, planner_dir: str | Path | None, out: str |
         pipe = PathPlanPipeline.from_pretrained(planner_dir)
     train = PathPlanDataset(data, "train")
     val = PathPlanDataset(data, "val")
+    out.mkdir(parents=True, exist_ok=True)   # only once the inputs are known to be good
     spec = train.waypoint_spec
     if cfg.plans == "predicted":
         plan_source = {"source": "predicted", "planner": str(planner_dir),

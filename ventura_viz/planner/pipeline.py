@@ -8,6 +8,7 @@ repeated to 3 channels) and decoded back (3 channels averaged, clipped, mapped t
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,6 +43,15 @@ def image_to_tensor(image: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
     img = cv2.resize(image, (size[1], size[0]), interpolation=cv2.INTER_AREA)
     t = torch.from_numpy(img).permute(2, 0, 1).float() / 127.5 - 1.0
     return t[None]
+
+
+def readable_like_other_files(folder: Path) -> None:
+    """safetensors writes its files owner-only (0600), whatever the umask; give them the
+    mode every other file gets, so a model trained here loads for other users too."""
+    mask = os.umask(0)
+    os.umask(mask)
+    for f in folder.rglob("*.safetensors"):
+        os.chmod(f, 0o666 & ~mask)
 
 
 class PathPlanPipeline:
@@ -90,6 +100,7 @@ class PathPlanPipeline:
         self.unet.save_pretrained(folder / "unet")
         self.vae.save_pretrained(folder / "vae")
         self.scheduler.save_pretrained(folder / "scheduler")
+        readable_like_other_files(folder)
         cfg = {"preset": self.preset, "resolution": list(self.resolution),
                "threshold": self.threshold, "default_guidance": self.default_guidance,
                "text_encoder": self.text_encoder.spec,

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ventura_viz.errors import VenturaError
+from ventura_viz.errors import VenturaError, check_output_folder
 from ventura_viz.metrics import mask_iou
 from ventura_viz.planner.config import PLANNER_PRESETS, PlannerTrainConfig  # noqa: F401
 from ventura_viz.planner.model import unet_forward
@@ -221,17 +221,33 @@ def validate(pipe, ds, n: int, seed: int = 0) -> tuple[float, list]:
     return (float(np.mean(ious)) if ious else float("nan")), samples
 
 
+def finished_run(out: Path, steps: int) -> dict | None:
+    """The summary of a run in `out` that already reached `steps`, or None. Such a run is
+    left as it is: running it again must not rewrite its model, summary or training record."""
+    try:
+        summary = json.loads((out / "training_summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+    done = summary.get("steps")
+    if not isinstance(done, int) or done < steps:
+        return None
+    return {**summary, "resumed_from_step": done, "steps_this_run": 0}
+
+
 def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                   progress: bool = True) -> dict:
     """Train on a `ventura` export at `data`; writes a diffusers-layout planner to `out`."""
     from accelerate import Accelerator
     from tqdm import tqdm
 
-    from ventura_viz.planner.pipeline import PathPlanPipeline
+    from ventura_viz.planner.pipeline import PathPlanPipeline, readable_like_other_files
     from ventura_viz.rerun_log import RerunFile
 
     data, out = Path(data), Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    finished = finished_run(out, cfg.steps)
+    if finished is not None:
+        return finished
+    check_output_folder(out)
     torch.manual_seed(cfg.seed)
     mp = cfg.mixed_precision
     if mp == "auto":
@@ -253,10 +269,11 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
     val = _load_split(data, "val", cfg.resolution)
     if len(train) == 0:
         raise VenturaError("the export has no training samples", data)
+    if cfg.init_from and not (Path(cfg.init_from) / "planner_config.json").exists():
+        raise VenturaError("--init-from needs a planner folder (with planner_config.json)",
+                           cfg.init_from)
+    out.mkdir(parents=True, exist_ok=True)   # only once the inputs are known to be good
     if cfg.init_from:
-        if not (Path(cfg.init_from) / "planner_config.json").exists():
-            raise VenturaError("--init-from needs a planner folder (with planner_config.json)",
-                               cfg.init_from)
         pipe = PathPlanPipeline.from_pretrained(cfg.init_from, device=device)
         pipe.resolution = tuple(cfg.resolution)
     elif cfg.preset == "tiny":
@@ -276,77 +293,79 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
             rr.stream.set_time("step", sequence=step)
             rr.log_scalar(path, value)
 
-    images, masks, captions = _tensors(train)
-    # 1. VAE stage (tiny): once, then kept in the checkpoint
-    vae_dir = ckpt / "vae"
-    acc.wait_for_everyone()   # every process sees the same `vae_dir.exists()` below
-    if cfg.preset == "tiny" and not cfg.init_from:
-        from diffusers import AutoencoderKL
-
-        if not vae_dir.exists() and not main:
-            acc.wait_for_everyone()          # the main process trains and saves the VAE
-        if vae_dir.exists():
-            pipe.vae = AutoencoderKL.from_pretrained(vae_dir).to(device)
-        else:
-            bar = tqdm(total=cfg.vae_steps, desc="VAE stage", disable=not progress)
-
-            def p(step, loss):
-                bar.update(1)
-                if loss == loss:   # steps restored from a checkpoint report nan
-                    bar.set_postfix(loss=f"{loss:.4f}")
-
-            vae_state = ckpt / "vae_state.pt"
-            train_vae(pipe.vae, images.to(device), masks.to(device), cfg.vae_steps,
-                      crop=tuple(cfg.vae_crop) if cfg.vae_crop else None, progress=p, log=log,
-                      checkpoint=vae_state, checkpoint_every=cfg.checkpoint_every)
-            bar.close()
-            # whole or not at all: a half-written folder would be loaded as the VAE next time
-            partial = vae_dir.with_name("vae.partial")
-            shutil.rmtree(partial, ignore_errors=True)
-            pipe.vae.save_pretrained(partial)
-            partial.replace(vae_dir)
-            vae_state.unlink(missing_ok=True)
-            if acc.num_processes > 1:
-                acc.wait_for_everyone()
-        pipe.vae.requires_grad_(False).eval()
-    # 2. latents and text embeddings, computed once with the frozen VAE and text encoder
-    with torch.no_grad():
-        img_lat = torch.cat([pipe.encode_rgb(images[i:i + 32]) for i in range(0, len(images), 32)])
-        mask_lat = torch.cat([pipe.encode_mask(masks[i:i + 32]) for i in range(0, len(masks),
-                                                                                32)])
-    loss_w, contrasted = contrast_weights(images, masks, tuple(mask_lat.shape[-2:]),
-                                          cfg.contrast_weight)
-    contrast_pool = None
-    if loss_w is not None and cfg.contrast_fraction > 0:
-        contrast_pool = torch.nonzero(loss_w.flatten(1).amax(1) > 1.0).flatten()
-    texts = sorted({c for opts in captions for c in opts} | {""})
-    emb, pooled = {}, {}
-    for i in range(0, len(texts), 64):
-        chunk = texts[i:i + 64]
-        for t, e, p in zip(chunk, pipe.text_encoder(chunk), pipe.text_encoder.pooled(chunk)):
-            emb[t], pooled[t] = e, p
-    # 3. UNet
-    unet = pipe.unet
-    unet.train()
-    opt = torch.optim.Adam(unet.parameters(), lr=cfg.lr)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(cfg))
-    start = 0
-    if (ckpt / "state.pt").exists():
-        state = torch.load(ckpt / "state.pt", map_location="cpu", weights_only=False)
-        unet.load_state_dict(state["unet"])
-        opt.load_state_dict(state["opt"])
-        sched.load_state_dict(state["sched"])
-        start = int(state["step"])
-    unet, opt = acc.prepare(unet, opt)
-    noise_sched = pipe.scheduler
-    T = noise_sched.config.num_train_timesteps
-    rank_seed = cfg.seed + start + 1_000_003 * acc.process_index
-    g = torch.Generator().manual_seed(rank_seed)
-    rng = np.random.default_rng(rank_seed)
-    history = {"loss": [], "val_iou": []}
-    bar = tqdm(total=cfg.steps, initial=start, desc="planner", disable=not progress)
-    step = start
+    bar = None   # an interrupt anywhere below still publishes the training record
     try:
+        images, masks, captions = _tensors(train)
+        # 1. VAE stage (tiny): once, then kept in the checkpoint
+        vae_dir = ckpt / "vae"
+        acc.wait_for_everyone()   # every process sees the same `vae_dir.exists()` below
+        if cfg.preset == "tiny" and not cfg.init_from:
+            from diffusers import AutoencoderKL
+
+            if not vae_dir.exists() and not main:
+                acc.wait_for_everyone()          # the main process trains and saves the VAE
+            if vae_dir.exists():
+                pipe.vae = AutoencoderKL.from_pretrained(vae_dir).to(device)
+            else:
+                bar = tqdm(total=cfg.vae_steps, desc="VAE stage", disable=not progress)
+
+                def p(step, loss):
+                    bar.update(1)
+                    if loss == loss:   # steps restored from a checkpoint report nan
+                        bar.set_postfix(loss=f"{loss:.4f}")
+
+                vae_state = ckpt / "vae_state.pt"
+                train_vae(pipe.vae, images.to(device), masks.to(device), cfg.vae_steps,
+                          crop=tuple(cfg.vae_crop) if cfg.vae_crop else None, progress=p, log=log,
+                          checkpoint=vae_state, checkpoint_every=cfg.checkpoint_every)
+                bar.close()
+                # whole or not at all: a half-written folder would be loaded as the VAE next time
+                partial = vae_dir.with_name("vae.partial")
+                shutil.rmtree(partial, ignore_errors=True)
+                pipe.vae.save_pretrained(partial)
+                readable_like_other_files(partial)
+                partial.replace(vae_dir)
+                vae_state.unlink(missing_ok=True)
+                if acc.num_processes > 1:
+                    acc.wait_for_everyone()
+            pipe.vae.requires_grad_(False).eval()
+        # 2. latents and text embeddings, computed once with the frozen VAE and text encoder
+        with torch.no_grad():
+            img_lat = torch.cat([pipe.encode_rgb(images[i:i + 32]) for i in range(0, len(images), 32)])
+            mask_lat = torch.cat([pipe.encode_mask(masks[i:i + 32]) for i in range(0, len(masks),
+                                                                                    32)])
+        loss_w, contrasted = contrast_weights(images, masks, tuple(mask_lat.shape[-2:]),
+                                              cfg.contrast_weight)
+        contrast_pool = None
+        if loss_w is not None and cfg.contrast_fraction > 0:
+            contrast_pool = torch.nonzero(loss_w.flatten(1).amax(1) > 1.0).flatten()
+        texts = sorted({c for opts in captions for c in opts} | {""})
+        emb, pooled = {}, {}
+        for i in range(0, len(texts), 64):
+            chunk = texts[i:i + 64]
+            for t, e, p in zip(chunk, pipe.text_encoder(chunk), pipe.text_encoder.pooled(chunk)):
+                emb[t], pooled[t] = e, p
+        # 3. UNet
+        unet = pipe.unet
+        unet.train()
+        opt = torch.optim.Adam(unet.parameters(), lr=cfg.lr)
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(cfg))
+        start = 0
+        if (ckpt / "state.pt").exists():
+            state = torch.load(ckpt / "state.pt", map_location="cpu", weights_only=False)
+            unet.load_state_dict(state["unet"])
+            opt.load_state_dict(state["opt"])
+            sched.load_state_dict(state["sched"])
+            start = int(state["step"])
+        unet, opt = acc.prepare(unet, opt)
+        noise_sched = pipe.scheduler
+        T = noise_sched.config.num_train_timesteps
+        rank_seed = cfg.seed + start + 1_000_003 * acc.process_index
+        g = torch.Generator().manual_seed(rank_seed)
+        rng = np.random.default_rng(rank_seed)
+        history = {"loss": [], "val_iou": []}
+        bar = tqdm(total=cfg.steps, initial=start, desc="planner", disable=not progress)
+        step = start
         while step < cfg.steps:
             with acc.accumulate(unet):
                 idx = torch.randint(0, len(img_lat), (cfg.batch_size,), generator=g)
@@ -405,7 +424,8 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                                 "step": step}, tmp)
                     tmp.replace(ckpt / "state.pt")
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
         if rr is not None:
             rr.close()
     in_sync = replicas_in_sync(acc, unet)
