@@ -164,6 +164,39 @@ def test_record_failures_only_keeps_only_failures(tmp_path):
     assert not list(tmp_path.rglob("*.partial"))
 
 
+def test_overwrite_replaces_an_earlier_run_only_once_the_new_one_is_complete(tmp_path,
+                                                                             monkeypatch):
+    from ventura_viz.errors import VenturaError
+    from ventura_viz.evaluation import closed_loop
+
+    cfg = ClosedLoopConfig(episodes=1, tasks=("spatial",), conditions=("oracle", "straight"))
+    first = evaluate_closed_loop(cfg, out=tmp_path, progress=False)
+    files = {p: p.read_bytes() for p in closed_loop.run_files(tmp_path)}
+    assert len(files) == 4 + 2
+    with pytest.raises(VenturaError, match="--overwrite"):
+        evaluate_closed_loop(cfg, out=tmp_path, progress=False)
+
+    def interrupted(*args, **kwargs):   # Ctrl-C as the new run writes its overview
+        raise KeyboardInterrupt
+
+    other = ClosedLoopConfig(**{**cfg.__dict__, "seed": 5})
+    with monkeypatch.context() as m:
+        m.setattr(closed_loop, "write_overview", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            evaluate_closed_loop(other, out=tmp_path, progress=False, overwrite=True)
+    assert {p: p.read_bytes() for p in closed_loop.run_files(tmp_path)} == files
+    second = evaluate_closed_loop(other, out=tmp_path, progress=False, overwrite=True)
+    assert [r["seed"] for r in second["rollout_outcomes"]] != \
+        [r["seed"] for r in first["rollout_outcomes"]]
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert saved["rollout_outcomes"] == second["rollout_outcomes"]
+    assert sorted(p.name for p in (tmp_path / "rollouts").glob("*.mcap")) == \
+        sorted(r["recording"].split("/")[-1] for r in second["rollout_outcomes"])
+    for r in second["rollout_outcomes"]:
+        assert (tmp_path / r["recording"]).exists()
+    assert not list(tmp_path.glob(".next-run-*"))   # the killed run's folder is gone too
+
+
 def test_cli_closed_loop_with_the_bundled_planner(tmp_path):
     """The whole command with the bundled system, one scene, the JSON the benchmark reads."""
     proc = run_cli("eval", "closed-loop", "--episodes", "1", "--tasks", "obstacle_avoidance",

@@ -553,14 +553,32 @@ def evaluate_closed_loop(cfg: ClosedLoopConfig, *, planner_dir=None, grounding_d
                          progress: bool = True, overwrite: bool = False) -> dict:
     """Run `cfg`'s scenes under every condition, `jobs` scenes at a time. With `out`: rollout
     recordings in `out/rollouts/`, an overview `out/overview.rrd` and `out/overview.png`,
-    `out/results.json` and `out/table.md` (each written complete or not at all)."""
+    `out/results.json` and `out/table.md` (each written complete or not at all). An earlier
+    run in `out` (only with `overwrite`) is replaced once this one is complete: until then
+    the new run is built in a hidden folder inside `out`, so Ctrl-C or a crash keeps it."""
+    import shutil
+
+    cfg.validate()
+    if out is None:
+        return _evaluate(cfg, planner_dir, grounding_dir, None, jobs, progress)
+    out, earlier = prepare_out(Path(out), overwrite)
+    if not earlier:
+        return _evaluate(cfg, planner_dir, grounding_dir, out, jobs, progress)
+    staging = staging_folder(out)
+    try:
+        result = _evaluate(cfg, planner_dir, grounding_dir, staging, jobs, progress)
+        replace_run(out, staging, earlier)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return result
+
+
+def _evaluate(cfg: ClosedLoopConfig, planner_dir, grounding_dir, out: Path | None, jobs: int,
+              progress: bool) -> dict:
     from tqdm import tqdm
 
     from ventura_viz.procs import die_with_parent
 
-    cfg.validate()
-    if out is not None:
-        out = prepare_out(Path(out), overwrite)
     guidance = cfg.guidance
     if needs_system(cfg):
         # load it here first: a missing or broken model folder is one clear error before any
@@ -621,22 +639,36 @@ def evaluate_closed_loop(cfg: ClosedLoopConfig, *, planner_dir=None, grounding_d
     return result
 
 
-def prepare_out(out: Path, overwrite: bool) -> Path:
-    """The results folder, made; one that holds an earlier run is refused unless `overwrite`,
-    which removes that run's files (and only those: results, table, overviews, recordings)."""
+RUN_FILES = ("results.json", "table.md", "overview.rrd", "overview.png")
+"""A closed-loop run's files in its folder, beside `rollouts/*.mcap`."""
+
+
+def run_files(folder: Path) -> list[Path]:
+    found = [folder / n for n in RUN_FILES if (folder / n).exists()]
+    rollouts = folder / "rollouts"
+    return found + (sorted(rollouts.glob("*.mcap")) if rollouts.is_dir() else [])
+
+
+def prepare_out(out: Path, overwrite: bool) -> tuple[Path, list[Path]]:
+    """The results folder, made, and the files of an earlier run in it (refused unless
+    `overwrite`; they are replaced, and only they, once the new run is complete)."""
+    import shutil
+
+    from ventura_viz.procs import pid_alive
+
     if out.exists() and not out.is_dir():
         raise VenturaError("--out must be a folder, and this is a file", out)
-    earlier = [out / n for n in ("results.json", "table.md", "overview.rrd", "overview.png")
-               if (out / n).exists()]
-    earlier += sorted((out / "rollouts").glob("*.mcap")) if (out / "rollouts").is_dir() else []
+    earlier = run_files(out)
     if earlier and not overwrite:
         raise VenturaError(f"holds an earlier closed-loop run ({len(earlier)} files); pass "
                            "--overwrite to replace it, or choose another --out", out)
-    for f in earlier:
-        f.unlink()
     if (out / "rollouts").is_dir():
         for stale in (out / "rollouts").glob(".mcap-*.partial"):   # what a killed run left
             stale.unlink(missing_ok=True)
+    for stale in out.glob(".next-run-*") if out.is_dir() else []:  # a killed --overwrite run
+        pid = stale.name.rsplit("-", 1)[-1]
+        if pid.isdigit() and not pid_alive(int(pid)):
+            shutil.rmtree(stale, ignore_errors=True)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -644,7 +676,27 @@ def prepare_out(out: Path, overwrite: bool) -> Path:
 
         raise VenturaError(f"cannot make the --out folder ({os_error_reason(exc)})",
                            out) from exc
-    return out
+    return out, earlier
+
+
+def staging_folder(out: Path) -> Path:
+    staging = out / f".next-run-{os.getpid()}"
+    (staging / "rollouts").mkdir(parents=True, exist_ok=True)
+    return staging
+
+
+def replace_run(out: Path, staging: Path, earlier: list[Path]) -> None:
+    """Swap the complete run in `staging` in for the earlier run's files: renames within one
+    folder, the old files removed last."""
+    (out / "rollouts").mkdir(exist_ok=True)
+    placed = set()
+    for f in run_files(staging):
+        target = out / f.relative_to(staging)
+        f.replace(target)          # over an earlier file of the same name, atomically
+        placed.add(target)
+    for f in earlier:
+        if f not in placed:
+            f.unlink(missing_ok=True)
 
 
 def ticks_per_plan(cfg: ClosedLoopConfig) -> int:
