@@ -27,7 +27,7 @@ screenshots: setup
 	$(PY) apps/make_screenshots.py --out docs/images
 
 sample-data: setup
-	$(VENV)/bin/ventura-viz sample --out sample_data --episodes 10 --seed 7 --jobs 2
+	$(VENV)/bin/ventura-viz sample --out sample_data --episodes 10 --seed 7 --jobs 2 --overwrite
 
 clean:
 	rm -rf ventura_workspace .pytest_cache

@@ -132,7 +132,7 @@ def main() -> None:
         ws = data / "ws"
         if not (ws / "labels.sqlite").exists():
             cli("sample", "--out", data / "mcap", "--episodes", args.episodes, "--seed",
-                args.seed, "--width", args.width, "--height", args.height)
+                args.seed, "--width", args.width, "--height", args.height, "--overwrite")
             (data / "video").mkdir(exist_ok=True)
             for m in sorted((data / "mcap").glob("*.mcap")):
                 to_mp4(m, data / "video" / (m.stem + ".mp4"))

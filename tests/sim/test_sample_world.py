@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -259,4 +260,21 @@ def test_sample_cli_goal_choices(tmp_path):
         [f"episode_001_terrain_preference_g{k}.mcap" for k in range(2)] + \
         [f"episode_002_spatial_g{k}.mcap" for k in range(2)]
     bad = run_cli("sample", "--out", tmp_path / "x", "--goal-choices", "1")
-    assert bad.returncode == 2 and "--goal-choices" in bad.stderr
+    assert bad.returncode == 2 and "--goal-choices must be 0 (off) or 2 to 5" in bad.stderr
+    # 0 is off, as the help says
+    run_cli("sample", "--out", tmp_path / "off", "--episodes", "1", "--goal-choices", "0",
+            "--max-duration", "0.2", "--width", "32", "--height", "24", "--jobs", "1",
+            check=True)
+    assert [p.name for p in (tmp_path / "off").glob("*.mcap")] == \
+        ["episode_000_task_agnostic.mcap"]
+    # an earlier run is refused, then replaced whole with --overwrite: no stale episodes
+    again = ["sample", "--out", tmp_path / "eps", "--episodes", "1", "--max-duration", "0.2",
+             "--width", "32", "--height", "24", "--jobs", "1"]
+    before = (tmp_path / "eps" / "episodes.json").read_bytes()
+    bad = run_cli(*again)
+    assert bad.returncode == 2 and "--overwrite" in bad.stderr
+    assert (tmp_path / "eps" / "episodes.json").read_bytes() == before
+    run_cli(*again, "--overwrite", check=True)
+    index = json.loads((tmp_path / "eps" / "episodes.json").read_text())
+    assert sorted(p.name for p in (tmp_path / "eps").glob("*.mcap")) == \
+        [Path(r["path"]).name for r in index] == ["episode_000_task_agnostic.mcap"]

@@ -87,15 +87,32 @@ def _render(job: tuple) -> dict:
 
 
 def sample_episodes(out: str | Path, cfg: SampleConfig, *, jobs: int = 1,
-                    progress: bool = False) -> tuple[list[dict], list[str]]:
+                    progress: bool = False, overwrite: bool = False
+                    ) -> tuple[list[dict], list[str]]:
     """Render the episodes of `cfg` into `out` and write `out/episodes.json` (atomically).
 
     Returns (one summary per episode, sorted by path; a line per episode that could not be
-    made). One unlucky scene does not cost the others, or the index."""
+    made). One unlucky scene does not cost the others, or the index. A folder that holds an
+    earlier run (its episodes.json) is refused unless `overwrite`: its index goes first (the
+    folder is then incomplete until the new one is written), and its episodes that this run
+    does not make again go last, so two runs are never mixed under one index."""
     from tqdm import tqdm
 
     cfg.validate()
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise VenturaError("--out is a file; give a folder", out)
+    index = out / "episodes.json"
+    earlier: list[Path] = []
+    if index.exists():
+        if not overwrite:
+            raise VenturaError("holds the episodes of an earlier run (episodes.json); pass "
+                               "--overwrite to replace them, or choose another --out", out)
+        try:
+            earlier = [out / Path(r["path"]).name for r in json.loads(index.read_text())]
+        except (OSError, ValueError, TypeError, KeyError):
+            earlier = sorted(out.glob("episode_*.mcap"))
+        index.unlink()
     out.mkdir(parents=True, exist_ok=True)
     work = [(s, t, out / name, cfg, k)
             for s, t, name, k in episode_plan(cfg.episodes, cfg.seed, cfg.tasks,
@@ -111,8 +128,11 @@ def sample_episodes(out: str | Path, cfg: SampleConfig, *, jobs: int = 1,
                 j = futures[fut]
                 failed.append(f"{Path(j[2]).name} (seed {j[0]}): {exc}")
     results.sort(key=lambda r: r["path"])
-    index = out / "episodes.json"
     tmp = index.with_suffix(".json.partial")
     tmp.write_text(json.dumps(results, indent=1))
     tmp.replace(index)
+    made = {Path(r["path"]).name for r in results}
+    for stale in earlier:
+        if stale.name not in made:
+            stale.unlink(missing_ok=True)
     return results, failed
