@@ -331,7 +331,8 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
             pipe.vae.requires_grad_(False).eval()
         # 2. latents and text embeddings, computed once with the frozen VAE and text encoder
         with torch.no_grad():
-            img_lat = torch.cat([pipe.encode_rgb(images[i:i + 32]) for i in range(0, len(images), 32)])
+            img_lat = torch.cat([pipe.encode_rgb(images[i:i + 32])
+                                 for i in range(0, len(images), 32)])
             mask_lat = torch.cat([pipe.encode_mask(masks[i:i + 32]) for i in range(0, len(masks),
                                                                                     32)])
         loss_w, contrasted = contrast_weights(images, masks, tuple(mask_lat.shape[-2:]),
