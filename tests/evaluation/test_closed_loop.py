@@ -214,3 +214,7 @@ def test_cli_closed_loop_with_the_bundled_planner(tmp_path):
         bad.stderr
     bad = run_cli("eval", "closed-loop", "--ensemble", "0", "--out", tmp_path / "x")
     assert bad.returncode == 2 and "--ensemble" in bad.stderr and "Traceback" not in bad.stderr
+    bad = run_cli("eval", "closed-loop", "--planner", tmp_path / "nowhere", "--out",
+                  tmp_path / "x")
+    assert bad.returncode == 2 and "nowhere" in bad.stderr and "Traceback" not in bad.stderr
+    assert not (tmp_path / "x").exists()   # nothing made for a run that cannot start

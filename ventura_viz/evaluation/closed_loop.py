@@ -559,36 +559,37 @@ def evaluate_closed_loop(cfg: ClosedLoopConfig, *, planner_dir=None, grounding_d
     import shutil
 
     cfg.validate()
-    if out is None:
-        return _evaluate(cfg, planner_dir, grounding_dir, None, jobs, progress)
-    out, earlier = prepare_out(Path(out), overwrite)
-    if not earlier:
-        return _evaluate(cfg, planner_dir, grounding_dir, out, jobs, progress)
-    staging = staging_folder(out)
-    try:
-        result = _evaluate(cfg, planner_dir, grounding_dir, staging, jobs, progress)
-        replace_run(out, staging, earlier)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
-    return result
-
-
-def _evaluate(cfg: ClosedLoopConfig, planner_dir, grounding_dir, out: Path | None, jobs: int,
-              progress: bool) -> dict:
-    from tqdm import tqdm
-
-    from ventura_viz.procs import die_with_parent
-
     guidance = cfg.guidance
     if needs_system(cfg):
         # load it here first: a missing or broken model folder is one clear error before any
-        # scene starts, not one per worker
+        # scene starts (or --out is made), not one per worker
         system = _load(planner_dir, grounding_dir) if jobs <= 1 else \
             _load_checked(planner_dir, grounding_dir)
         if system.grounding is None:
             raise VenturaError("closed loop needs a grounding policy (the planner's mask "
                                "alone does not drive the robot); pass --grounding DIR")
         guidance = system.planner.default_guidance if guidance is None else guidance
+    run = (cfg, planner_dir, grounding_dir, guidance)
+    if out is None:
+        return _evaluate(*run, None, jobs, progress)
+    out, earlier = prepare_out(Path(out), overwrite)
+    if not earlier:
+        return _evaluate(*run, out, jobs, progress)
+    staging = staging_folder(out)
+    try:
+        result = _evaluate(*run, staging, jobs, progress)
+        replace_run(out, staging, earlier)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return result
+
+
+def _evaluate(cfg: ClosedLoopConfig, planner_dir, grounding_dir, guidance: float | None,
+              out: Path | None, jobs: int, progress: bool) -> dict:
+    from tqdm import tqdm
+
+    from ventura_viz.procs import die_with_parent
+
     specs = scene_plan(cfg)
     t0 = time.perf_counter()
     rows: list[dict] = []
