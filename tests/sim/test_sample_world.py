@@ -192,18 +192,24 @@ def test_terrain_choice_scene_same_view_different_path_in_view(tmp_path):
             assert bearing.max() < VIEW_CONE_DEG + 3 < 40, (seed, bearing.max())
             assert np.abs(rb[:, 1]).max() < np.abs(ra[:, 1]).max() - 1.0
     assert side_scenes >= 3
+    masks, iou = first_frames_of_both_instructions(tmp_path, "terrain_preference", seed=5)
+    assert min(m.mean() for m in masks) > 0.05   # the path is in view, not a sliver
+    assert iou < 0.6, iou
+
+
+def first_frames_of_both_instructions(tmp_path, task_type: str, seed: int):
+    """Render a choice scene's first frames under goal index 0 and 1: check the images are
+    identical; return both ground-truth masks and their IoU."""
     frames, masks = [], []
     for k in (0, 1):
-        out = tmp_path / f"t{k}.mcap"
-        generate_episode(EpisodeConfig(seed=5, task_type="terrain_preference", goal_index=k,
+        out = tmp_path / f"{task_type}_{k}.mcap"
+        generate_episode(EpisodeConfig(seed=seed, task_type=task_type, goal_index=k,
                                        max_duration_s=0.2, **SMALL), out)
         rec = open_recording(out)
         frames.append(rec.frame(0))
         masks.append(rec.channels[GROUND_TRUTH_MASK_TOPIC].get(0)[:, :, 0] > 127)
     np.testing.assert_array_equal(frames[0], frames[1])
-    assert min(m.mean() for m in masks) > 0.05   # the path is in view, not a sliver
-    iou = np.logical_and(*masks).sum() / np.logical_or(*masks).sum()
-    assert iou < 0.6, iou
+    return masks, np.logical_and(*masks).sum() / np.logical_or(*masks).sum()
 
 
 def test_spatial_choice_scene_same_view_passes_on_each_side(tmp_path):
@@ -224,16 +230,7 @@ def test_spatial_choice_scene_same_view_passes_on_each_side(tmp_path):
     # an evaluation scene (no goal index) draws its side as before: seeds give both sides
     sides = {build_task("spatial", np.random.default_rng(s))[0].task["side"] for s in range(8)}
     assert sides == {"left", "right"}
-    frames, masks = [], []
-    for k in (0, 1):
-        out = tmp_path / f"s{k}.mcap"
-        generate_episode(EpisodeConfig(seed=3, task_type="spatial", goal_index=k,
-                                       max_duration_s=0.2, **SMALL), out)
-        rec = open_recording(out)
-        frames.append(rec.frame(0))
-        masks.append(rec.channels[GROUND_TRUTH_MASK_TOPIC].get(0)[:, :, 0] > 127)
-    np.testing.assert_array_equal(frames[0], frames[1])
-    iou = np.logical_and(*masks).sum() / np.logical_or(*masks).sum()
+    _, iou = first_frames_of_both_instructions(tmp_path, "spatial", seed=3)
     assert iou < 0.8, iou
 
 
