@@ -121,6 +121,20 @@ def test_self_calibration_recovers_a_known_mount(known_mount_mcap):
     assert g.width_m == pytest.approx(g.mount.height_m) and "assumed" in g.source["width_m"]
     text = "\n".join(g.describe())
     assert "self-calibration" in text and "+-" in text
+    assert not any("drove only" in n for n in g.notes)
+
+
+def test_self_calibration_on_a_drive_too_short_says_it_is_unreliable(tmp_path):
+    """0.1 m of travel: the frame pairs share one tiny baseline and agree with each other, so
+    the bootstrap spread is small whatever the error; the note says so instead."""
+    video, poses, intr = ground_scene.scene(TRUE, n=30, speed=0.004, plain=None)
+    path = ground_scene.write_mcap(tmp_path / "short.mcap", video, poses, intr)
+    g = resolve_geometry(open_recording(path))
+    assert g.source["height_m"].startswith("self-calibration")
+    assert any("drove only 0.12 m" in n for n in g.notes), g.notes
+    from helpers import run_cli
+
+    assert "note: the robot drove only 0.12 m" in run_cli("info", path, check=True).stdout
 
 
 def test_self_calibration_without_odometry_gives_pitch_only(known_mount_mcap):

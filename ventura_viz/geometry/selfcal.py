@@ -27,6 +27,10 @@ GROUND_ROWS = 0.6        # features from rows below this fraction of the image h
 MIN_MOVE_M = 0.03        # frame pairs span at least this much travel (with odometry): more
                          # and the ground near a low camera moves too far for LK
 MAX_GAP = 6              # ... and at most this many frames
+MIN_DRIVEN_M = 1.0       # less odometry travel in the whole recording and the fit is not to
+                         # be trusted, whatever its bootstrap spread says: the pairs then
+                         # share one tiny baseline, so they agree with each other, not with
+                         # the mount (0.09 m driven: height 0.53 +- 0.02 m, true 0.44 m)
 
 
 @dataclass
@@ -215,8 +219,13 @@ def self_calibrate(rec: Recording, *, prior: CameraMount | None = None, max_pair
     std_d = {k: float(s) for k, s in zip(values, std) if np.isfinite(s)}
     src = f"self-calibration ({n_pairs} frame pairs, {len(x0)} ground features, " \
           f"rms {rms / scale:.1f} px)"
-    if std_d.get("height_m", 0) > 0.2 * values["height_m"] or std_d.get("pitch_deg", 0) > 3 \
-            or rms / scale > 4.0:
+    driven = float(np.sum(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)))
+    if driven < MIN_DRIVEN_M:
+        notes.append(f"the robot drove only {driven:.2f} m in this recording: too little to "
+                     "measure the mount from, whatever the +- says; give the mount, or "
+                     "calibrate on a longer drive of the same robot")
+    elif std_d.get("height_m", 0) > 0.2 * values["height_m"] or \
+            std_d.get("pitch_deg", 0) > 3 or rms / scale > 4.0:
         notes.append("self-calibration is poorly constrained here (little motion or little "
                      "ground texture): check it in the app or give the mount")
     return Calibration(values, std_d, src, notes, n_pairs, int(len(x0)), rms / scale)
