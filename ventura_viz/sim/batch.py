@@ -120,7 +120,9 @@ def sample_episodes(out: str | Path, cfg: SampleConfig, *, jobs: int = 1,
     results, failed = [], []
     with ProcessPoolExecutor(max_workers=max(1, jobs), initializer=die_with_parent) as pool:
         futures = {pool.submit(_render, j): j for j in work}
-        for fut in tqdm(as_completed(futures), total=len(futures), desc="episodes", unit="ep",
+        # choice scenes are rendered once per instruction: the bar counts renders then
+        unit = "render" if len(work) > cfg.episodes else "ep"
+        for fut in tqdm(as_completed(futures), total=len(futures), desc=f"{unit}s", unit=unit,
                         disable=not progress):
             try:
                 results.append(fut.result())
