@@ -103,8 +103,14 @@ def test_every_hotkey(app, browser, labelled_workspace):
     time.sleep(1.0)
     assert frame_of(ui) == stopped, "a second Space pauses"
     k.press("prev"); k.press("prev")
+    wait_frame(ui, max(stopped - 2, 0))
     # the arrow keys also orbit viser's camera: the view is put back flat once the orbit
-    # stops (a short debounce, slower on a loaded machine: poll rather than sleep a fixed time)
+    # stops (a short debounce, slower on a loaded machine: poll rather than sleep a fixed time).
+    # The first screenshot shows frame 0: go back there without a key, since a later frame has
+    # other pixels (and the further playback got, the more: a quiet machine plays faster)
+    ui.set_number("Frame", 0)
+    wait_frame(ui, 0)
+    k.focus()
     flat0 = np.asarray(_png(shot0), float)
     wait_until(lambda: np.abs(np.asarray(_png(page.screenshot()), float) - flat0).mean() < 40,
                timeout=15, what="the view put back flat after the arrow-key orbit")
