@@ -40,7 +40,7 @@ def describe_os_error(exc: OSError) -> str:
 
 
 def check_output_folder(out: Path) -> None:
-    """An output folder (`--out` of training) must be a folder or not exist yet: one line,
-    before any work."""
+    """An output folder (`--out` of training, `sample`, `eval closed-loop`) must be a folder
+    or not exist yet: one line, before any work."""
     if out.exists() and not out.is_dir():
         raise VenturaError("--out is a file; give a folder", out)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import abc
 import json
 import os
+import shutil
 import time
 from collections import defaultdict
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -30,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ventura_viz.errors import VenturaError
+from ventura_viz.errors import VenturaError, check_output_folder
 from ventura_viz.metrics import straight_ahead
 from ventura_viz.vocab import (
     GROUND_TRUTH_MASK_TOPIC,
@@ -556,8 +557,6 @@ def evaluate_closed_loop(cfg: ClosedLoopConfig, *, planner_dir=None, grounding_d
     `out/results.json` and `out/table.md` (each written complete or not at all). An earlier
     run in `out` (only with `overwrite`) is replaced once this one is complete: until then
     the new run is built in a hidden folder inside `out`, so Ctrl-C or a crash keeps it."""
-    import shutil
-
     cfg.validate()
     guidance = cfg.guidance
     if needs_system(cfg):
@@ -653,12 +652,9 @@ def run_files(folder: Path) -> list[Path]:
 def prepare_out(out: Path, overwrite: bool) -> tuple[Path, list[Path]]:
     """The results folder, made, and the files of an earlier run in it (refused unless
     `overwrite`; they are replaced, and only they, once the new run is complete)."""
-    import shutil
-
     from ventura_viz.procs import pid_alive
 
-    if out.exists() and not out.is_dir():
-        raise VenturaError("--out must be a folder, and this is a file", out)
+    check_output_folder(out)
     earlier = run_files(out)
     if earlier and not overwrite:
         raise VenturaError(f"holds an earlier closed-loop run ({len(earlier)} files); pass "

@@ -7,7 +7,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
-from ventura_viz.errors import VenturaError
+from ventura_viz.errors import VenturaError, check_output_folder
 from ventura_viz.procs import die_with_parent
 from ventura_viz.vocab import TASK_TYPES
 
@@ -100,8 +100,7 @@ def sample_episodes(out: str | Path, cfg: SampleConfig, *, jobs: int = 1,
 
     cfg.validate()
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise VenturaError("--out is a file; give a folder", out)
+    check_output_folder(out)
     index = out / "episodes.json"
     earlier: list[Path] = []
     if index.exists():
