@@ -139,6 +139,8 @@ def test_sample_cli_writes_episodes_and_index(tmp_path):
     assert len(files) == 2 and "spatial" in files[1].name
     index = json.loads((out / "episodes.json").read_text())
     assert [r["task_type"] for r in index] == ["object_goal", "spatial"]
+    # recorded to the end of the route, which meets its task
+    assert all(r["driven_to_end"] and r["route_success"] for r in index)
     info = json.loads(run_cli("info", files[0], "--json", check=True).stdout)
     assert info["width"] == 64 and info["task"]["task_type"] == "object_goal"
     assert "/ground_truth/path_mask" in info["ground_truth"]
@@ -275,3 +277,5 @@ def test_sample_cli_goal_choices(tmp_path):
     index = json.loads((tmp_path / "eps" / "episodes.json").read_text())
     assert sorted(p.name for p in (tmp_path / "eps").glob("*.mcap")) == \
         [Path(r["path"]).name for r in index] == ["episode_000_task_agnostic.mcap"]
+    # cut at --max-duration: the index says so rather than only that the route succeeds
+    assert [r["driven_to_end"] for r in index] == [False] and index[0]["route_success"]

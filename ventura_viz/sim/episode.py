@@ -416,8 +416,10 @@ def generate_episode(cfg: EpisodeConfig, out: str | Path) -> dict:
     arc = np.concatenate([[0.0], np.cumsum(seg)])
     length = float(arc[-1])
     s_t, v_t = speed_profile(length, v_max, cfg.accel_mps2, dt, cfg.hold_s)
+    driven_to_end = True
     if cfg.max_duration_s is not None:
         keep = max(2, int(round(cfg.max_duration_s / dt)) + 1)
+        driven_to_end = keep >= len(s_t)
         s_t, v_t = s_t[:keep], v_t[:keep]
     xy = np.stack([np.interp(s_t, arc, route[:, 0]), np.interp(s_t, arc, route[:, 1])], 1)
     tangent = np.gradient(route, axis=0)
@@ -518,6 +520,9 @@ def generate_episode(cfg: EpisodeConfig, out: str | Path) -> dict:
     finally:
         renderer.close()
     return {"path": str(out), "frames": len(s_t), "task_type": cfg.task_type,
-            "caption": scene.task["caption"], "success": scene.task["success"],
+            # The planned route meets its task; the recording may stop before its end
+            # (--max-duration), which driven_to_end says.
+            "caption": scene.task["caption"], "route_success": scene.task["success"],
+            "driven_to_end": driven_to_end,
             "duration_s": round((len(s_t) - 1) * dt, 2), "path_length_m": round(length, 2),
             "mean_mask_fraction": float(np.mean(mask_pixels)) / (cfg.width * cfg.height)}
