@@ -1,39 +1,47 @@
 #!/usr/bin/env bash
-# A choice round on top of a trained planner (issue 18): terrain and spatial instructions were
-# the weakest tasks in closed loop (terrain 0.00, spatial 0.25 on the report set), and the
-# bundled recipe's first stages hold few scenes where only the instruction tells the two paths
-# apart. This round fine-tunes the planner on such scenes: terrain choice ("stay on the
-# sidewalk" / "drive over the grass", one scene), spatial choice ("pass the X on the left" /
-# "on the right"), a few object-goal choice scenes so that it keeps telling objects apart, and
-# whole episodes of obstacle avoidance, object goals and free driving so that it keeps what it
-# has. About 55 minutes on 2 CPU cores. Run from the repository root after `make setup`:
-#   DATA=/somewhere DEST=/somewhere/models scripts/train_choice_round.sh
+# A choice round on top of a trained planner (issue 18): scenes where only the instruction
+# tells two paths apart, plus whole episodes so that the planner keeps what it has. Sets, each
+# N scenes rendered twice (0 leaves a set out):
+#   TERRAIN=N  "stay on the sidewalk" / "drive over the grass", one scene (seed 91)
+#   SPATIAL=N  "pass the X on the left" / "on the right" (seed 93)
+#   VERB=N     "avoid the X" / "go to the X", the object 3-5 m ahead (seed 99): probed 2.5 m
+#              from an obstacle, the planner drew its straight path through it whatever the verb
+#   OBJECT=N   object-goal choice scenes, two objects (seed 95), so it keeps telling them apart
+# and 40 whole episodes of obstacle avoidance, object goals and free driving (seed 97). Seeds
+# 91-99 are apart from the bundled recipe's (23-89) and from the evaluation scenes (1 000 000+).
+# Run from the repository root after `make setup`:
+#   DATA=/somewhere DEST=/somewhere/models VERB=200 scripts/train_choice_round.sh
 # INIT (default: the bundled planner) is the planner to start from; GROUNDING (default: the
-# bundled policy) is packed beside the new planner unchanged.
+# bundled policy) is packed beside the new planner unchanged. On 2 CPU cores: about 2.5 min
+# per 100 scenes of sampling, 3.5 min per 1 000 steps.
 set -euo pipefail
 V=.venv/bin/ventura-viz
 DATA=${DATA:-train_data_choice}
 INIT=${INIT:-ventura_viz/models/tiny_planner}
 GROUNDING=${GROUNDING:-ventura_viz/models/tiny_grounding}
-STEPS=${STEPS:-3000}
-SCENES=${SCENES:-150}
+STEPS=${STEPS:-2000}
+TERRAIN=${TERRAIN:-0}
+SPATIAL=${SPATIAL:-0}
+VERB=${VERB:-200}
+OBJECT=${OBJECT:-75}
 GUIDANCE=${GUIDANCE:-5}
 DEST=${DEST:-$DATA/models}
 mkdir -p "$DATA"
-# Seeds 91-97: apart from the bundled recipe's (23-89) and from the evaluation scenes (1 000 000+).
-[ -f "$DATA/tchoice/episodes.json" ] || $V sample --out "$DATA/tchoice" --episodes "$SCENES" \
-    --seed 91 --width 160 --height 120 --jobs 2 --tasks terrain_preference --goal-choices 2 \
-    --max-duration 1.4
-[ -f "$DATA/schoice/episodes.json" ] || $V sample --out "$DATA/schoice" --episodes "$SCENES" \
-    --seed 93 --width 160 --height 120 --jobs 2 --tasks spatial --goal-choices 2 \
-    --max-duration 1.4
-[ -f "$DATA/ochoice/episodes.json" ] || $V sample --out "$DATA/ochoice" \
-    --episodes $((SCENES / 2)) --seed 95 --width 160 --height 120 --jobs 2 --tasks object_goal \
-    --goal-choices 2 --max-duration 1.4
+SETS=()
+choice_set() {   # name, scenes, seed, task type
+    [ "$2" -gt 0 ] || return 0
+    [ -f "$DATA/$1/episodes.json" ] || $V sample --out "$DATA/$1" --episodes "$2" --seed "$3" \
+        --width 160 --height 120 --jobs 2 --tasks "$4" --goal-choices 2 --max-duration 1.4
+    SETS+=("$DATA/$1")
+}
+choice_set tchoice "$TERRAIN" 91 terrain_preference
+choice_set schoice "$SPATIAL" 93 spatial
+choice_set vchoice "$VERB" 99 obstacle_avoidance
+choice_set ochoice "$OBJECT" 95 object_goal
 [ -f "$DATA/mixed/episodes.json" ] || $V sample --out "$DATA/mixed" --episodes 40 --seed 97 \
     --width 160 --height 120 --jobs 2 --tasks obstacle_avoidance object_goal \
     obstacle_avoidance task_agnostic
-$V autolabel "$DATA/tchoice" "$DATA/schoice" "$DATA/ochoice" "$DATA/mixed" \
+$V autolabel "${SETS[@]}" "$DATA/mixed" \
     --workspace "$DATA/ws" --tracker geometric --jobs 2
 [ -d "$DATA/export" ] || $V export --workspace "$DATA/ws" --out "$DATA/export" \
     --mask-source ground_truth --status unreviewed accepted --stride 2 --split 0.9 0.1 0

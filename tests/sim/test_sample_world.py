@@ -236,6 +236,31 @@ def test_spatial_choice_scene_same_view_passes_on_each_side(tmp_path):
     assert iou < 0.8, iou
 
 
+def test_verb_choice_scene_avoids_or_reaches_the_same_object(tmp_path):
+    """Obstacle-avoidance choice scenes: "avoid the X" and "go to the X" in one scene give the
+    same scene and first images; the first route keeps clear of the object and the second
+    ends at it, each by its task's own criterion; evaluation scenes still draw any obstacle."""
+    for seed in range(10):
+        (a, ra), (b, rb) = (build_task("obstacle_avoidance", np.random.default_rng(seed),
+                                       goal_index=k) for k in (0, 1))
+        assert [o.to_dict() for o in a.objects] == [o.to_dict() for o in b.objects]
+        assert (a.task["task_type"], b.task["task_type"]) == ("obstacle_avoidance", "object_goal")
+        assert a.task["target"] == b.task["target"] and b.task["target"] in b.task["caption"]
+        assert a.task["success"] and b.task["success"], seed
+        obj = a.task["target_object"]
+        assert 3.0 <= obj["x"] <= 5.0 and abs(obj["y"]) <= 0.3
+        gap = lambda r: np.hypot(r[:, 0] - obj["x"], r[:, 1] - obj["y"]) - obj["radius"]  # noqa
+        assert gap(ra).min() > 0.5 and gap(rb)[-1] < 0.5, seed
+        np.testing.assert_array_equal(ra[ra[:, 0] < 0.8, 1], 0.0)   # the same first heading
+        np.testing.assert_array_equal(rb[rb[:, 0] < 0.8, 1], 0.0)
+    # evaluation scenes (no goal index) keep their far obstacles
+    far = [build_task("obstacle_avoidance", np.random.default_rng(s))[0].task["target_object"]
+           for s in range(8)]
+    assert max(o["x"] for o in far) > 5.0
+    _, iou = first_frames_of_both_instructions(tmp_path, "obstacle_avoidance", seed=2)
+    assert iou < 0.8, iou
+
+
 def test_choice_objects_are_near_enough_to_tell_apart():
     """Choice-scene goal objects stand 4-8 m ahead, at least 2.2 m apart sideways (farther
     ones are a pixel or two at the planner's resolution)."""
@@ -251,13 +276,15 @@ def test_choice_objects_are_near_enough_to_tell_apart():
 
 
 def test_sample_cli_goal_choices(tmp_path):
-    run_cli("sample", "--out", tmp_path / "eps", "--episodes", "3", "--tasks", "object_goal",
-            "terrain_preference", "spatial", "--goal-choices", "3", "--max-duration", "0.2",
+    run_cli("sample", "--out", tmp_path / "eps", "--episodes", "4", "--tasks", "object_goal",
+            "terrain_preference", "spatial", "obstacle_avoidance", "--goal-choices", "3",
+            "--max-duration", "0.2",
             "--width", "64", "--height", "48", "--jobs", "1", check=True)
     names = sorted(p.name for p in (tmp_path / "eps").glob("*.mcap"))
     assert names == [f"episode_000_object_goal_g{k}.mcap" for k in range(3)] + \
         [f"episode_001_terrain_preference_g{k}.mcap" for k in range(2)] + \
-        [f"episode_002_spatial_g{k}.mcap" for k in range(2)]
+        [f"episode_002_spatial_g{k}.mcap" for k in range(2)] + \
+        [f"episode_003_obstacle_avoidance_g{k}.mcap" for k in range(2)]
     bad = run_cli("sample", "--out", tmp_path / "x", "--goal-choices", "1")
     assert bad.returncode == 2 and "--goal-choices must be 0 (off) or 2 to 5" in bad.stderr
     # 0 is off, as the help says

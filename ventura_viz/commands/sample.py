@@ -34,8 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "objects of different kinds, rendered K "
                         "times naming each in turn; terrain scenes rendered twice (stay on "
                         "the sidewalk / drive over the grass) and spatial scenes twice (pass "
-                        "the object on the left / on the right), whatever K is: contrastive "
-                        "training data; other task types are rendered once")
+                        "the object on the left / on the right) and obstacle scenes twice (avoid "
+                        "the object 3-5 m ahead / go to it), whatever K is: contrastive "
+                        "training data; task_agnostic scenes are rendered once")
     p.add_argument("--max-duration", type=positive_float, default=d.max_duration_s, metavar="S",
                    help="stop each episode after S seconds (default: drive to the goal)")
     p.add_argument("--jobs", type=positive_int, default=os.cpu_count() or 1,

@@ -52,7 +52,7 @@ class SampleConfig:
             raise VenturaError(f"unknown task type(s) {bad}; choose from {', '.join(TASK_TYPES)}")
 
 
-CHOICE_TASKS = ("object_goal", "terrain_preference", "spatial")
+CHOICE_TASKS = ("object_goal", "terrain_preference", "spatial", "obstacle_avoidance")
 """The task types `goal_choices` renders as choice scenes (one scene, several instructions)."""
 
 
@@ -61,12 +61,13 @@ def episode_plan(episodes: int, seed: int, tasks, goal_choices: int = 0
     """(seed, task type, file name, goal index) per episode; task types cycle so every type
     appears. With `goal_choices` K >= 2 each object_goal scene is rendered K times, naming each
     of its K objects in turn (files ..._g0, ..._g1, ...), each terrain_preference scene
-    twice (sidewalk, grass) and each spatial scene twice (left, right)."""
+    twice (sidewalk, grass), each spatial scene twice (left, right) and each obstacle-avoidance
+    scene twice (avoid the object, go to it)."""
     plan = []
     for i in range(episodes):
         task = tasks[i % len(tasks)]
         if task in CHOICE_TASKS and goal_choices >= 2:
-            # terrain and spatial choice scenes have two instructions whatever K is
+            # terrain, spatial and verb choice scenes have two instructions whatever K is
             k_choices = goal_choices if task == "object_goal" else 2
             plan += [(seed * 1000 + i, task, f"episode_{i:03d}_{task}_g{k}.mcap", k)
                      for k in range(k_choices)]

@@ -42,6 +42,7 @@ AVOID_KINDS = ["safety vest", "person", "traffic cone", "cardboard box", "garden
                "trash can"]
 GOAL_KINDS = ["traffic cone", "trash can", "bench", "cardboard box", "ball", "pole", "chair",
               "person"]
+VERB_CHOICE_KINDS = [k for k in AVOID_KINDS if k in GOAL_KINDS]  # "avoid the X" and "go to it"
 SPATIAL_KINDS = ["bench", "trash can", "pole", "chair", "cardboard box", "person"]
 
 
@@ -171,7 +172,8 @@ def build_task(task_type: str, rng: np.random.Generator, goal_index: int | None 
     `goal_index` (object_goal): a choice scene with `goal_choices` goal objects of
     different kinds, of which the `goal_index`-th is named; (terrain_preference) a terrain
     choice scene, see `_terrain_choice`; (spatial) one object ahead, passed on the left (even
-    index) or on the right (odd). The scene depends on the rng only,
+    index) or on the right (odd); (obstacle_avoidance) one object 3-5 m ahead, avoided (even)
+    or driven to (odd; the task is then an object goal). The scene depends on the rng only,
     so the same seed with each index gives the same images with different instructions and
     routes: the contrast that makes a planner read the instruction.
     """
@@ -241,6 +243,32 @@ def _build_task_once(task_type: str, rng: np.random.Generator, goal_index: int |
         stand_off = target.radius + 0.45  # just outside the inflated obstacle, < 0.5 m
         goal = (tx - tx / d * stand_off, ty - ty / d * stand_off)
         caption = str(rng.choice(CAPTIONS["object_goal"])).format(name=target.name)
+    elif task_type == "obstacle_avoidance" and goal_index is not None:
+        # A verb choice scene (training data): one object 3-5 m straight ahead, named with
+        # "avoid the X" (even index: round it to a goal beyond) or "go to the X" (odd: stop just
+        # short of it). Probed at 2.5 m from an obstacle, the planner drew its straight-ahead
+        # path through it whatever the verb; here only the verb tells the paths apart, and the
+        # object is near enough that they part well below the horizon.
+        kind, colour = random_object(rng, VERB_CHOICE_KINDS)
+        target = SceneObject(kind, colour, float(rng.uniform(3, 5)), float(rng.uniform(-0.3, 0.3)),
+                             float(rng.uniform(0, 6.28)))
+        scene.objects.append(target)
+        keep = 1.6 if kind == "person" else 1.1
+        avoid_extra = _grid_extra(scene, lambda X, Y: np.where(
+            np.hypot(X - target.x, Y - target.y) - target.radius < keep, 25.0, 0.0))
+        _scatter(rng, scene, 2, [(0, 0, 1.5), (target.x, target.y, 3.0), (*goal, 1.0)],
+                 FLAT_KINDS)
+        d = np.hypot(target.x, target.y)
+        stand_off = target.radius + 0.45
+        reach = (target.x - target.x / d * stand_off, target.y - target.y / d * stand_off)
+        # both planned whichever is named: a scene without either route is drawn again for both
+        routes = [plan_route(scene, goal, avoid_extra), plan_route(scene, reach, None)]
+        if goal_index % 2 == 0:
+            route = straight_start(routes[0])
+            caption = str(rng.choice(CAPTIONS["obstacle_avoidance"])).format(name=target.name)
+        else:
+            task_type, goal, route = "object_goal", reach, straight_start(routes[1])
+            caption = str(rng.choice(CAPTIONS["object_goal"])).format(name=target.name)
     elif task_type == "obstacle_avoidance":
         kind, colour = random_object(rng, AVOID_KINDS)
         t = float(rng.uniform(0.35, 0.6))
