@@ -7,6 +7,8 @@
 #   VERB=N     "avoid the X" / "go to the X", the object 3-5 m ahead (seed 99): probed 2.5 m
 #              from an obstacle, the planner drew its straight path through it whatever the verb
 #   OBJECT=N   object-goal choice scenes, two objects (seed 95), so it keeps telling them apart
+#   VERB_DRIVEN=N  verb choice scenes driven to the goal at 5 Hz (seed 101): the states during
+#              and after the swerve, not only the start
 # and 40 whole episodes of obstacle avoidance, object goals and free driving (seed 97). Seeds
 # 91-99 are apart from the bundled recipe's (23-89) and from the evaluation scenes (1 000 000+).
 # Run from the repository root after `make setup`:
@@ -24,6 +26,7 @@ TERRAIN=${TERRAIN:-0}
 SPATIAL=${SPATIAL:-0}
 VERB=${VERB:-200}
 OBJECT=${OBJECT:-75}
+VERB_DRIVEN=${VERB_DRIVEN:-0}
 GUIDANCE=${GUIDANCE:-5}
 DEST=${DEST:-$DATA/models}
 mkdir -p "$DATA"
@@ -38,6 +41,12 @@ choice_set tchoice "$TERRAIN" 91 terrain_preference
 choice_set schoice "$SPATIAL" 93 spatial
 choice_set vchoice "$VERB" 99 obstacle_avoidance
 choice_set ochoice "$OBJECT" 95 object_goal
+if [ "$VERB_DRIVEN" -gt 0 ]; then
+    [ -f "$DATA/vdriven/episodes.json" ] || $V sample --out "$DATA/vdriven" \
+        --episodes "$VERB_DRIVEN" --seed 101 --width 160 --height 120 --rate 5 --jobs 2 \
+        --tasks obstacle_avoidance --goal-choices 2
+    SETS+=("$DATA/vdriven")
+fi
 [ -f "$DATA/mixed/episodes.json" ] || $V sample --out "$DATA/mixed" --episodes 40 --seed 97 \
     --width 160 --height 120 --jobs 2 --tasks obstacle_avoidance object_goal \
     obstacle_avoidance task_agnostic
