@@ -252,12 +252,7 @@ def _build_task_once(task_type: str, rng: np.random.Generator, goal_index: int |
         kind, colour = random_object(rng, VERB_CHOICE_KINDS)
         target = SceneObject(kind, colour, float(rng.uniform(3, 5)), float(rng.uniform(-0.3, 0.3)),
                              float(rng.uniform(0, 6.28)))
-        scene.objects.append(target)
-        keep = 1.6 if kind == "person" else 1.1
-        avoid_extra = _grid_extra(scene, lambda X, Y: np.where(
-            np.hypot(X - target.x, Y - target.y) - target.radius < keep, 25.0, 0.0))
-        _scatter(rng, scene, 2, [(0, 0, 1.5), (target.x, target.y, 3.0), (*goal, 1.0)],
-                 FLAT_KINDS)
+        avoid_extra = _add_obstacle(rng, scene, target, goal)
         d = np.hypot(target.x, target.y)
         stand_off = target.radius + 0.45
         reach = (target.x - target.x / d * stand_off, target.y - target.y / d * stand_off)
@@ -274,12 +269,7 @@ def _build_task_once(task_type: str, rng: np.random.Generator, goal_index: int |
         t = float(rng.uniform(0.35, 0.6))
         target = SceneObject(kind, colour, goal[0] * t, goal[1] * t + float(rng.uniform(-0.2, 0.2)),
                              float(rng.uniform(0, 6.28)))
-        scene.objects.append(target)
-        keep = 1.6 if kind == "person" else 1.1
-        extra = _grid_extra(scene, lambda X, Y: np.where(
-            np.hypot(X - target.x, Y - target.y) - target.radius < keep, 25.0, 0.0))
-        _scatter(rng, scene, 2, [(0, 0, 1.5), (target.x, target.y, 3.0), (*goal, 1.0)],
-                 FLAT_KINDS)
+        extra = _add_obstacle(rng, scene, target, goal)
         caption = str(rng.choice(CAPTIONS["obstacle_avoidance"])).format(name=target.name)
     elif task_type == "terrain_preference" and goal_index is not None:
         variant, goal, extra, goals = _terrain_choice(rng, scene, goal_y, goal_index)
@@ -352,6 +342,19 @@ def _build_task_once(task_type: str, rng: np.random.Generator, goal_index: int |
     task["success"] = judge_success(task, scene, route)
     scene.task = task
     return scene, route
+
+
+def _add_obstacle(rng: np.random.Generator, scene: Scene, target: SceneObject,
+                  goal: tuple[float, float]) -> np.ndarray:
+    """Put the obstacle to avoid in the scene, with two flat distractors kept off it, the start
+    and the goal; return the extra route cost that keeps a route clear of it (wider round a
+    person)."""
+    scene.objects.append(target)
+    keep = 1.6 if target.kind == "person" else 1.1
+    extra = _grid_extra(scene, lambda X, Y: np.where(
+        np.hypot(X - target.x, Y - target.y) - target.radius < keep, 25.0, 0.0))
+    _scatter(rng, scene, 2, [(0, 0, 1.5), (target.x, target.y, 3.0), (*goal, 1.0)], FLAT_KINDS)
+    return extra
 
 
 def judge_success(task: dict, scene: Scene, route: np.ndarray) -> bool:
