@@ -23,10 +23,10 @@ INIT=${INIT:-ventura_viz/models/tiny_planner}
 GROUNDING=${GROUNDING:-ventura_viz/models/tiny_grounding}
 STEPS=${STEPS:-2000}
 TERRAIN=${TERRAIN:-0}
-SPATIAL=${SPATIAL:-0}
+SPATIAL=${SPATIAL:-150}
 VERB=${VERB:-200}
 OBJECT=${OBJECT:-75}
-VERB_DRIVEN=${VERB_DRIVEN:-0}
+VERB_DRIVEN=${VERB_DRIVEN:-60}
 GUIDANCE=${GUIDANCE:-5}
 DEST=${DEST:-$DATA/models}
 mkdir -p "$DATA"
