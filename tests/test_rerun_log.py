@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from helpers import run_cli
 
@@ -263,3 +266,26 @@ def test_crumbs_read_chunk_by_chunk_equal_the_whole_set(labelled_workspace):
             seen += len(got[0])
         assert seen > 0
         assert held[-1] < len(whole.seed_frame)   # chunks behind the frame were let go
+
+
+def test_a_flush_that_writes_nothing_is_given_up_not_waited_on_for_ever(tmp_path, monkeypatch):
+    """Rerun's flush can stop returning for a reason other than a full disk; closing the
+    recording then ends with a clear error and no temp file instead of a hang."""
+    from ventura_viz import rerun_log
+    from ventura_viz.errors import VenturaError
+
+    monkeypatch.setattr(rerun_log, "FLUSH_STEP_S", 0.01)
+    rec = rerun_log.RerunFile(tmp_path / "stuck.rrd", application_id="stuck_flush_test")
+    rec.log_scalar("/loss", 1.0)
+    calls = []
+
+    def never_done(timeout_sec):
+        calls.append(timeout_sec)
+        raise RuntimeError("flush timed out")
+
+    monkeypatch.setattr(rec.stream, "flush", never_done)
+    t0 = time.monotonic()
+    with pytest.raises(VenturaError, match="wrote nothing"):
+        rec.close()
+    assert time.monotonic() - t0 < 10 and len(calls) >= rerun_log.STALLED_FLUSH_STEPS + 1
+    assert os.listdir(tmp_path) == []

@@ -113,6 +113,11 @@ def blueprint():
 # stops first while less than this is free where the file is written (two batches' worth).
 MIN_FREE_BYTES = 8 << 20
 FULL_DISK_BYTES = 1 << 20        # a flush stuck while less than this is free: the disk is full
+# A flush waits in steps of FLUSH_STEP_S; one that writes nothing for STALLED_FLUSH_STEPS steps
+# in a row has stopped for another reason (seen once: `train planner` interrupted during its
+# VAE stage on a stalled machine never exited), and is given up rather than waited on for ever.
+FLUSH_STEP_S = 5.0
+STALLED_FLUSH_STEPS = 3
 # Streams whose file writer got stuck all the same (the disk filled from elsewhere): rerun
 # waits for ever when such a stream is dropped, so they are kept, and the CLI leaves with
 # os._exit (`commands.main`).
@@ -216,18 +221,22 @@ class RerunFile:
     def _flush(self) -> None:
         """Flush every sink. Rerun's flush never returns once its file writer has stopped (a
         full disk), so it waits in short steps and gives up when the file stopped growing
-        while the disk is full."""
-        size = -1
+        while the disk is full, or for STALLED_FLUSH_STEPS steps whatever the disk."""
+        size, stalled = -1, 0
         while True:
             try:
-                self.stream.flush(timeout_sec=5.0)
+                self.stream.flush(timeout_sec=FLUSH_STEP_S)
                 return
             except RuntimeError as exc:
                 if "timed out" not in str(exc):
                     raise
             now = Path(self._tmp).stat().st_size if Path(self._tmp).exists() else 0
-            if now == size and free_bytes(self.path.parent) < FULL_DISK_BYTES:
+            stalled = stalled + 1 if now == size else 0
+            if stalled and free_bytes(self.path.parent) < FULL_DISK_BYTES:
                 raise RuntimeError("no space left on the device")
+            if stalled >= STALLED_FLUSH_STEPS:
+                raise RuntimeError(f"Rerun's writer wrote nothing for "
+                                   f"{STALLED_FLUSH_STEPS * FLUSH_STEP_S:.0f} s")
             size = now
 
     def close(self) -> Path:
