@@ -217,9 +217,7 @@ def _build_task_once(task_type: str, rng: np.random.Generator, goal_index: int |
                      {o.kind for o in choices} | FLAT_KINDS, (4, 14))
             goals = []
             for o in choices:
-                d = np.hypot(o.x, o.y)
-                stand_off = o.radius + 0.45
-                goals.append((o.x - o.x / d * stand_off, o.y - o.y / d * stand_off))
+                goals.append(_stand_off(o))
             routes = []
             try:
                 for g in goals:
@@ -239,9 +237,7 @@ def _build_task_once(task_type: str, rng: np.random.Generator, goal_index: int |
         scene.objects.append(target)
         # Distractors of other kinds, so the instruction decides where to go.
         _scatter(rng, scene, 3, [(0, 0, 1.5), (tx, ty, 1.2)], {kind} | FLAT_KINDS, (5, 14))
-        d = np.hypot(tx, ty)
-        stand_off = target.radius + 0.45  # just outside the inflated obstacle, < 0.5 m
-        goal = (tx - tx / d * stand_off, ty - ty / d * stand_off)
+        goal = _stand_off(target)
         caption = str(rng.choice(CAPTIONS["object_goal"])).format(name=target.name)
     elif task_type == "obstacle_avoidance" and goal_index is not None:
         # A verb choice scene (training data): one object 3-5 m straight ahead, named with
@@ -253,9 +249,7 @@ def _build_task_once(task_type: str, rng: np.random.Generator, goal_index: int |
         target = SceneObject(kind, colour, float(rng.uniform(3, 5)), float(rng.uniform(-0.3, 0.3)),
                              float(rng.uniform(0, 6.28)))
         avoid_extra = _add_obstacle(rng, scene, target, goal)
-        d = np.hypot(target.x, target.y)
-        stand_off = target.radius + 0.45
-        reach = (target.x - target.x / d * stand_off, target.y - target.y / d * stand_off)
+        reach = _stand_off(target)
         # both planned whichever is named: a scene without either route is drawn again for both
         routes = [plan_route(scene, goal, avoid_extra), plan_route(scene, reach, None)]
         if goal_index % 2 == 0:
@@ -342,6 +336,14 @@ def _build_task_once(task_type: str, rng: np.random.Generator, goal_index: int |
     task["success"] = judge_success(task, scene, route)
     scene.task = task
     return scene, route
+
+
+def _stand_off(obj: SceneObject) -> tuple[float, float]:
+    """Where a route to `obj` ends: on the line from the start, just outside the inflated
+    obstacle (0.45 m from its edge, so within the 0.5 m that counts as reaching it)."""
+    d = np.hypot(obj.x, obj.y)
+    s = obj.radius + 0.45
+    return (obj.x - obj.x / d * s, obj.y - obj.y / d * s)
 
 
 def _add_obstacle(rng: np.random.Generator, scene: Scene, target: SceneObject,
