@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -26,6 +27,14 @@ def synthetic_frame(i: int, w: int = W, h: int = H) -> np.ndarray:
 def pose_at(i: int) -> tuple[list[float], list[float]]:
     yaw = 0.02 * i
     return [0.1 * i, 0.01 * i * i, 0.0], [0.0, 0.0, float(np.sin(yaw / 2)), float(np.cos(yaw / 2))]
+
+
+def as_at_a_terminal() -> None:
+    """`preexec_fn` for a child the test will Ctrl-C: a suite started in the background
+    (`make test &`, `nohup`, some CI runners) inherits SIGINT ignored, and Python then never
+    installs its KeyboardInterrupt handler, so the child would not see the test's SIGINT and
+    would run on (that is what `nohup` is for)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def run_cli(*args: str, check: bool = False, cwd: Path | None = None,

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import run_cli
+from helpers import as_at_a_terminal, run_cli
 
 
 def read_columns(path, contents):
@@ -196,7 +196,7 @@ def test_log_serve_streams_to_its_own_web_viewer_on_loopback(labelled_workspace,
     exe = Path(sys.executable).with_name("ventura-viz")
     proc = subprocess.Popen([str(exe), "log", str(rec_path), "-w", str(ws.root), "-o", str(out),
                              "--serve"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+                            text=True, preexec_fn=as_at_a_terminal)
     client = None
     try:
         first = proc.stdout.readline()

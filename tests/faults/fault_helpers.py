@@ -9,18 +9,14 @@ import sys
 import time
 from pathlib import Path
 
+from helpers import as_at_a_terminal
+
 VENTURA = Path(sys.executable).with_name("ventura-viz")
-
-
-def _as_at_a_terminal() -> None:
-    """Ctrl-C as at a terminal: a suite started in the background (`make test &`, a CI
-    runner's job) inherits SIGINT ignored, and the child would never see the test's Ctrl-C."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def start_cli(*args, **kwargs) -> subprocess.Popen:
     return subprocess.Popen([str(VENTURA), *map(str, args)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, preexec_fn=_as_at_a_terminal,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=as_at_a_terminal,
                             **kwargs)
 
 

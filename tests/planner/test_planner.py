@@ -217,7 +217,7 @@ def test_sd2_without_weights_says_how_to_get_them(tmp_path):
 def test_train_planner_and_grounding_end_to_end(labelled_workspace, tmp_path):
     """A real (tiny, few-step) run of `train planner`, `train grounding` and `eval` on an
     export made from auto-labelled sample episodes: the same code path as the bundled model."""
-    from helpers import run_cli
+    from helpers import as_at_a_terminal, run_cli
     from ventura_viz.datasets.export import ExportOptions, export_dataset
 
     export_dataset(labelled_workspace, tmp_path / "ds",
@@ -304,7 +304,7 @@ def test_train_planner_and_grounding_end_to_end(labelled_workspace, tmp_path):
                              "planner", "--data", str(tmp_path / "ds"), "--out", str(out),
                              "--steps", "2", "--vae-steps", "100000", "--batch-size", "2",
                              "--resolution", "48", "64"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=as_at_a_terminal)
     deadline = time.monotonic() + 240
     while not list(out.glob(".rrd-*.partial")) and time.monotonic() < deadline:
         time.sleep(0.2)
