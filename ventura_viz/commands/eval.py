@@ -18,8 +18,8 @@ from ventura_viz.commands._args import (
 
 NAME = "eval"
 HELP = ("evaluate planner + grounding: open loop on an export (mask IoU, L2) or closed loop in "
-        "the sample world (success rates), with baselines")
-SUB_VERBS = ("open-loop", "closed-loop")
+        "the sample world (success rates), with baselines; compare closed-loop runs")
+SUB_VERBS = ("open-loop", "closed-loop", "compare")
 DEFAULT_JOBS = max(1, min(4, os.cpu_count() or 1))
 
 
@@ -84,6 +84,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     rec.add_argument("--no-recordings", action="store_true",
                      help="write no rollout recordings (results, table and overview only)")
     cl.set_defaults(_mode=_closed_loop)
+
+    cmp_ = sub.add_parser(
+        "compare", help="paired comparison of closed-loop runs on the same scenes (McNemar)",
+        description="Scene by scene, on the scenes both drove: NEW's --condition against "
+        "BASE's (two runs with the same --seed, e.g. a trained planner against the bundled "
+        "one), or with one run and --baseline, its --condition against its own baseline "
+        "condition (e.g. system against straight). Per task group: both success rates, the "
+        "difference, the discordant scenes and McNemar's exact p-value, so that a difference "
+        "chance gives at this many scenes is not taken for an improvement.")
+    cmp_.add_argument("base", type=Path, metavar="BASE",
+                      help="a closed-loop --out folder (or its results.json): the reference")
+    cmp_.add_argument("new", type=Path, nargs="?", metavar="NEW",
+                      help="a second run on the same scenes (left out: compare within BASE)")
+    cmp_.add_argument("--condition", default="system", choices=CONDITIONS,
+                      help="the condition compared (default system)")
+    cmp_.add_argument("--baseline", choices=CONDITIONS,
+                      help="compare against this condition (of BASE) instead of BASE's "
+                           "--condition; needed with one run")
+    cmp_.add_argument("--json", action="store_true", help="print the result as JSON")
+    cmp_.set_defaults(_mode=_compare)
 
 
 def _model_args(p: argparse.ArgumentParser) -> None:
@@ -154,6 +174,17 @@ def _closed_loop(args: argparse.Namespace) -> int:
           + (f"; {recorded} recording{'s' * (recorded != 1)} in {args.out}/rollouts/ (watch "
              f"them with `ventura-viz app {args.out}/rollouts`)" if recorded else
              "; no recordings"))
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from ventura_viz.evaluation.compare import compare_runs, load_run, markdown_comparison
+
+    base = load_run(args.base)
+    new = load_run(args.new) if args.new is not None else None
+    res = compare_runs(base, new, condition=args.condition, baseline=args.baseline)
+    print(json.dumps(res) if args.json else markdown_comparison(res), end="\n" if args.json
+          else "")
     return 0
 
 

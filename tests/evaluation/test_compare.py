@@ -1,0 +1,94 @@
+"""Paired comparison of closed-loop runs, on real runs in the sample world (the oracle route and
+straight ahead: no planner, a few seconds a scene)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from helpers import run_cli
+from ventura_viz.errors import VenturaError
+from ventura_viz.evaluation.closed_loop import ClosedLoopConfig, evaluate_closed_loop
+from ventura_viz.evaluation.compare import compare_runs, load_run, mcnemar_p
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cmp") / "run"
+    cfg = ClosedLoopConfig(episodes=2, tasks=("object_goal", "obstacle_avoidance"),
+                           conditions=("oracle", "straight"), time_limit_s=25,
+                           record="none")
+    evaluate_closed_loop(cfg, out=out, progress=False)
+    return out
+
+
+def test_mcnemar_exact_p_values():
+    # two-sided exact binomial on the discordant pairs, by hand: 2 * P(X <= k), X ~ B(n, 1/2)
+    assert mcnemar_p(0, 0) == 1.0
+    assert mcnemar_p(5, 0) == pytest.approx(2 / 32, abs=1e-4)     # 0.0625: five of five
+    assert mcnemar_p(0, 6) == pytest.approx(2 / 64, abs=1e-4)     # 0.03125
+    want = 2 * sum(math.comb(14, i) for i in range(6)) / 2 ** 14  # 9 against 5
+    assert mcnemar_p(9, 5) == pytest.approx(want, abs=1e-4) and 0.42 < want < 0.43
+    assert mcnemar_p(3, 3) == 1.0
+
+
+def test_within_a_run_the_oracle_against_straight_ahead(run_dir):
+    run = load_run(run_dir)
+    res = compare_runs(run, condition="oracle", baseline="straight")
+    t = res["table"]
+    # the same rates as the run's own table, now paired
+    assert t["object_goal"]["new_success"] == run["object_goal_success_oracle"] == 1.0
+    assert t["object_goal"]["base_success"] == run["object_goal_success_straight"]
+    assert t["obstacle_avoidance"]["base_success"] == run["obstacle_avoidance_success_straight"]
+    assert res["scenes_compared"] == 6 == t["all"]["n"]   # 2 seen + 2 unseen + 2 obstacle
+    for cell in t.values():
+        # the oracle always arrives, so every discordant scene is one straight ahead failed
+        assert cell["base_only"] == 0
+        assert cell["new_only"] == round(cell["n"] * (1 - cell["base_success"]))
+        assert cell["p_value"] == mcnemar_p(cell["new_only"], 0)
+    assert t["obstacle_avoidance"]["new_only"] == 2     # straight ahead hits the obstacle
+
+
+def test_two_runs_pair_scene_by_scene_and_must_drive_alike(run_dir, tmp_path):
+    run = load_run(run_dir)
+    same = compare_runs(run, load_run(run_dir), condition="straight")
+    assert all(c["difference"] == 0 and c["new_only"] == c["base_only"] == 0 and
+               c["p_value"] == 1.0 and c["verdict"] == "no clear difference"
+               for c in same["table"].values())
+    # another time limit: a rollout differs from the same seed, so the runs do not pair
+    raw = json.loads((run_dir / "results.json").read_text())
+    raw["settings"]["time_limit_s"] = 40.0
+    (tmp_path / "other.json").write_text(json.dumps(raw))
+    with pytest.raises(VenturaError, match="time_limit_s"):
+        compare_runs(run, load_run(tmp_path / "other.json"))
+    # other scenes (another --seed): nothing to pair
+    raw["settings"]["time_limit_s"] = run["settings"]["time_limit_s"]
+    for r in raw["rollout_outcomes"]:
+        r["seed"] += 10_000
+    (tmp_path / "seed5.json").write_text(json.dumps(raw))
+    with pytest.raises(VenturaError, match="share no scenes"):
+        compare_runs(run, load_run(tmp_path / "seed5.json"), condition="straight")
+    with pytest.raises(VenturaError, match="no 'system' rollouts"):
+        compare_runs(run, load_run(run_dir))
+
+
+def test_cli_compare(run_dir, tmp_path):
+    proc = run_cli("eval", "compare", run_dir, "--condition", "oracle", "--baseline",
+                   "straight", check=True)
+    assert "| obstacle avoidance | 2 | 0.00 | 1.00 | +1.00 | 2 | 0 | 0.500 |" in proc.stdout
+    proc = run_cli("eval", "compare", run_dir / "results.json", run_dir, "--condition",
+                   "straight", "--json", check=True)
+    res = json.loads(proc.stdout)
+    assert res["scenes_compared"] == 6 and res["table"]["all"]["difference"] == 0
+    for bad, needle in ((tmp_path / "nowhere", "no closed-loop results"),
+                        (tmp_path / "garbage.json", "not a readable results file")):
+        if bad.suffix:
+            bad.write_text("{not json")
+        proc = run_cli("eval", "compare", bad, run_dir)
+        assert proc.returncode == 2 and needle in proc.stderr and str(bad) in proc.stderr
+        assert "Traceback" not in proc.stderr
+    proc = run_cli("eval", "compare", run_dir)
+    assert proc.returncode == 2 and "--baseline" in proc.stderr and "Traceback" not in \
+        proc.stderr

@@ -1,0 +1,140 @@
+"""Paired comparison of closed-loop runs: is one planner (or the system against a baseline)
+better on the *same* scenes, or is the difference what chance gives at this many scenes?
+
+Two runs of `eval closed-loop` with the same `--seed` drive the same scenes, so their outcomes
+pair up scene by scene. Only the discordant pairs (one succeeded, the other did not) carry
+information about the difference; McNemar's exact test asks whether they split more unevenly
+than a fair coin would. At 8 scenes a group, a difference of 0.25 (two scenes) is never
+significant: this is the check to run before calling a training round an improvement.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from ventura_viz.errors import VenturaError
+from ventura_viz.evaluation.closed_loop import CONDITIONS, _group_order
+
+# Settings that change what a scene is or how it is driven: runs that differ in any of these
+# drive different rollouts from the same seed, so their outcomes do not pair.
+# The model settings (planner, guidance, steps, ensemble) are what a comparison compares.
+SCENE_SETTINGS = ("plan_hz", "control_hz", "time_limit_s", "width", "height", "renderer",
+                  "simulated_time")
+# The five task groups whose mean the closed-loop targets are read from.
+TASK_GROUPS = ("object_goal_seen", "object_goal_unseen", "obstacle_avoidance",
+               "terrain_preference", "spatial")
+ALPHA = 0.05
+
+
+def load_run(path: str | Path) -> dict:
+    """A closed-loop run's results: its output folder or its `results.json`."""
+    p = Path(path)
+    f = p / "results.json" if p.is_dir() else p
+    if not f.exists():
+        raise VenturaError("no closed-loop results here (give the --out folder of `eval "
+                           "closed-loop`, or its results.json)", p)
+    try:
+        res = json.loads(f.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise VenturaError(f"not a readable results file ({exc})", f) from None
+    if not isinstance(res, dict) or not isinstance(res.get("rollout_outcomes"), list) or \
+            not isinstance(res.get("settings"), dict):
+        raise VenturaError("not the results of `eval closed-loop` (no rollout_outcomes; "
+                           "the --json output leaves them out: use OUT/results.json)", f)
+    res["_path"] = str(f)
+    return res
+
+
+def mcnemar_p(new_only: int, base_only: int) -> float:
+    """Exact two-sided McNemar p-value: the chance of a split of the discordant pairs at least
+    this uneven if neither side were better (binomial, p = 1/2)."""
+    n = new_only + base_only
+    if n == 0:
+        return 1.0
+    k = min(new_only, base_only)
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2 ** n
+    return round(min(1.0, 2 * tail), 4)
+
+
+def _outcomes(res: dict, condition: str) -> dict:
+    rows = [r for r in res["rollout_outcomes"] if r.get("condition") == condition]
+    if not rows:
+        have = sorted({r.get("condition") for r in res["rollout_outcomes"]},
+                      key=lambda c: CONDITIONS.index(c) if c in CONDITIONS else 99)
+        raise VenturaError(f"no {condition!r} rollouts in this run (it has: "
+                           f"{', '.join(map(str, have)) or 'none'})", res["_path"])
+    return {(r["seed"], r["task_type"], r["group"]): bool(r["success"]) for r in rows}
+
+
+def compare_runs(base: dict, new: dict | None = None, *, condition: str = "system",
+                 baseline: str | None = None) -> dict:
+    """`new`'s `condition` against `base`'s on the scenes both drove; with `new` None,
+    `base`'s `condition` against its own `baseline` condition (say, system vs straight)."""
+    if new is None:
+        if baseline is None:
+            raise VenturaError("give a second run, or --baseline CONDITION to compare within one")
+        base_label, new_label = f"{baseline}", f"{condition}"
+        a, b = _outcomes(base, baseline), _outcomes(base, condition)
+    else:
+        for key in SCENE_SETTINGS:
+            va, vb = base["settings"].get(key), new["settings"].get(key)
+            if va != vb:
+                raise VenturaError(f"the runs drove their scenes differently ({key}: {va!r} in "
+                                   f"{base['_path']}, {vb!r} here); rerun one with the "
+                                   f"other's settings", new["_path"])
+        base_label, new_label = f"{condition} of {base['_path']}", f"{condition} of " \
+            f"{new['_path']}"
+        a, b = _outcomes(base, baseline or condition), _outcomes(new, condition)
+    shared = sorted(set(a) & set(b))
+    if not shared:
+        raise VenturaError("the runs share no scenes: run both with the same --seed and "
+                           "--tasks (and enough --episodes)", (new or base)["_path"])
+    groups: dict[str, list] = {}
+    for key in shared:
+        group = key[2]
+        groups.setdefault(group, []).append(key)
+        if group.startswith("object_goal_"):
+            groups.setdefault("object_goal", []).append(key)
+        groups.setdefault("all", []).append(key)
+    table = {}
+    for g in sorted(groups, key=lambda g: (g == "all", _group_order(g))):
+        keys = groups[g]
+        base_wins = sum(a[k] for k in keys)
+        new_wins = sum(b[k] for k in keys)
+        new_only = sum(b[k] and not a[k] for k in keys)
+        base_only = sum(a[k] and not b[k] for k in keys)
+        p = mcnemar_p(new_only, base_only)
+        n = len(keys)
+        table[g] = {"n": n, "base_success": round(base_wins / n, 3),
+                    "new_success": round(new_wins / n, 3),
+                    "difference": round((new_wins - base_wins) / n, 3),
+                    "new_only": new_only, "base_only": base_only, "p_value": p,
+                    "verdict": ("new better" if p < ALPHA and new_only > base_only else
+                                "base better" if p < ALPHA else "no clear difference")}
+    five = [table[g] for g in TASK_GROUPS if g in table]
+    out = {"base": base_label, "new": new_label, "scenes_compared": len(shared),
+           "scenes_left_out": len(set(a) ^ set(b)), "alpha": ALPHA, "table": table}
+    if five:
+        out["mean_of_task_groups_base"] = round(sum(c["base_success"] for c in five) / len(five), 3)
+        out["mean_of_task_groups_new"] = round(sum(c["new_success"] for c in five) / len(five), 3)
+        out["task_groups_in_mean"] = [g for g in TASK_GROUPS if g in table]
+    return out
+
+
+def markdown_comparison(res: dict) -> str:
+    lines = [f"base: {res['base']}", f"new:  {res['new']}", "",
+             "| task | n | base | new | difference | new only | base only | p (McNemar) | "
+             "verdict |", "|---|---|---|---|---|---|---|---|---|"]
+    for g, c in res["table"].items():
+        lines.append(f"| {g.replace('_', ' ')} | {c['n']} | {c['base_success']:.2f} | "
+                     f"{c['new_success']:.2f} | {c['difference']:+.2f} | {c['new_only']} | "
+                     f"{c['base_only']} | {c['p_value']:.3f} | {c['verdict']} |")
+    if "mean_of_task_groups_base" in res:
+        lines.append(f"\nmean of the task groups ({', '.join(res['task_groups_in_mean'])}): "
+                     f"base {res['mean_of_task_groups_base']:.2f}, new "
+                     f"{res['mean_of_task_groups_new']:.2f}")
+    if res["scenes_left_out"]:
+        lines.append(f"{res['scenes_left_out']} scene(s) driven by only one side were left out")
+    return "\n".join(lines) + "\n"
