@@ -53,7 +53,9 @@ def test_within_a_run_the_oracle_against_straight_ahead(run_dir):
 
 def test_two_runs_pair_scene_by_scene_and_must_drive_alike(run_dir, tmp_path):
     run = load_run(run_dir)
-    same = compare_runs(run, load_run(run_dir), condition="straight")
+    # a rerun with the same seed drives the same rollouts (closed loop is deterministic)
+    (tmp_path / "rerun.json").write_text((run_dir / "results.json").read_text())
+    same = compare_runs(run, load_run(tmp_path / "rerun.json"), condition="straight")
     assert all(c["difference"] == 0 and c["new_only"] == c["base_only"] == 0 and
                c["p_value"] == 1.0 and c["verdict"] == "no clear difference"
                for c in same["table"].values())
@@ -71,15 +73,32 @@ def test_two_runs_pair_scene_by_scene_and_must_drive_alike(run_dir, tmp_path):
     with pytest.raises(VenturaError, match="share no scenes"):
         compare_runs(run, load_run(tmp_path / "seed5.json"), condition="straight")
     with pytest.raises(VenturaError, match="no 'system' rollouts"):
-        compare_runs(run, load_run(run_dir))
+        compare_runs(run, load_run(tmp_path / "seed5.json"))
+    with pytest.raises(VenturaError, match="with themselves"):   # the same run, same condition
+        compare_runs(run, load_run(run_dir / "results.json"), condition="straight")
+    # two runs and --baseline: the base side is the baseline condition, and says so
+    raw["settings"]["time_limit_s"] = run["settings"]["time_limit_s"]
+    for r in raw["rollout_outcomes"]:
+        r["seed"] -= 10_000
+    (tmp_path / "copy.json").write_text(json.dumps(raw))
+    cross = compare_runs(run, load_run(tmp_path / "copy.json"), condition="oracle",
+                         baseline="straight")
+    assert cross["base"].startswith("straight of ") and cross["new"].startswith("oracle of ")
+    assert cross["table"]["obstacle_avoidance"]["base_success"] == 0.0
+    # a malformed outcome is refused with its index, not a KeyError
+    raw["rollout_outcomes"][3].pop("seed")
+    (tmp_path / "noseed.json").write_text(json.dumps(raw))
+    with pytest.raises(VenturaError, match="rollout 3 is not a closed-loop outcome"):
+        load_run(tmp_path / "noseed.json")
 
 
 def test_cli_compare(run_dir, tmp_path):
     proc = run_cli("eval", "compare", run_dir, "--condition", "oracle", "--baseline",
                    "straight", check=True)
     assert "| obstacle avoidance | 2 | 0.00 | 1.00 | +1.00 | 2 | 0 | 0.500 |" in proc.stdout
-    proc = run_cli("eval", "compare", run_dir / "results.json", run_dir, "--condition",
-                   "straight", "--json", check=True)
+    (tmp_path / "rerun.json").write_text((run_dir / "results.json").read_text())
+    proc = run_cli("eval", "compare", run_dir / "results.json", tmp_path / "rerun.json",
+                   "--condition", "straight", "--json", check=True)
     res = json.loads(proc.stdout)
     assert res["scenes_compared"] == 6 and res["table"]["all"]["difference"] == 0
     for bad, needle in ((tmp_path / "nowhere", "no closed-loop results"),

@@ -39,12 +39,36 @@ def load_run(path: str | Path) -> dict:
         res = json.loads(f.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise VenturaError(f"not a readable results file ({exc})", f) from None
-    if not isinstance(res, dict) or not isinstance(res.get("rollout_outcomes"), list) or \
-            not isinstance(res.get("settings"), dict):
+    if not isinstance(res, dict):
+        raise VenturaError("not the results of `eval closed-loop` (not a JSON object)", f)
+    if "rollout_outcomes" not in res:
         raise VenturaError("not the results of `eval closed-loop` (no rollout_outcomes; "
                            "the --json output leaves them out: use OUT/results.json)", f)
+    if not isinstance(res["rollout_outcomes"], list):
+        raise VenturaError("not the results of `eval closed-loop` (rollout_outcomes is not "
+                           "a list)", f)
+    if not isinstance(res.get("settings"), dict) or not res["settings"]:
+        raise VenturaError("not the results of `eval closed-loop` (no settings: they say how "
+                           "its scenes were driven)", f)
+    for i, r in enumerate(res["rollout_outcomes"]):
+        bad = _bad_outcome(r)
+        if bad:
+            raise VenturaError(f"rollout {i} is not a closed-loop outcome ({bad})", f)
     res["_path"] = str(f)
     return res
+
+
+def _bad_outcome(r) -> str | None:
+    if not isinstance(r, dict):
+        return "not an object"
+    if not isinstance(r.get("seed"), int) or isinstance(r.get("seed"), bool):
+        return "its seed is not a whole number"
+    for key in ("task_type", "group", "condition"):
+        if not isinstance(r.get(key), str):
+            return f"its {key} is not a name"
+    if not isinstance(r.get("success"), bool):
+        return "its success is not true or false"
+    return None
 
 
 def mcnemar_p(new_only: int, base_only: int) -> float:
@@ -72,11 +96,11 @@ def compare_runs(base: dict, new: dict | None = None, *, condition: str = "syste
                  baseline: str | None = None) -> dict:
     """`new`'s `condition` against `base`'s on the scenes both drove; with `new` None,
     `base`'s `condition` against its own `baseline` condition (say, system vs straight)."""
+    base_condition = baseline or condition
     if new is None:
         if baseline is None:
             raise VenturaError("give a second run, or --baseline CONDITION to compare within one")
-        base_label, new_label = f"{baseline}", f"{condition}"
-        a, b = _outcomes(base, baseline), _outcomes(base, condition)
+        new = base
     else:
         for key in SCENE_SETTINGS:
             va, vb = base["settings"].get(key), new["settings"].get(key)
@@ -84,13 +108,20 @@ def compare_runs(base: dict, new: dict | None = None, *, condition: str = "syste
                 raise VenturaError(f"the runs drove their scenes differently ({key}: {va!r} in "
                                    f"{base['_path']}, {vb!r} here); rerun one with the "
                                    f"other's settings", new["_path"])
-        base_label, new_label = f"{condition} of {base['_path']}", f"{condition} of " \
-            f"{new['_path']}"
-        a, b = _outcomes(base, baseline or condition), _outcomes(new, condition)
+    if Path(new["_path"]).resolve() == Path(base["_path"]).resolve() and \
+            base_condition == condition:
+        raise VenturaError(f"this compares the {condition!r} rollouts with themselves: give "
+                           "another run, or --baseline another condition", new["_path"])
+    base_label = f"{base_condition} of {base['_path']}"
+    new_label = f"{condition} of {new['_path']}"
+    a, b = _outcomes(base, base_condition), _outcomes(new, condition)
     shared = sorted(set(a) & set(b))
     if not shared:
-        raise VenturaError("the runs share no scenes: run both with the same --seed and "
-                           "--tasks (and enough --episodes)", (new or base)["_path"])
+        sa, sb = base["settings"].get("seed"), new["settings"].get("seed")
+        why = (f"--seed {sa} in {base['_path']}, --seed {sb} here" if sa != sb else
+               "the same --seed, but no task group in common")
+        raise VenturaError(f"the runs share no scenes ({why}): run both with the same --seed "
+                           "and --tasks", new["_path"])
     groups: dict[str, list] = {}
     for key in shared:
         group = key[2]
@@ -114,8 +145,14 @@ def compare_runs(base: dict, new: dict | None = None, *, condition: str = "syste
                     "verdict": ("new better" if p < ALPHA and new_only > base_only else
                                 "base better" if p < ALPHA else "no clear difference")}
     five = [table[g] for g in TASK_GROUPS if g in table]
+    left_out = {}
+    for side, only in (("base", set(a) - set(b)), ("new", set(b) - set(a))):
+        for key in only:
+            left_out.setdefault(side, {}).setdefault(key[2], 0)
+            left_out[side][key[2]] += 1
     out = {"base": base_label, "new": new_label, "scenes_compared": len(shared),
-           "scenes_left_out": len(set(a) ^ set(b)), "alpha": ALPHA, "table": table}
+           "scenes_left_out": len(set(a) ^ set(b)), "left_out_by_side": left_out,
+           "alpha": ALPHA, "table": table}
     if five:
         out["mean_of_task_groups_base"] = round(sum(c["base_success"] for c in five) / len(five), 3)
         out["mean_of_task_groups_new"] = round(sum(c["new_success"] for c in five) / len(five), 3)
@@ -125,6 +162,12 @@ def compare_runs(base: dict, new: dict | None = None, *, condition: str = "syste
 
 def markdown_comparison(res: dict) -> str:
     lines = [f"base: {res['base']}", f"new:  {res['new']}", "",
+             "Scene by scene on the scenes both drove. new only / base only: the scenes only "
+             "that side succeeded on;",
+             f"p: McNemar's exact test on those; a verdict needs p < {res['alpha']} (each row "
+             "on its own: with several rows, one",
+             "such row is weak evidence). `all` pools every scene; the mean averages the task "
+             "groups' rates.", "",
              "| task | n | base | new | difference | new only | base only | p (McNemar) | "
              "verdict |", "|---|---|---|---|---|---|---|---|---|"]
     for g, c in res["table"].items():
@@ -135,6 +178,8 @@ def markdown_comparison(res: dict) -> str:
         lines.append(f"\nmean of the task groups ({', '.join(res['task_groups_in_mean'])}): "
                      f"base {res['mean_of_task_groups_base']:.2f}, new "
                      f"{res['mean_of_task_groups_new']:.2f}")
-    if res["scenes_left_out"]:
-        lines.append(f"{res['scenes_left_out']} scene(s) driven by only one side were left out")
+    for side, groups in res["left_out_by_side"].items():
+        lines.append(f"left out, driven by {side} only: " + ", ".join(
+            f"{n} {g.replace('_', ' ')}" for g, n in sorted(groups.items(),
+                                                             key=lambda x: _group_order(x[0]))))
     return "\n".join(lines) + "\n"
