@@ -2,7 +2,10 @@
 planning system drives the robot on seeded task scenes, and every baseline drives the same
 scenes in the same run (empty prompt, ground-truth mask through the grounding policy, the oracle
 route, straight ahead). Success rates per task group with 95% Wilson intervals are in `table`;
-the flat keys are `{group}_success` for the system and `{group}_success_{baseline}`.
+the flat keys are `{group}_success` for the system and `{group}_success_{baseline}`. Paired
+on the same scenes, `{group}_wins_losses_vs_{baseline}` counts the scenes only the system
+(first) or only the baseline (second) succeeded on, and `{group}_p_vs_{baseline}` is McNemar's
+exact p-value of that split (`ventura-viz eval compare`), for straight ahead and the empty prompt.
 
 Targets (issue 18): object goal seen >= 0.8, >= 0.4 above straight ahead and >= 0.3 above the
 empty prompt; unseen >= 0.7; obstacle avoidance success >= 0.8 with at most half the collisions
@@ -41,6 +44,17 @@ def main() -> None:
                            record="failures" if args.out else "none")
     res = evaluate_closed_loop(cfg, planner_dir=args.planner, grounding_dir=args.grounding,
                                out=args.out, jobs=args.jobs, progress=not args.json)
+    # The targets are differences from baselines on the same scenes: say, per group, how
+    # likely a split of the scenes that uneven is by chance (McNemar's exact test).
+    from ventura_viz.evaluation.compare import compare_runs
+
+    for baseline in ("straight", "empty_prompt"):
+        if baseline in cfg.conditions and "system" in cfg.conditions:
+            paired = compare_runs(res, condition="system", baseline=baseline)
+            for group, cell in paired["table"].items():
+                res[f"{group}_p_vs_{baseline}"] = cell["p_value"]
+                res[f"{group}_wins_losses_vs_{baseline}"] = [cell["new_only"],
+                                                             cell["base_only"]]
     res.pop("rollout_outcomes")
     res["scene_set"] = "report" if args.seed == 1 else "development" if args.seed == 0 \
         else "custom"

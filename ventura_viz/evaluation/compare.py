@@ -58,6 +58,11 @@ def load_run(path: str | Path) -> dict:
     return res
 
 
+def _where(res: dict) -> str:
+    """The file a run came from; a run still in memory (a benchmark's) is 'this run'."""
+    return res.get("_path", "this run")
+
+
 def _bad_outcome(r) -> str | None:
     if not isinstance(r, dict):
         return "not an object"
@@ -88,7 +93,7 @@ def _outcomes(res: dict, condition: str) -> dict:
         have = sorted({r.get("condition") for r in res["rollout_outcomes"]},
                       key=lambda c: CONDITIONS.index(c) if c in CONDITIONS else 99)
         raise VenturaError(f"no {condition!r} rollouts in this run (it has: "
-                           f"{', '.join(map(str, have)) or 'none'})", res["_path"])
+                           f"{', '.join(map(str, have)) or 'none'})", _where(res))
     return {(r["seed"], r["task_type"], r["group"]): bool(r["success"]) for r in rows}
 
 
@@ -106,22 +111,22 @@ def compare_runs(base: dict, new: dict | None = None, *, condition: str = "syste
             va, vb = base["settings"].get(key), new["settings"].get(key)
             if va != vb:
                 raise VenturaError(f"the runs drove their scenes differently ({key}: {va!r} in "
-                                   f"{base['_path']}, {vb!r} here); rerun one with the "
-                                   f"other's settings", new["_path"])
-    if Path(new["_path"]).resolve() == Path(base["_path"]).resolve() and \
-            base_condition == condition:
+                                   f"{_where(base)}, {vb!r} here); rerun one with the "
+                                   f"other's settings", _where(new))
+    same_run = new is base or Path(_where(new)).resolve() == Path(_where(base)).resolve()
+    if same_run and base_condition == condition:
         raise VenturaError(f"this compares the {condition!r} rollouts with themselves: give "
-                           "another run, or --baseline another condition", new["_path"])
-    base_label = f"{base_condition} of {base['_path']}"
-    new_label = f"{condition} of {new['_path']}"
+                           "another run, or --baseline another condition", _where(new))
+    base_label = f"{base_condition} of {_where(base)}"
+    new_label = f"{condition} of {_where(new)}"
     a, b = _outcomes(base, base_condition), _outcomes(new, condition)
     shared = sorted(set(a) & set(b))
     if not shared:
         sa, sb = base["settings"].get("seed"), new["settings"].get("seed")
-        why = (f"--seed {sa} in {base['_path']}, --seed {sb} here" if sa != sb else
+        why = (f"--seed {sa} in {_where(base)}, --seed {sb} here" if sa != sb else
                "the same --seed, but no task group in common")
         raise VenturaError(f"the runs share no scenes ({why}): run both with the same --seed "
-                           "and --tasks", new["_path"])
+                           "and --tasks", _where(new))
     groups: dict[str, list] = {}
     for key in shared:
         group = key[2]
