@@ -113,7 +113,8 @@ def compare_runs(base: dict, new: dict | None = None, *, condition: str = "syste
                 raise VenturaError(f"the runs drove their scenes differently ({key}: {va!r} in "
                                    f"{_where(base)}, {vb!r} here); rerun one with the "
                                    f"other's settings", _where(new))
-    same_run = new is base or Path(_where(new)).resolve() == Path(_where(base)).resolve()
+    same_run = new is base or ("_path" in new and "_path" in base and
+                               Path(new["_path"]).resolve() == Path(base["_path"]).resolve())
     if same_run and base_condition == condition:
         raise VenturaError(f"this compares the {condition!r} rollouts with themselves: give "
                            "another run, or --baseline another condition", _where(new))
