@@ -11,7 +11,12 @@ import pytest
 from helpers import run_cli
 from ventura_viz.errors import VenturaError
 from ventura_viz.evaluation.closed_loop import ClosedLoopConfig, evaluate_closed_loop
-from ventura_viz.evaluation.compare import compare_runs, load_run, mcnemar_p
+from ventura_viz.evaluation.compare import (
+    compare_runs,
+    load_run,
+    mcnemar_p,
+    paired_difference_ci95,
+)
 
 
 @pytest.fixture(scope="module")
@@ -34,6 +39,26 @@ def test_mcnemar_exact_p_values():
     assert mcnemar_p(3, 3) == 1.0
 
 
+def test_paired_interval_covers_the_true_difference_about_95_percent_of_the_time():
+    """Newcombe's paired interval on simulated scene outcomes (both succeed, only new, only
+    base, neither): near 95% coverage where the pairs are correlated, as with real planners on
+    shared scenes (ignoring the correlation, or taking it the wrong way round, covers 99-100%:
+    too wide to tell planners apart)."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    for probs, n in (((0.3, 0.15, 0.05, 0.5), 24), ((0.6, 0.1, 0.1, 0.2), 40)):
+        d = probs[1] - probs[2]
+        tables = rng.multinomial(n, probs, size=3000)
+        cover = np.mean([lo <= d <= hi for lo, hi in
+                         (paired_difference_ci95(*map(int, t)) for t in tables)])
+        assert 0.93 <= cover <= 0.975, (probs, cover)
+    assert paired_difference_ci95(0, 0, 0, 0) == (-1.0, 1.0)
+    lo, hi = paired_difference_ci95(3, 5, 0, 16)     # five wins, no loss
+    assert 0 < lo < 5 / 24 < hi < 1
+    assert paired_difference_ci95(24, 0, 0, 0)[0] < 0 < paired_difference_ci95(24, 0, 0, 0)[1]
+
+
 def test_within_a_run_the_oracle_against_straight_ahead(run_dir):
     run = load_run(run_dir)
     res = compare_runs(run, condition="oracle", baseline="straight")
@@ -48,6 +73,8 @@ def test_within_a_run_the_oracle_against_straight_ahead(run_dir):
         assert cell["base_only"] == 0
         assert cell["new_only"] == round(cell["n"] * (1 - cell["base_success"]))
         assert cell["p_value"] == mcnemar_p(cell["new_only"], 0)
+        lo, hi = cell["difference_ci95"]
+        assert lo <= cell["difference"] <= hi
     assert t["obstacle_avoidance"]["new_only"] == 2     # straight ahead hits the obstacle
 
 
@@ -95,7 +122,8 @@ def test_two_runs_pair_scene_by_scene_and_must_drive_alike(run_dir, tmp_path):
 def test_cli_compare(run_dir, tmp_path):
     proc = run_cli("eval", "compare", run_dir, "--condition", "oracle", "--baseline",
                    "straight", check=True)
-    assert "| obstacle avoidance | 2 | 0.00 | 1.00 | +1.00 | 2 | 0 | 0.500 |" in proc.stdout
+    assert "| obstacle avoidance | 2 | 0.00 | 1.00 | +1.00 [" in proc.stdout
+    assert "| 2 | 0 | 0.500 | no clear difference |" in proc.stdout
     (tmp_path / "rerun.json").write_text((run_dir / "results.json").read_text())
     proc = run_cli("eval", "compare", run_dir / "results.json", tmp_path / "rerun.json",
                    "--condition", "straight", "--json", check=True)

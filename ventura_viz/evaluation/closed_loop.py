@@ -459,7 +459,8 @@ def evaluate_scene(spec: SceneSpec, cfg: ClosedLoopConfig, planner_dir=None, gro
 
 
 # -- summaries ---------------------------------------------------------------------------------
-def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+def wilson(successes: int, n: int, z: float = 1.96, rounded: bool = True
+           ) -> tuple[float, float]:
     """The Wilson score 95% interval of a success rate (sound at 0 and at n)."""
     if n == 0:
         return (0.0, 1.0)
@@ -467,7 +468,8 @@ def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
     den = 1 + z * z / n
     mid = (p + z * z / (2 * n)) / den
     half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (round(float(max(0.0, mid - half)), 3), round(float(min(1.0, mid + half)), 3))
+    lo, hi = float(max(0.0, mid - half)), float(min(1.0, mid + half))
+    return (round(lo, 3), round(hi, 3)) if rounded else (lo, hi)
 
 
 def summarise(rows: list[dict], cfg: ClosedLoopConfig) -> dict:

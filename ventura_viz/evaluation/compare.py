@@ -15,7 +15,7 @@ import math
 from pathlib import Path
 
 from ventura_viz.errors import VenturaError
-from ventura_viz.evaluation.closed_loop import CONDITIONS, _group_order
+from ventura_viz.evaluation.closed_loop import CONDITIONS, _group_order, wilson
 
 # Settings that change what a scene is or how it is driven: runs that differ in any of these
 # drive different rollouts from the same seed, so their outcomes do not pair.
@@ -87,6 +87,32 @@ def mcnemar_p(new_only: int, base_only: int) -> float:
     return round(min(1.0, 2 * tail), 4)
 
 
+def paired_difference_ci95(both: int, new_only: int, base_only: int, neither: int
+                           ) -> tuple[float, float]:
+    """95% interval of new rate - base rate on paired outcomes: Newcombe's method 10 (1998),
+    the Wilson intervals of both rates combined with the correlation of the pairs (phi, with
+    its continuity correction). Sound at 0 and at n, unlike the Wald interval."""
+    n = both + new_only + base_only + neither
+    if n == 0:
+        return (-1.0, 1.0)
+    p1, p2 = (both + new_only) / n, (both + base_only) / n
+    l1, u1 = wilson(both + new_only, n, rounded=False)
+    l2, u2 = wilson(both + base_only, n, rounded=False)
+    margins = ((both + new_only) * (base_only + neither) * (both + base_only) *
+               (new_only + neither))
+    phi = 0.0
+    if margins > 0:
+        cross = both * neither - new_only * base_only
+        corrected = cross - n / 2 if cross > n / 2 else cross if cross < 0 else 0.0
+        phi = corrected / math.sqrt(margins)
+    d = p1 - p2
+    lower = d - math.sqrt(max(0.0, (p1 - l1) ** 2 - 2 * phi * (p1 - l1) * (u2 - p2)
+                              + (u2 - p2) ** 2))
+    upper = d + math.sqrt(max(0.0, (p2 - l2) ** 2 - 2 * phi * (p2 - l2) * (u1 - p1)
+                              + (u1 - p1) ** 2))
+    return (round(max(-1.0, lower), 3), round(min(1.0, upper), 3))
+
+
 def _outcomes(res: dict, condition: str) -> dict:
     rows = [r for r in res["rollout_outcomes"] if r.get("condition") == condition]
     if not rows:
@@ -144,9 +170,12 @@ def compare_runs(base: dict, new: dict | None = None, *, condition: str = "syste
         base_only = sum(a[k] and not b[k] for k in keys)
         p = mcnemar_p(new_only, base_only)
         n = len(keys)
+        both = sum(a[k] and b[k] for k in keys)
+        ci = paired_difference_ci95(both, new_only, base_only, n - both - new_only - base_only)
         table[g] = {"n": n, "base_success": round(base_wins / n, 3),
                     "new_success": round(new_wins / n, 3),
                     "difference": round((new_wins - base_wins) / n, 3),
+                    "difference_ci95": ci,
                     "new_only": new_only, "base_only": base_only, "p_value": p,
                     "verdict": ("new better" if p < ALPHA and new_only > base_only else
                                 "base better" if p < ALPHA else "no clear difference")}
@@ -172,13 +201,17 @@ def markdown_comparison(res: dict) -> str:
              "that side succeeded on;",
              f"p: McNemar's exact test on those; a verdict needs p < {res['alpha']} (each row "
              "on its own: with several rows, one",
-             "such row is weak evidence). `all` pools every scene; the mean averages the task "
-             "groups' rates.", "",
-             "| task | n | base | new | difference | new only | base only | p (McNemar) | "
-             "verdict |", "|---|---|---|---|---|---|---|---|---|"]
+             "such row is weak evidence). The interval (Newcombe's) and the exact test may "
+             "disagree at the edge;",
+             "the verdict follows the test. `all` pools every scene; the mean averages the "
+             "task groups' rates.", "",
+             "| task | n | base | new | difference [95% interval] | new only | base only | "
+             "p (McNemar) | verdict |", "|---|---|---|---|---|---|---|---|---|"]
     for g, c in res["table"].items():
+        lo, hi = c["difference_ci95"]
         lines.append(f"| {g.replace('_', ' ')} | {c['n']} | {c['base_success']:.2f} | "
-                     f"{c['new_success']:.2f} | {c['difference']:+.2f} | {c['new_only']} | "
+                     f"{c['new_success']:.2f} | {c['difference']:+.2f} [{lo:+.2f}, {hi:+.2f}] | "
+                     f"{c['new_only']} | "
                      f"{c['base_only']} | {c['p_value']:.3f} | {c['verdict']} |")
     if "mean_of_task_groups_base" in res:
         lines.append(f"\nmean of the task groups ({', '.join(res['task_groups_in_mean'])}): "
