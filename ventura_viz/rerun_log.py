@@ -114,8 +114,9 @@ def blueprint():
 MIN_FREE_BYTES = 8 << 20
 FULL_DISK_BYTES = 1 << 20        # a flush stuck while less than this is free: the disk is full
 # A flush waits in steps of FLUSH_STEP_S; one that writes nothing for STALLED_FLUSH_STEPS steps
-# in a row has stopped for another reason (seen once: `train planner` interrupted during its
-# VAE stage on a stalled machine never exited), and is given up rather than waited on for ever.
+# in a row, with room on the disk, has stopped for some other reason and is given up rather
+# than waited on for ever (a bound only: the hang that prompted it was a test whose child had
+# SIGINT ignored, not a flush).
 FLUSH_STEP_S = 5.0
 STALLED_FLUSH_STEPS = 3
 # Streams whose file writer got stuck all the same (the disk filled from elsewhere): rerun

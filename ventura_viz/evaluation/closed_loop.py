@@ -472,15 +472,20 @@ def wilson(successes: int, n: int, z: float = 1.96, rounded: bool = True
     return (round(lo, 3), round(hi, 3)) if rounded else (lo, hi)
 
 
+def table_groups(group: str) -> tuple[str, ...]:
+    """The table rows a rollout of `group` counts in: its own, and object goal for seen and
+    unseen object goals alike."""
+    return (group, "object_goal") if group.startswith("object_goal_") else (group,)
+
+
 def summarise(rows: list[dict], cfg: ClosedLoopConfig) -> dict:
     """Per task group and condition: success rate with its 95% interval, collision rate,
     time, path length against the route, terrain fractions; flat keys for the benchmarks
     (`{group}_success` for the system, `{group}_success_{condition}` for a baseline)."""
     cells: dict = defaultdict(list)
     for r in rows:
-        cells[(r["group"], r["condition"])].append(r)
-        if r["group"].startswith("object_goal"):
-            cells[("object_goal", r["condition"])].append(r)
+        for g in table_groups(r["group"]):
+            cells[(g, r["condition"])].append(r)
     groups = sorted({g for g, _ in cells}, key=_group_order)
     table: dict = {}
     flat: dict = {}

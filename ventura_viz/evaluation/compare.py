@@ -15,7 +15,7 @@ import math
 from pathlib import Path
 
 from ventura_viz.errors import VenturaError
-from ventura_viz.evaluation.closed_loop import CONDITIONS, _group_order, wilson
+from ventura_viz.evaluation.closed_loop import CONDITIONS, _group_order, table_groups, wilson
 
 # Settings that change what a scene is or how it is driven: runs that differ in any of these
 # drive different rollouts from the same seed, so their outcomes do not pair.
@@ -156,21 +156,17 @@ def compare_runs(base: dict, new: dict | None = None, *, condition: str = "syste
                            "and --tasks", _where(new))
     groups: dict[str, list] = {}
     for key in shared:
-        group = key[2]
-        groups.setdefault(group, []).append(key)
-        if group.startswith("object_goal_"):
-            groups.setdefault("object_goal", []).append(key)
-        groups.setdefault("all", []).append(key)
+        for g in (*table_groups(key[2]), "all"):
+            groups.setdefault(g, []).append(key)
     table = {}
     for g in sorted(groups, key=lambda g: (g == "all", _group_order(g))):
         keys = groups[g]
-        base_wins = sum(a[k] for k in keys)
-        new_wins = sum(b[k] for k in keys)
-        new_only = sum(b[k] and not a[k] for k in keys)
-        base_only = sum(a[k] and not b[k] for k in keys)
-        p = mcnemar_p(new_only, base_only)
         n = len(keys)
         both = sum(a[k] and b[k] for k in keys)
+        new_only = sum(b[k] and not a[k] for k in keys)
+        base_only = sum(a[k] and not b[k] for k in keys)
+        base_wins, new_wins = both + base_only, both + new_only
+        p = mcnemar_p(new_only, base_only)
         ci = paired_difference_ci95(both, new_only, base_only, n - both - new_only - base_only)
         table[g] = {"n": n, "base_success": round(base_wins / n, 3),
                     "new_success": round(new_wins / n, 3),
