@@ -1,8 +1,9 @@
 """Batch auto-labelling: N sample-world recordings labelled serially (`autolabel`) and on a
 local 2-worker Ray cluster (`autolabel --ray local --jobs 2`) in the same run, with default
 labelling settings. Keys: serial_s, ray_s (wall time, the local cluster's start-up and
-shut-down included: what a user waits for), ray_startup_s, ratio_ray_to_serial (target <= 0.65
-on 2 cores), outputs_identical (the label digest of both workspaces: crumbs, masks,
+shut-down included: what a user waits for), ray_startup_s, ray_shutdown_s, ratio_ray_to_serial
+(target <= 0.65 on 2 cores), ratio_ray_to_serial_without_cluster_start_stop (what a run on a
+cluster that is already up would pay), outputs_identical (the label digest of both workspaces: crumbs, masks,
 waypoints, captions), peak_rss_mb_driver (the Ray driver process alone), frames; and, as
 the same machine's reference for what two cores give, the same recordings with
 `autolabel --jobs 2` (two worker processes, no Ray): ratio_jobs_to_serial.
@@ -36,7 +37,7 @@ def run_once(mode: str, ws: str, paths: list[str], jobs: int) -> None:
 
     cfg = AutolabelConfig()
     t0 = time.perf_counter()
-    startup = 0.0
+    startup = shutdown = 0.0
     if mode == "ray":
         import ray
 
@@ -46,7 +47,9 @@ def run_once(mode: str, ws: str, paths: list[str], jobs: int) -> None:
                  logging_level="warning", object_store_memory=256 * 1024 * 1024)
         startup = time.perf_counter() - t0
         results = label_many_ray(ws, [Path(p) for p in paths], cfg)
+        t_stop = time.perf_counter()
         ray.shutdown()
+        shutdown = time.perf_counter() - t_stop
     else:
         results = label_many(ws, [Path(p) for p in paths], cfg,
                              jobs=jobs if mode == "jobs" else 1)
@@ -55,7 +58,7 @@ def run_once(mode: str, ws: str, paths: list[str], jobs: int) -> None:
     if bad:
         raise SystemExit(f"{mode}: {bad}")
     w = Workspace(ws)
-    print(json.dumps({"wall_s": wall, "startup_s": startup,
+    print(json.dumps({"wall_s": wall, "startup_s": startup, "shutdown_s": shutdown,
                       "frames": sum(r["frames"] for r in results),
                       "peak_rss_mb": peak_rss_mb(),
                       "digest": label_digest(w.store)}))
@@ -87,6 +90,12 @@ def main() -> None:
         "ray_s": round(out["ray"]["wall_s"], 2),
         "ray_startup_s": round(out["ray"]["startup_s"], 2),
         "ratio_ray_to_serial": round(out["ray"]["wall_s"] / out["serial"]["wall_s"], 3),
+        "ray_shutdown_s": round(out["ray"]["shutdown_s"], 2),
+        # the labelling alone, without starting and stopping the local cluster (paid once
+        # per cluster, not per run, where one is already up: `--ray ADDRESS`)
+        "ratio_ray_to_serial_without_cluster_start_stop": round(
+            (out["ray"]["wall_s"] - out["ray"]["startup_s"] - out["ray"]["shutdown_s"])
+            / out["serial"]["wall_s"], 3),
         "outputs_identical": out["serial"]["digest"] == out["ray"]["digest"],
         "jobs_s": round(out["jobs"]["wall_s"], 2),
         "ratio_jobs_to_serial": round(out["jobs"]["wall_s"] / out["serial"]["wall_s"], 3),
