@@ -209,6 +209,40 @@ def test_save_load_round_trip(pipe, image, tmp_path):
         PathPlanPipeline.from_pretrained(tmp_path)
 
 
+def test_colour_input_starts_as_the_planner_it_widens_and_then_reads_colours(image, tmp_path):
+    """`add_colour_input` (train planner --colour-input on a trained planner) adds the image's
+    colours, averaged to the latent grid, with zero weights: the widened planner plans exactly
+    what it did. Once those weights are not zero the plan changes; saved and loaded, the
+    planner knows it reads colours from its own UNet config."""
+    from ventura_viz.planner.model import COLOUR_CHANNELS, add_colour_input
+
+    torch.manual_seed(0)
+    p = PathPlanPipeline.tiny(resolution=(48, 64))
+    assert not p.colour_input and p.condition(torch.zeros(1, 3, 48, 64)).shape[1] == 4
+    before = run(p, image).likelihood
+    add_colour_input(p.unet)
+    assert p.colour_input and p.unet.config.in_channels == 8 + COLOUR_CHANNELS
+    np.testing.assert_allclose(run(p, image).likelihood, before, atol=1e-5)
+    # the condition is the VAE latent, then the image averaged over each latent cell
+    x = torch.rand(1, 3, 48, 64) * 2 - 1
+    cond = p.condition(x)
+    assert cond.shape == (1, 4 + COLOUR_CHANNELS, 12, 16)
+    torch.testing.assert_close(cond[0, 4:, 0, 0], x[0, :, :4, :4].mean(dim=(1, 2)))
+    with torch.no_grad():
+        p.unet.conv_in.weight[:, 4:4 + COLOUR_CHANNELS].normal_(0, 0.5)
+    read = run(p, image).likelihood
+    assert not np.allclose(read, before, atol=1e-3)
+    p.save_pretrained(tmp_path / "c")
+    loaded = PathPlanPipeline.from_pretrained(tmp_path / "c")
+    assert loaded.colour_input
+    np.testing.assert_allclose(run(loaded, image).likelihood, read, atol=1e-5)
+    assert add_colour_input(p.unet) is p.unet and p.unet.config.in_channels == 11   # once
+    odd = tiny_unet(384, (12, 16))
+    odd.conv_in = torch.nn.Conv2d(5, 32, 3, padding=1)
+    with pytest.raises(ValueError, match="cannot add colour input"):
+        add_colour_input(odd)
+
+
 def test_sd2_without_weights_says_how_to_get_them(tmp_path):
     with pytest.raises(VenturaError, match="Stable Diffusion 2 weights are not available"):
         PathPlanPipeline.sd2(tmp_path / "no-sd2-here")
@@ -279,11 +313,15 @@ def test_train_planner_and_grounding_end_to_end(labelled_workspace, tmp_path):
     wrong = run_cli("train", "planner", "--data", tmp_path / "ds", "--out", tmp_path / "p2",
                     "--planner", tmp_path / "planner")
     assert wrong.returncode == 2 and "--planner" in wrong.stderr
-    # fine-tuning a trained planner: its VAE is kept (no VAE stage), the UNet starts from it
+    # fine-tuning a trained planner: its VAE is kept (no VAE stage), the UNet starts from it,
+    # here widened to read the image's colours too (and saved so that it knows)
     run_cli("train", "planner", "--data", tmp_path / "ds", "--out", tmp_path / "ft",
             "--init-from", tmp_path / "planner", "--steps", "2", "--batch-size", "2",
-            "--resolution", "48", "64", check=True)
+            "--resolution", "48", "64", "--colour-input", check=True)
     assert not (tmp_path / "ft" / "checkpoint" / "vae").exists()
+    ft = PathPlanPipeline.from_pretrained(tmp_path / "ft")
+    assert ft.colour_input and ft.unet.config.in_channels == 11
+    assert ft(np.zeros((60, 80, 3), np.uint8), "go to the cone").likelihood.shape == (60, 80)
     ft_vae, base_vae = (json.loads((tmp_path / d / "vae" / "config.json").read_text())
                         for d in ("ft", "planner"))
     assert ft_vae["scaling_factor"] == base_vae["scaling_factor"]

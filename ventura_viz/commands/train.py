@@ -50,6 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     pl.add_argument("--contrast-fraction", type=nonnegative_float, default=d.contrast_fraction,
                     help="share of each batch drawn from those samples "
                          f"(default {d.contrast_fraction:g})")
+    pl.add_argument("--colour-input", action="store_true",
+                    help="the UNet also reads the image averaged to the latent grid, so colours "
+                         "the VAE loses reach it (with --init-from: added with zero weights)")
     pl.add_argument("--batch-size", type=positive_int, default=d.batch_size,
                     help=f"batch size (default {d.batch_size})")
     pl.add_argument("--grad-accum", type=positive_int, default=d.grad_accum,
@@ -117,7 +120,8 @@ def _train_planner(args: argparse.Namespace) -> dict:
                              init_from=str(args.init_from) if args.init_from else None,
                              vae_crop=tuple(args.vae_crop) if args.vae_crop else None,
                              contrast_weight=args.contrast_weight,
-                             contrast_fraction=args.contrast_fraction)
+                             contrast_fraction=args.contrast_fraction,
+                             colour_input=args.colour_input)
     return train_planner(args.data, args.out, cfg)
 
 

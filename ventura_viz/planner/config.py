@@ -49,6 +49,9 @@ class PlannerTrainConfig:
             disagree (several instructions for one frame): only the instruction can tell those
             pixels apart, and without the weight they are a few percent of the loss. 0 disables.
         contrast_fraction: share of each batch drawn from those samples (0: uniform sampling).
+        colour_input: the UNet also reads the image area-averaged to the latent grid, so
+            colours the VAE loses reach it; with `init_from` a planner without it is widened
+            with zero weights (it starts out computing what it did).
     """
 
     preset: str = "tiny"
@@ -72,3 +75,4 @@ class PlannerTrainConfig:
     vae_crop: tuple[int, int] | None = None
     contrast_weight: float = 0.0
     contrast_fraction: float = 0.0
+    colour_input: bool = False

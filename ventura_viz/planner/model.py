@@ -39,8 +39,35 @@ def widen_conv_in(unet, in_channels: int = 8):
     return unet
 
 
+COLOUR_CHANNELS = 3
+"""The image itself, area-averaged to the latent grid: what the UNet reads besides the VAE's
+latent when it is built or widened with colour input (`add_colour_input`)."""
+
+
+def add_colour_input(unet, latent_channels: int = 4):
+    """Widen conv_in by `COLOUR_CHANNELS` inputs between the image latent and the noisy mask
+    latent (the order `PathPlanPipeline.condition` and the UNet input use), with zero weights:
+    the widened UNet computes exactly what it did, and fine-tuning can learn to read colours
+    the tiny VAE loses (it turns most colours dark and drops cones and balls)."""
+    old = unet.conv_in
+    want = 2 * latent_channels + COLOUR_CHANNELS
+    if old.in_channels == want:
+        return unet
+    if old.in_channels != 2 * latent_channels:
+        raise ValueError(f"cannot add colour input to a conv_in of {old.in_channels} channels")
+    new = torch.nn.Conv2d(want, old.out_channels, old.kernel_size, old.stride, old.padding)
+    with torch.no_grad():
+        new.weight.zero_()
+        new.weight[:, :latent_channels] = old.weight[:, :latent_channels]
+        new.weight[:, latent_channels + COLOUR_CHANNELS:] = old.weight[:, latent_channels:]
+        new.bias.copy_(old.bias)
+    unet.conv_in = new.to(old.weight.device, old.weight.dtype)
+    unet.register_to_config(in_channels=want)
+    return unet
+
+
 def tiny_unet(cross_attention_dim: int = 384, sample_size=(24, 32), pooled_dim: int | None = 384,
-              time_scale_shift: str = "scale_shift"):
+              time_scale_shift: str = "scale_shift", colour_input: bool = False):
     """Cross-attention on the instruction's tokens at the two coarse levels and, with
     `pooled_dim`, the pooled sentence embedding projected and added to the timestep embedding
     (diffusers' `class_embed_type="projection"`).
@@ -49,7 +76,10 @@ def tiny_unet(cross_attention_dim: int = 384, sample_size=(24, 32), pooled_dim: 
     normalised features (FiLM) instead of only adding a bias ("default"). A text-dependent
     scale per channel followed by the next convolution's channel mix is a dot product between
     each pixel's features and a vector chosen by the instruction - the "where is the named
-    object" map - in one layer; with a bias alone it has to come from higher-order terms."""
+    object" map - in one layer; with a bias alone it has to come from higher-order terms.
+
+    `colour_input`: conv_in also reads the image area-averaged to the latent grid (see
+    `add_colour_input`)."""
     from diffusers import UNet2DConditionModel
 
     extra = {}
@@ -57,7 +87,8 @@ def tiny_unet(cross_attention_dim: int = 384, sample_size=(24, 32), pooled_dim: 
         extra = {"class_embed_type": "projection",
                  "projection_class_embeddings_input_dim": pooled_dim}
     return UNet2DConditionModel(
-        sample_size=sample_size, in_channels=8, out_channels=4,
+        sample_size=sample_size, in_channels=8 + (COLOUR_CHANNELS if colour_input else 0),
+        out_channels=4,
         block_out_channels=(32, 64, 128), layers_per_block=1,
         down_block_types=("DownBlock2D", "CrossAttnDownBlock2D", "CrossAttnDownBlock2D"),
         up_block_types=("CrossAttnUpBlock2D", "CrossAttnUpBlock2D", "UpBlock2D"),

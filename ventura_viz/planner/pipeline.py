@@ -72,13 +72,15 @@ class PathPlanPipeline:
 
     # -- construction --------------------------------------------------------------------------
     @classmethod
-    def tiny(cls, resolution=(96, 128), device: str = "cpu") -> "PathPlanPipeline":
+    def tiny(cls, resolution=(96, 128), device: str = "cpu", colour_input: bool = False
+             ) -> "PathPlanPipeline":
         from ventura_viz.planner.model import make_scheduler, tiny_unet, tiny_vae
 
         text = InstructionEncoder({"type": "minilm", "max_length": 16,
                                    "pooled_scale": 384 ** 0.5}, device=device)
         lat = (resolution[0] // 4, resolution[1] // 4)
-        return cls(tiny_unet(text.dim, lat).to(device), tiny_vae().to(device), text,
+        return cls(tiny_unet(text.dim, lat, colour_input=colour_input).to(device),
+                   tiny_vae().to(device), text,
                    make_scheduler("v_prediction"), resolution=resolution, preset="tiny",
                    device=device)
 
@@ -140,6 +142,25 @@ class PathPlanPipeline:
         """(B, 3, h, w) in [-1, 1] -> latents (posterior mean x scaling factor)."""
         return self.vae.encode(images.to(self.device)).latent_dist.mean * self.latent_scale
 
+    @property
+    def colour_input(self) -> bool:
+        """Does the UNet read the image's colours beside its latent? (Known from the UNet's
+        own config, so every saved planner says it itself.)"""
+        from ventura_viz.planner.model import COLOUR_CHANNELS
+
+        latent = int(self.vae.config.latent_channels)
+        return int(self.unet.config.in_channels) == 2 * latent + COLOUR_CHANNELS
+
+    def condition(self, images: torch.Tensor) -> torch.Tensor:
+        """What the UNet is conditioned on for (B, 3, h, w) images in [-1, 1]: the image
+        latent, and with `colour_input` the image area-averaged to the latent grid."""
+        lat = self.encode_rgb(images)
+        if not self.colour_input:
+            return lat
+        colour = F.interpolate(images.to(self.device, lat.dtype), size=lat.shape[-2:],
+                               mode="area")
+        return torch.cat([lat, colour], dim=1)
+
     def encode_mask(self, masks: torch.Tensor) -> torch.Tensor:
         """(B, 1, h, w) in [0, 1] -> latents."""
         return self.encode_rgb((masks * 2 - 1).repeat(1, 3, 1, 1))
@@ -189,14 +210,15 @@ class PathPlanPipeline:
         uncond = self.text_encoder([""]).to(self.device) if use_cfg else None
         uncond_pool = self.text_encoder.pooled([""]).to(self.device) if use_cfg else None
         timings["text"] = (time.perf_counter() - t0) * 1000
-        # 2. image -> latent
+        # 2. image -> latent (and its colours, for a UNet that reads them)
         t0 = time.perf_counter()
-        img_lat = self.encode_rgb(image_to_tensor(image, self.resolution))
+        img_lat = self.condition(image_to_tensor(image, self.resolution))
         timings["vae_encode"] = (time.perf_counter() - t0) * 1000
         # 3. DDIM, trailing timesteps, eta 0
         ddim = self._ddim(num_steps)
         img_lat = img_lat.repeat(ensemble, 1, 1, 1)
-        latents = torch.randn(img_lat.shape, generator=generator, device="cpu").to(self.device)
+        shape = (ensemble, int(self.vae.config.latent_channels), *img_lat.shape[-2:])
+        latents = torch.randn(shape, generator=generator, device="cpu").to(self.device)
         ctx = cond.repeat(ensemble, 1, 1)
         pool = cond_pool.repeat(ensemble, 1)
         t0 = time.perf_counter()

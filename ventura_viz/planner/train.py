@@ -277,13 +277,18 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
         pipe = PathPlanPipeline.from_pretrained(cfg.init_from, device=device)
         pipe.resolution = tuple(cfg.resolution)
     elif cfg.preset == "tiny":
-        pipe = PathPlanPipeline.tiny(tuple(cfg.resolution), device=device)
+        pipe = PathPlanPipeline.tiny(tuple(cfg.resolution), device=device,
+                                     colour_input=cfg.colour_input)
     elif cfg.preset == "sd2":
         if not cfg.pretrained:
             raise VenturaError("--preset sd2 needs --pretrained (an SD2 folder or hub id)")
         pipe = PathPlanPipeline.sd2(cfg.pretrained, tuple(cfg.resolution), device=device)
     else:
         raise VenturaError(f"unknown preset {cfg.preset!r} (tiny or sd2)")
+    if cfg.colour_input and not pipe.colour_input:
+        from ventura_viz.planner.model import add_colour_input
+
+        add_colour_input(pipe.unet, int(pipe.vae.config.latent_channels))
     ckpt = out / "checkpoint"
     rr = RerunFile(out / "training.rrd", application_id="ventura_viz_training") if main \
         else None
@@ -331,7 +336,7 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
             pipe.vae.requires_grad_(False).eval()
         # 2. latents and text embeddings, computed once with the frozen VAE and text encoder
         with torch.no_grad():
-            img_lat = torch.cat([pipe.encode_rgb(images[i:i + 32])
+            img_lat = torch.cat([pipe.condition(images[i:i + 32])
                                  for i in range(0, len(images), 32)])
             mask_lat = torch.cat([pipe.encode_mask(masks[i:i + 32]) for i in range(0, len(masks),
                                                                                     32)])
