@@ -119,6 +119,31 @@ def test_two_runs_pair_scene_by_scene_and_must_drive_alike(run_dir, tmp_path):
         load_run(tmp_path / "noseed.json")
 
 
+def test_runs_driven_differently_compare_only_when_asked(run_dir, tmp_path):
+    """The same scenes with a shorter time limit (a real second run): refused by default,
+    naming the setting; with settings_may_differ the setting is what is compared, and the
+    output says so. The oracle reaches no goal in 4 s, so every scene it reached at 25 s is
+    one only the base succeeded on."""
+    short = tmp_path / "short"
+    evaluate_closed_loop(ClosedLoopConfig(episodes=2, tasks=("object_goal", "obstacle_avoidance"),
+                                          conditions=("oracle",), time_limit_s=4,
+                                          record="none"), out=short, progress=False)
+    base, new = load_run(run_dir), load_run(short)
+    with pytest.raises(VenturaError, match="time_limit_s.*--settings-may-differ"):
+        compare_runs(base, new, condition="oracle")
+    res = compare_runs(base, new, condition="oracle", settings_may_differ=True)
+    assert res["settings_differ"]["time_limit_s"] == [25.0, 4.0]
+    assert "conditions" not in res["settings_differ"]   # what a run held, not how it drove
+    reached = sum(r["success"] for r in base["rollout_outcomes"] if r["condition"] == "oracle")
+    assert reached == 6 and res["table"]["all"]["base_only"] == reached
+    assert res["table"]["all"]["new_only"] == 0 and res["table"]["all"]["new_success"] == 0
+    proc = run_cli("eval", "compare", run_dir, short, "--condition", "oracle",
+                   "--settings-may-differ", check=True)
+    assert "settings that differ (base -> new): time_limit_s 25 -> 4" in proc.stdout
+    proc = run_cli("eval", "compare", run_dir, short, "--condition", "oracle")
+    assert proc.returncode == 2 and "--settings-may-differ" in proc.stderr
+
+
 def test_cli_compare(run_dir, tmp_path):
     proc = run_cli("eval", "compare", run_dir, "--condition", "oracle", "--baseline",
                    "straight", check=True)

@@ -103,6 +103,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     cmp_.add_argument("--baseline", choices=CONDITIONS,
                       help="compare against this condition (of BASE) instead of BASE's "
                            "--condition; needed with one run")
+    cmp_.add_argument("--settings-may-differ", action="store_true",
+                      help="compare runs that drove the same scenes differently (plan rate, "
+                           "time limit, image size): those settings are then what is compared")
     cmp_.add_argument("--json", action="store_true", help="print the result as JSON")
     cmp_.set_defaults(_mode=_compare)
 
@@ -183,7 +186,8 @@ def _compare(args: argparse.Namespace) -> int:
 
     base = load_run(args.base)
     new = load_run(args.new) if args.new is not None else None
-    res = compare_runs(base, new, condition=args.condition, baseline=args.baseline)
+    res = compare_runs(base, new, condition=args.condition, baseline=args.baseline,
+                       settings_may_differ=args.settings_may_differ)
     print(json.dumps(res) if args.json else markdown_comparison(res), end="\n" if args.json
           else "")
     return 0

@@ -17,9 +17,11 @@ from pathlib import Path
 from ventura_viz.errors import VenturaError
 from ventura_viz.evaluation.closed_loop import CONDITIONS, _group_order, table_groups, wilson
 
-# Settings that change what a scene is or how it is driven: runs that differ in any of these
-# drive different rollouts from the same seed, so their outcomes do not pair.
-# The model settings (planner, guidance, steps, ensemble) are what a comparison compares.
+# Settings that change what the robot sees or how it is driven: a comparison of two planners
+# should not differ in any of these (they would be compared too), so runs that do are refused
+# unless the comparison is meant to be of such a setting (`settings_may_differ`: the scenes are
+# the same, only how they are driven is not). The model settings (planner, guidance, steps,
+# ensemble) are what a comparison compares.
 SCENE_SETTINGS = ("plan_hz", "control_hz", "time_limit_s", "width", "height", "renderer",
                   "simulated_time")
 # The five task groups whose mean the closed-loop targets are read from.
@@ -123,22 +125,34 @@ def _outcomes(res: dict, condition: str) -> dict:
     return {(r["seed"], r["task_type"], r["group"]): bool(r["success"]) for r in rows}
 
 
+# What a run's settings hold besides what it compares: not shown as a difference.
+NOT_COMPARED = ("jobs", "record", "episodes", "tasks", "conditions", "torch_threads_per_scene")
+
+
 def compare_runs(base: dict, new: dict | None = None, *, condition: str = "system",
-                 baseline: str | None = None) -> dict:
+                 baseline: str | None = None, settings_may_differ: bool = False) -> dict:
     """`new`'s `condition` against `base`'s on the scenes both drove; with `new` None,
-    `base`'s `condition` against its own `baseline` condition (say, system vs straight)."""
+    `base`'s `condition` against its own `baseline` condition (say, system vs straight).
+    Runs that drove their scenes differently (`SCENE_SETTINGS`: plan rate, time limit, image
+    size...) are refused unless `settings_may_differ`: then those settings are what is
+    compared, and the result lists them under `settings_differ`."""
     base_condition = baseline or condition
+    differ = {}
     if new is None:
         if baseline is None:
             raise VenturaError("give a second run, or --baseline CONDITION to compare within one")
         new = base
     else:
+        sa, sb = base["settings"], new["settings"]
         for key in SCENE_SETTINGS:
-            va, vb = base["settings"].get(key), new["settings"].get(key)
-            if va != vb:
+            va, vb = sa.get(key), sb.get(key)
+            if va != vb and not settings_may_differ:
                 raise VenturaError(f"the runs drove their scenes differently ({key}: {va!r} in "
                                    f"{_where(base)}, {vb!r} here); rerun one with the "
-                                   f"other's settings", _where(new))
+                                   f"other's settings, or give --settings-may-differ to "
+                                   f"compare the settings themselves", _where(new))
+        differ = {k: [sa.get(k), sb.get(k)] for k in sorted(set(sa) | set(sb))
+                  if k not in NOT_COMPARED and sa.get(k) != sb.get(k)}
     same_run = new is base or ("_path" in new and "_path" in base and
                                Path(new["_path"]).resolve() == Path(base["_path"]).resolve())
     if same_run and base_condition == condition:
@@ -183,7 +197,7 @@ def compare_runs(base: dict, new: dict | None = None, *, condition: str = "syste
             left_out[side][key[2]] += 1
     out = {"base": base_label, "new": new_label, "scenes_compared": len(shared),
            "scenes_left_out": len(set(a) ^ set(b)), "left_out_by_side": left_out,
-           "alpha": ALPHA, "table": table}
+           "alpha": ALPHA, "settings_differ": differ, "table": table}
     if five:
         out["mean_of_task_groups_base"] = round(sum(c["base_success"] for c in five) / len(five), 3)
         out["mean_of_task_groups_new"] = round(sum(c["new_success"] for c in five) / len(five), 3)
@@ -192,7 +206,12 @@ def compare_runs(base: dict, new: dict | None = None, *, condition: str = "syste
 
 
 def markdown_comparison(res: dict) -> str:
-    lines = [f"base: {res['base']}", f"new:  {res['new']}", "",
+    lines = [f"base: {res['base']}", f"new:  {res['new']}"]
+    differ = res.get("settings_differ") or {}
+    if differ:
+        lines.append("settings that differ (base -> new): " + "; ".join(
+            f"{k} {a!r} -> {b!r}" for k, (a, b) in differ.items()))
+    lines += ["",
              "Scene by scene on the scenes both drove. new only / base only: the scenes only "
              "that side succeeded on;",
              f"p: McNemar's exact test on those; a verdict needs p < {res['alpha']} (each row "
