@@ -272,6 +272,26 @@ def test_train_planner_and_grounding_end_to_end(labelled_workspace, tmp_path):
     assert {f.stat().st_mode & 0o777 for f in weights} == {0o666 & ~umask}
     run_cli("train", "grounding", "--data", tmp_path / "ds", "--planner", tmp_path / "planner",
             "--out", tmp_path / "gnd", "--steps", "5", "--max-samples", "4", check=True)
+    # --include-incomplete adds the frames near each recording's end, whose path is shorter
+    # than the waypoints span: the waypoints past its end repeat it, where the robot stops
+    from ventura_viz.datasets.reader import PathPlanDataset
+    from ventura_viz.grounding.config import GroundingTrainConfig
+    from ventura_viz.grounding.train import collect
+
+    ds = PathPlanDataset(tmp_path / "ds", "train")
+    n_complete = sum(bool(r["waypoints_complete"]) for r in ds.rows)
+    assert 0 < n_complete < len(ds.rows)
+    _, _, complete = collect(ds, None, GroundingTrainConfig(plans="labels", max_samples=10_000),
+                             progress=False)
+    _, _, every = collect(ds, None, GroundingTrainConfig(plans="labels", max_samples=10_000,
+                                                         include_incomplete=True),
+                          progress=False)
+    assert len(complete) == n_complete and len(every) == len(ds.rows)
+    ends = np.stack([ds.waypoints(i) for i, r in enumerate(ds.rows)
+                     if not r["waypoints_complete"]])
+    assert (np.abs(ends[:, -1] - ends[:, -2]).max(axis=1) < 1e-6).any()   # the end repeated
+    span = ds.waypoint_spec.count * ds.waypoint_spec.spacing_m
+    assert every[:, -1, :2].norm(dim=1).min() < 0.5 * span   # some stop well short of it
     proc = run_cli("eval", "--data", tmp_path / "ds", "--planner", tmp_path / "planner",
                    "--grounding", tmp_path / "gnd", "--split", "all", "--max-samples", "4",
                    "--json", check=True)

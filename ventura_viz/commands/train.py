@@ -104,6 +104,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                          f"(the design before it) (default {g.plan_channels})")
     gr.add_argument("--no-augment", action="store_true",
                     help="no left-right mirroring, and label masks used as they are")
+    gr.add_argument("--include-incomplete", action="store_true",
+                    help="also learn from frames near a recording's end, whose path is shorter "
+                         "than the waypoints span (the robot stops at its end): right where "
+                         "recordings end at the goal, wrong where a log just stops")
     gr.set_defaults(_train=_train_grounding)
 
 
@@ -134,7 +138,8 @@ def _train_grounding(args: argparse.Namespace) -> dict:
                                planner_steps=args.planner_steps, steps=args.steps,
                                batch_size=args.batch_size, lr=args.lr,
                                max_samples=args.max_samples, seed=args.seed,
-                               plan_channels=args.plan_channels, augment=not args.no_augment)
+                               plan_channels=args.plan_channels, augment=not args.no_augment,
+                               include_incomplete=args.include_incomplete)
     return train_grounding(args.data, args.planner, args.out, cfg)
 
 

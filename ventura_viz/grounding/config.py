@@ -28,6 +28,10 @@ class GroundingTrainConfig:
     seed: int = 0
     plan_channels: int = 32
     """The plan encoder's channels (see GroundingConfig.plan_channels); 0 for the old design."""
+    include_incomplete: bool = False
+    """Also learn from frames near a recording's end, whose remaining path is shorter than the
+    waypoints span (the last point repeated: the robot stops there). Right where recordings
+    end at the goal, as the sample world's task episodes do; wrong where a log just stops."""
     augment: bool = True
     """Mirror samples left-right (image, plan and waypoints' y together) and, when learning
     from labels, blur, erode, dilate and dim the plans, so sharp label masks teach a policy

@@ -26,7 +26,8 @@ def collect(ds, pipe, cfg: GroundingTrainConfig, progress: bool = True):
 
     res = GroundingConfig().resolution
     rng = np.random.default_rng(cfg.seed)
-    valid_idx = [i for i, r in enumerate(ds.rows) if r["waypoints_complete"]]
+    valid_idx = [i for i, r in enumerate(ds.rows) if r["waypoints_complete"] or (
+        cfg.include_incomplete and np.isfinite(ds.waypoints(i)).all())]
     if not valid_idx:
         raise VenturaError("no sample in the export has complete waypoints (no odometry?)")
     idx = rng.permutation(valid_idx)[: cfg.max_samples]
