@@ -3,6 +3,8 @@ one real (tiny) training run through the same code path as the big preset."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -278,6 +280,10 @@ def test_train_planner_and_grounding_end_to_end(labelled_workspace, tmp_path):
     from ventura_viz.grounding.config import GroundingTrainConfig
     from ventura_viz.grounding.train import collect
 
+    # its validation used the val frames with complete waypoints (the same with the flag)
+    val = PathPlanDataset(tmp_path / "ds", "val")
+    gsum = json.loads((tmp_path / "gnd" / "training_summary.json").read_text())
+    assert gsum["val_samples"] == min(200, sum(bool(r["waypoints_complete"]) for r in val.rows))
     ds = PathPlanDataset(tmp_path / "ds", "train")
     n_complete = sum(bool(r["waypoints_complete"]) for r in ds.rows)
     assert 0 < n_complete < len(ds.rows)
@@ -295,8 +301,6 @@ def test_train_planner_and_grounding_end_to_end(labelled_workspace, tmp_path):
     proc = run_cli("eval", "--data", tmp_path / "ds", "--planner", tmp_path / "planner",
                    "--grounding", tmp_path / "gnd", "--split", "all", "--max-samples", "4",
                    "--json", check=True)
-    import json
-
     res = json.loads(proc.stdout.strip().splitlines()[-1])
     for key in ("mean_l2_m", "hausdorff_m", "mask_iou", "baseline_straight_mean_l2_m",
                 "baseline_empty_prompt_mean_l2_m", "baseline_gt_mask_mean_l2_m"):
@@ -342,6 +346,20 @@ def test_train_planner_and_grounding_end_to_end(labelled_workspace, tmp_path):
     ft = PathPlanPipeline.from_pretrained(tmp_path / "ft")
     assert ft.colour_input and ft.unet.config.in_channels == 11
     assert ft(np.zeros((60, 80, 3), np.uint8), "go to the cone").likelihood.shape == (60, 80)
+    assert json.loads((tmp_path / "ft" / "training_summary.json").read_text())["colour_input"]
+    assert "colour input" in (tmp_path / "ft" / "README.md").read_text()
+    # resuming it without the flag would load 11-channel weights into an 8-channel UNet: one
+    # line, before anything in the folder is rewritten
+    record = (tmp_path / "ft" / "training.rrd").read_bytes()
+    bad = run_cli("train", "planner", "--data", tmp_path / "ds", "--out", tmp_path / "ft",
+                  "--init-from", tmp_path / "planner", "--steps", "3", "--batch-size", "2",
+                  "--resolution", "48", "64")
+    assert bad.returncode == 2 and "trained with --colour-input" in bad.stderr, bad.stderr
+    assert "Traceback" not in bad.stderr
+    assert (tmp_path / "ft" / "training.rrd").read_bytes() == record
+    bad = run_cli("train", "planner", "--data", tmp_path / "ds", "--out", tmp_path / "planner",
+                  "--steps", "6", "--colour-input")   # finished, and it does not read colours
+    assert bad.returncode == 2 and "does not read colours" in bad.stderr, bad.stderr
     ft_vae, base_vae = (json.loads((tmp_path / d / "vae" / "config.json").read_text())
                         for d in ("ft", "planner"))
     assert ft_vae["scaling_factor"] == base_vae["scaling_factor"]

@@ -144,13 +144,13 @@ def compare_runs(base: dict, new: dict | None = None, *, condition: str = "syste
         new = base
     else:
         sa, sb = base["settings"], new["settings"]
-        for key in SCENE_SETTINGS:
-            va, vb = sa.get(key), sb.get(key)
-            if va != vb and not settings_may_differ:
-                raise VenturaError(f"the runs drove their scenes differently ({key}: {va!r} in "
-                                   f"{_where(base)}, {vb!r} here); rerun one with the "
-                                   f"other's settings, or give --settings-may-differ to "
-                                   f"compare the settings themselves", _where(new))
+        driven = [f"{k}: {sa.get(k)!r} in {_where(base)}, {sb.get(k)!r} here"
+                  for k in SCENE_SETTINGS if sa.get(k) != sb.get(k)]
+        if driven and not settings_may_differ:
+            raise VenturaError(f"the runs drove their scenes differently ({'; '.join(driven)}); "
+                               "rerun one with the other's settings, or give "
+                               "--settings-may-differ to compare the settings themselves",
+                               _where(new))
         differ = {k: [sa.get(k), sb.get(k)] for k in sorted(set(sa) | set(sb))
                   if k not in NOT_COMPARED and sa.get(k) != sb.get(k)}
     same_run = new is base or ("_path" in new and "_path" in base and

@@ -29,7 +29,11 @@ def collect(ds, pipe, cfg: GroundingTrainConfig, progress: bool = True):
     valid_idx = [i for i, r in enumerate(ds.rows) if r["waypoints_complete"] or (
         cfg.include_incomplete and np.isfinite(ds.waypoints(i)).all())]
     if not valid_idx:
-        raise VenturaError("no sample in the export has complete waypoints (no odometry?)")
+        hint = "" if cfg.include_incomplete else (
+            "; --include-incomplete also learns from frames near a recording's end")
+        raise VenturaError(f"no {ds.split} sample in the export has "
+                           f"{'waypoints' if cfg.include_incomplete else 'complete waypoints'} "
+                           f"(no odometry?){hint}")
     idx = rng.permutation(valid_idx)[: cfg.max_samples]
     imgs, plans, wps = [], [], []
     for i in tqdm(idx, desc=f"plans ({cfg.plans})", disable=not progress):
@@ -137,12 +141,17 @@ def train_grounding(data: str | Path, planner_dir: str | Path | None, out: str |
     summary = {"steps": cfg.steps, "final_loss": float(np.mean(losses[-50:])),
                "train_samples": len(imgs), "waypoints": spec.to_dict(), "plans": plan_source,
                "config": asdict(cfg)}
-    if len(val):
-        vcfg = GroundingTrainConfig(**{**asdict(cfg), "max_samples": 200})
+    # Validation on the val frames with complete waypoints, whatever the training frames were,
+    # so that val L2 compares between runs with and without --include-incomplete.
+    summary["val_samples"] = 0
+    if any(r["waypoints_complete"] for r in val.rows):
+        vcfg = GroundingTrainConfig(**{**asdict(cfg), "max_samples": 200,
+                                       "include_incomplete": False})
         vi, vp, vw = collect(val, pipe, vcfg, progress=False)
         with torch.no_grad():
             pv = model(vi, vp) * spacing
         summary["val_mean_l2_m"] = float((pv - vw).norm(dim=-1).mean())
+        summary["val_samples"] = len(vi)
     model.save_pretrained(out)
     (out / "training_summary.json").write_text(json.dumps(summary, indent=1))
     return summary

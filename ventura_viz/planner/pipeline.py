@@ -250,6 +250,10 @@ class PathPlanPipeline:
 
 def model_card(cfg: dict, pipe: "PathPlanPipeline") -> str:
     params = sum(p.numel() for p in pipe.unet.parameters()) / 1e6
+    inputs = (f"{pipe.unet.config.in_channels} input channels: the image latent, the image "
+              "averaged to the latent grid (colour input), the noisy mask latent"
+              if pipe.colour_input else
+              f"{pipe.unet.config.in_channels} input channels, Marigold widening")
     return f"""---
 library_name: diffusers
 tags: [ventura-viz, path-planning, image-diffusion, navigation]
@@ -257,7 +261,7 @@ tags: [ventura-viz, path-planning, image-diffusion, navigation]
 # ventura-viz planner ({cfg['preset']})
 
 Language-conditioned path planner in the manner of VENTURA: a UNet denoises a path-mask latent
-conditioned on the camera image latent (8 input channels, Marigold widening) and on the token
+conditioned on the camera image latent ({inputs}) and on the token
 embeddings of the instruction ({cfg['text_encoder'].get('type')}).
 
 - resolution: {cfg['resolution'][0]} x {cfg['resolution'][1]} (H x W)

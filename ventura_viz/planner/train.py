@@ -246,6 +246,9 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
     data, out = Path(data), Path(out)
     finished = finished_run(out, cfg.steps)
     if finished is not None:
+        if cfg.colour_input and not finished.get("colour_input"):
+            raise VenturaError("this folder holds a finished planner that does not read "
+                               "colours; --colour-input would need another --out", out)
         return finished
     check_output_folder(out)
     torch.manual_seed(cfg.seed)
@@ -289,6 +292,15 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
         from ventura_viz.planner.model import add_colour_input
 
         add_colour_input(pipe.unet, int(pipe.vae.config.latent_channels))
+    state_path = out / "checkpoint" / "state.pt"
+    if state_path.exists():   # resuming: the checkpoint must fit this UNet (before any write)
+        saved = torch.load(state_path, map_location="cpu", weights_only=False)["unet"]
+        n_saved, n_now = saved["conv_in.weight"].shape[1], pipe.unet.conv_in.in_channels
+        if n_saved != n_now:
+            raise VenturaError(
+                f"the run to resume here was trained {'with' if n_saved > n_now else 'without'} "
+                f"--colour-input ({n_saved} UNet input channels, this run {n_now}): give the "
+                "same --colour-input as that run, or another --out", out)
     ckpt = out / "checkpoint"
     rr = RerunFile(out / "training.rrd", application_id="ventura_viz_training") if main \
         else None
@@ -440,7 +452,8 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                "steps_this_run": step - start, "resumed_from_step": start,
                "final_loss": float(np.mean(history["loss"][-50:]))
                if history["loss"] else None, "val_iou": history["val_iou"],
-               "config": asdict(cfg), "train_samples": len(train), "val_samples": len(val),
+               "config": asdict(cfg), "colour_input": pipe.colour_input,
+               "train_samples": len(train), "val_samples": len(val),
                "contrasted_samples": contrasted}
     if main:
         pipe.save_pretrained(out)
