@@ -181,6 +181,11 @@ class LabelApp:
         import signal
 
         def stop(signum, _frame):
+            # Once: a second signal (`timeout make demo` sends one to the process group and
+            # make forwards another) landing in the cleanup the first one started broke a
+            # lock mid-release (a traceback, or an abort).
+            for sig in (signal.SIGTERM, signal.SIGHUP):
+                signal.signal(sig, signal.SIG_IGN)
             raise SystemExit(128 + signum)
 
         global _main_calls
