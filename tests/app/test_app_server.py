@@ -231,3 +231,20 @@ def test_the_rerun_viewer_shows_the_recording(labelled_workspace, browser):
         assert share >= 0.01, "the viewer should show the recording's camera image"
     finally:
         app.stop()
+
+
+def test_sigterm_while_the_app_is_still_auto_labelling_exits_143(episodes_dir, tmp_path):
+    """SIGTERM a second after start, with the background auto-labeller starting up on a new
+    recording: the app leaves with 143 like Ctrl-C's 130, not an abort at interpreter exit
+    (`terminate called without an active exception`, -6, seen in 2 of 3 tries before)."""
+    recording = sorted(Path(episodes_dir).glob("*.mcap"))[0]
+    for attempt in range(3):
+        app = AppProcess(tmp_path / f"ws{attempt}", paths=[recording]).start()
+        try:
+            time.sleep(1.0)
+            os.kill(app.proc.pid, signal.SIGTERM)
+            out = app.proc.stdout.read()
+            assert app.proc.wait(timeout=30) == 143, out[-2000:]
+            assert "terminate called" not in out and "Traceback" not in out, out[-2000:]
+        finally:
+            app.stop()
