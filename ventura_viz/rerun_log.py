@@ -190,8 +190,7 @@ class RerunFile:
         self._styled: set[str] = set()
         self.filled_masks = filled_masks
         try:
-            self.stream.set_sinks(rr.FileSink(self._tmp), *extra_sinks,
-                                  default_blueprint=blueprint())
+            self._set_sinks(rr.FileSink(self._tmp), *extra_sinks)
             self._log_static_styles()
         except RuntimeError as exc:
             Path(self._tmp).unlink(missing_ok=True)
@@ -199,6 +198,37 @@ class RerunFile:
         except BaseException:   # Ctrl-C / SIGTERM before the caller's `with` holds us
             Path(self._tmp).unlink(missing_ok=True)
             raise
+
+    def _set_sinks(self, *sinks) -> None:
+        """`set_sinks`, bounded: it waits for rerun's file writer to start, which never
+        happens when the disk filled up just before (seen under load: the test's filler won
+        the race and the log waited for ever). Waited on in steps like `_flush`; a stream left
+        waiting is abandoned (its release would wait too), with the error a full disk gives."""
+        import threading
+
+        failed: list[BaseException] = []
+
+        def run() -> None:
+            try:
+                self.stream.set_sinks(*sinks, default_blueprint=blueprint())
+            except BaseException as exc:   # handed to the caller's thread
+                failed.append(exc)
+
+        worker = threading.Thread(target=run, name="rerun-set-sinks", daemon=True)
+        worker.start()
+        for _ in range(STALLED_FLUSH_STEPS):
+            worker.join(FLUSH_STEP_S)
+            if not worker.is_alive():
+                if failed:
+                    raise failed[0]
+                return
+            if free_bytes(self.path.parent) < FULL_DISK_BYTES:
+                break
+        ABANDONED_STREAMS.append(self.stream)
+        if free_bytes(self.path.parent) < MIN_FREE_BYTES:
+            raise RuntimeError("no space left on the device")
+        raise RuntimeError(f"Rerun's file writer did not start in "
+                           f"{STALLED_FLUSH_STEPS * FLUSH_STEP_S:.0f} s")
 
     def _log_static_styles(self) -> None:
         rr = self.rr
