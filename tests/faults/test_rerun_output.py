@@ -66,7 +66,12 @@ def test_a_disk_filling_up_mid_write_is_an_error_not_a_hang(labelled_workspace, 
                 f.write(b"\0" * (1 << 20))
         except OSError:
             pass
-    out_s, err = proc.communicate(timeout=90)
+    try:
+        out_s, err = proc.communicate(timeout=90)
+    except subprocess.TimeoutExpired:
+        proc.kill()   # a hang is the failure; do not leave it running on the small disk
+        proc.communicate()
+        raise
     proc.stderr = err
     assert_one_error(proc, "x.rrd", "no space left")
     (disk / "filler.bin").unlink()
