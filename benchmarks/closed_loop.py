@@ -5,7 +5,9 @@ route, straight ahead). Success rates per task group with 95% Wilson intervals a
 the flat keys are `{group}_success` for the system and `{group}_success_{baseline}`. Paired
 on the same scenes, `{group}_wins_losses_vs_{baseline}` counts the scenes only the system
 (first) or only the baseline (second) succeeded on, and `{group}_p_vs_{baseline}` is McNemar's
-exact p-value of that split (`ventura-viz eval compare`), for straight ahead and the empty prompt.
+exact p-value of that split (`ventura-viz eval compare`), for straight ahead and the empty prompt;
+`{group}_p_adjusted_vs_{baseline}` is the same adjusted with the other task rows (Holm; `all`
+as it is).
 
 Targets (issue 18): object goal seen >= 0.8, >= 0.4 above straight ahead and >= 0.3 above the
 empty prompt; unseen >= 0.7; obstacle avoidance success >= 0.8 with at most half the collisions
@@ -53,6 +55,7 @@ def main() -> None:
             paired = compare_runs(res, condition="system", baseline=baseline)
             for group, cell in paired["table"].items():
                 res[f"{group}_p_vs_{baseline}"] = cell["p_value"]
+                res[f"{group}_p_adjusted_vs_{baseline}"] = cell["p_adjusted"]
                 res[f"{group}_wins_losses_vs_{baseline}"] = [cell["new_only"],
                                                              cell["base_only"]]
     res.pop("rollout_outcomes")

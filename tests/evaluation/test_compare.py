@@ -13,6 +13,7 @@ from ventura_viz.errors import VenturaError
 from ventura_viz.evaluation.closed_loop import ClosedLoopConfig, evaluate_closed_loop
 from ventura_viz.evaluation.compare import (
     compare_runs,
+    holm_adjusted,
     load_run,
     mcnemar_p,
     paired_difference_ci95,
@@ -37,6 +38,46 @@ def test_mcnemar_exact_p_values():
     want = 2 * sum(math.comb(14, i) for i in range(6)) / 2 ** 14  # 9 against 5
     assert mcnemar_p(9, 5) == pytest.approx(want, abs=1e-4) and 0.42 < want < 0.43
     assert mcnemar_p(3, 3) == 1.0
+
+
+def test_holm_adjustment_by_hand():
+    # sorted 0.01, 0.03, 0.04, 0.5: times 4, 3, 2, 1, each at least the one before
+    got = holm_adjusted({"a": 0.01, "b": 0.04, "c": 0.03, "d": 0.5})
+    assert got == {"a": 0.04, "c": 0.09, "b": 0.09, "d": 0.5}
+    assert holm_adjusted({"a": 0.6, "b": 0.7}) == {"a": 1.0, "b": 1.0}
+    assert holm_adjusted({}) == {}
+
+
+def _run_of(outcomes: list[tuple[str, bool]], seed0: int = 0) -> dict:
+    """A results dict as `eval closed-loop` writes it, from (group, success) per scene."""
+    rows = [{"seed": seed0 + i, "task_type": g.replace("_seen", "").replace("_unseen", ""),
+             "group": g, "condition": "system", "success": ok}
+            for i, (g, ok) in enumerate(outcomes)]
+    return {"settings": {"seed": 0}, "rollout_outcomes": rows}
+
+
+def test_a_task_row_under_005_alone_is_no_verdict_among_several():
+    """Six task rows: spatial wins 6 of 6 discordant scenes (p 0.031) and nothing else
+    differs; adjusted with its family, 0.031 is no verdict. The pooled row is tested as it is."""
+    groups = ("object_goal_seen", "object_goal_unseen", "obstacle_avoidance",
+              "terrain_preference", "spatial")
+    base = [(g, i % 2 == 0) for g in groups for i in range(8)]    # 4 of 8 in every group
+    spatial = [i for i, (g, _) in enumerate(base) if g == "spatial"]
+    # new reaches every spatial scene; base fails two more of them than it did
+    new = [(g, ok or i in spatial) for i, (g, ok) in enumerate(base)]
+    base2 = [(g, ok and i not in spatial[:4]) for i, (g, ok) in enumerate(base)]
+    res = compare_runs(_run_of(base2), _run_of(new))
+    sp = res["table"]["spatial"]
+    assert (sp["new_only"], sp["base_only"]) == (6, 0)
+    assert sp["p_value"] == pytest.approx(0.0312, abs=1e-4)
+    assert sp["p_adjusted"] > 0.05 and sp["verdict"] == "no clear difference"
+    al = res["table"]["all"]
+    assert al["p_adjusted"] == al["p_value"] == sp["p_value"]
+    assert al["verdict"] == "new better"
+    # alone in its family (only spatial driven), the same split is a verdict
+    only = compare_runs(_run_of([x for x in base2 if x[0] == "spatial"]),
+                        _run_of([x for x in new if x[0] == "spatial"]))
+    assert only["table"]["spatial"]["verdict"] == "new better"
 
 
 def test_paired_interval_covers_the_true_difference_about_95_percent_of_the_time():
@@ -148,7 +189,7 @@ def test_cli_compare(run_dir, tmp_path):
     proc = run_cli("eval", "compare", run_dir, "--condition", "oracle", "--baseline",
                    "straight", check=True)
     assert "| obstacle avoidance | 2 | 0.00 | 1.00 | +1.00 [" in proc.stdout
-    assert "| 2 | 0 | 0.500 | no clear difference |" in proc.stdout
+    assert "| 2 | 0 | 0.500 | " in proc.stdout and "p adj." in proc.stdout
     (tmp_path / "rerun.json").write_text((run_dir / "results.json").read_text())
     proc = run_cli("eval", "compare", run_dir / "results.json", tmp_path / "rerun.json",
                    "--condition", "straight", "--json", check=True)

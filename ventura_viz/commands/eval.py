@@ -92,8 +92,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "one), or with one run and --baseline, its --condition against its own baseline "
         "condition (e.g. system against straight). Per task group: both success rates, the "
         "difference with its 95% interval (Newcombe's, for paired rates), the discordant "
-        "scenes and McNemar's exact p-value, so that a difference "
-        "chance gives at this many scenes is not taken for an improvement.")
+        "scenes and McNemar's exact p-value (the task rows' adjusted together, Holm's "
+        "method, for the verdicts), so that a difference chance gives at this many scenes "
+        "is not taken for an improvement.")
     cmp_.add_argument("base", type=Path, metavar="BASE",
                       help="a closed-loop --out folder (or its results.json): the reference")
     cmp_.add_argument("new", type=Path, nargs="?", metavar="NEW",

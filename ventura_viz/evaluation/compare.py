@@ -89,6 +89,19 @@ def mcnemar_p(new_only: int, base_only: int) -> float:
     return round(min(1.0, 2 * tail), 4)
 
 
+def holm_adjusted(p_values: dict[str, float]) -> dict[str, float]:
+    """Holm's step-down adjustment (1979) of a family of p-values: the smallest times m, the
+    next times m - 1, ..., each at least its predecessor's, capped at 1. A row whose adjusted
+    p is under alpha is significant with the chance of any false verdict in the family at
+    most alpha, whatever the rows' dependence (the object-goal row overlaps its parts)."""
+    order = sorted(p_values, key=lambda k: p_values[k])
+    m, running, out = len(order), 0.0, {}
+    for i, k in enumerate(order):
+        running = max(running, min(1.0, (m - i) * p_values[k]))
+        out[k] = round(running, 4)
+    return out
+
+
 def paired_difference_ci95(both: int, new_only: int, base_only: int, neither: int
                            ) -> tuple[float, float]:
     """95% interval of new rate - base rate on paired outcomes: Newcombe's method 10 (1998),
@@ -180,15 +193,22 @@ def compare_runs(base: dict, new: dict | None = None, *, condition: str = "syste
         new_only = sum(b[k] and not a[k] for k in keys)
         base_only = sum(a[k] and not b[k] for k in keys)
         base_wins, new_wins = both + base_only, both + new_only
-        p = mcnemar_p(new_only, base_only)
         ci = paired_difference_ci95(both, new_only, base_only, n - both - new_only - base_only)
         table[g] = {"n": n, "base_success": round(base_wins / n, 3),
                     "new_success": round(new_wins / n, 3),
                     "difference": round((new_wins - base_wins) / n, 3),
                     "difference_ci95": ci,
-                    "new_only": new_only, "base_only": base_only, "p_value": p,
-                    "verdict": ("new better" if p < ALPHA and new_only > base_only else
-                                "base better" if p < ALPHA else "no clear difference")}
+                    "new_only": new_only, "base_only": base_only,
+                    "p_value": mcnemar_p(new_only, base_only)}
+    # `all` is the one question asked of every comparison, tested as it is; the task rows are
+    # a family of several, so their verdicts read Holm-adjusted p-values (one row at 0.04
+    # among six is what chance gives about a fifth of the time).
+    family = holm_adjusted({g: c["p_value"] for g, c in table.items() if g != "all"})
+    for g, c in table.items():
+        p = family.get(g, c["p_value"])
+        c["p_adjusted"] = p
+        c["verdict"] = ("new better" if p < ALPHA and c["new_only"] > c["base_only"] else
+                        "base better" if p < ALPHA else "no clear difference")
     five = [table[g] for g in TASK_GROUPS if g in table]
     left_out = {}
     for side, only in (("base", set(a) - set(b)), ("new", set(b) - set(a))):
@@ -197,7 +217,8 @@ def compare_runs(base: dict, new: dict | None = None, *, condition: str = "syste
             left_out[side][key[2]] += 1
     out = {"base": base_label, "new": new_label, "scenes_compared": len(shared),
            "scenes_left_out": len(set(a) ^ set(b)), "left_out_by_side": left_out,
-           "alpha": ALPHA, "settings_differ": differ, "table": table}
+           "alpha": ALPHA, "adjustment": "holm over the task rows; all as it is",
+           "settings_differ": differ, "table": table}
     if five:
         out["mean_of_task_groups_base"] = round(sum(c["base_success"] for c in five) / len(five), 3)
         out["mean_of_task_groups_new"] = round(sum(c["new_success"] for c in five) / len(five), 3)
@@ -214,20 +235,23 @@ def markdown_comparison(res: dict) -> str:
     lines += ["",
              "Scene by scene on the scenes both drove. new only / base only: the scenes only "
              "that side succeeded on;",
-             f"p: McNemar's exact test on those; a verdict needs p < {res['alpha']} (each row "
-             "on its own: with several rows, one",
-             "such row is weak evidence). The interval (Newcombe's) and the exact test may "
-             "disagree at the edge;",
-             "the verdict follows the test. `all` pools every scene; the mean averages the "
-             "task groups' rates.", "",
+             "p: McNemar's exact test on those; p adj.: the task rows' p-values adjusted "
+             "together (Holm), since with",
+             "several rows one of them falls under 0.05 by chance far more often than 1 in 20; "
+             f"a verdict needs p adj. < {res['alpha']}.",
+             "`all` pools every scene and is tested as it is. The interval (Newcombe's, "
+             "unadjusted) and the exact test may",
+             "disagree at the edge; the verdict follows the test. The mean averages the task "
+             "groups' rates.", "",
              "| task | n | base | new | difference [95% interval] | new only | base only | "
-             "p (McNemar) | verdict |", "|---|---|---|---|---|---|---|---|---|"]
+             "p (McNemar) | p adj. | verdict |", "|---|---|---|---|---|---|---|---|---|---|"]
     for g, c in res["table"].items():
         lo, hi = c["difference_ci95"]
         lines.append(f"| {g.replace('_', ' ')} | {c['n']} | {c['base_success']:.2f} | "
                      f"{c['new_success']:.2f} | {c['difference']:+.2f} [{lo:+.2f}, {hi:+.2f}] | "
                      f"{c['new_only']} | "
-                     f"{c['base_only']} | {c['p_value']:.3f} | {c['verdict']} |")
+                     f"{c['base_only']} | {c['p_value']:.3f} | "
+                     f"{c.get('p_adjusted', c['p_value']):.3f} | {c['verdict']} |")
     if "mean_of_task_groups_base" in res:
         lines.append(f"\nmean of the task groups ({', '.join(res['task_groups_in_mean'])}): "
                      f"base {res['mean_of_task_groups_base']:.2f}, new "
