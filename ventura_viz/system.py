@@ -40,6 +40,20 @@ class PlanningSystem:
         return out
 
 
+def model_label(folder: str | Path | None, bundled: Path) -> str:
+    """How a run records the model it used: 'bundled' for the bundled folder however it was
+    named (left out, or its path), else the folder as given, so that two runs of one model
+    compare as the same."""
+    if folder is None or str(folder) == "bundled":
+        return "bundled"
+    try:
+        if Path(folder).resolve() == bundled.resolve():
+            return "bundled"
+    except OSError:
+        pass
+    return str(folder)
+
+
 def load_system(planner_dir: str | Path | None = None,
                 grounding_dir: str | Path | None = None) -> PlanningSystem:
     """The planner and grounding policy in these folders (default: the bundled ones); without

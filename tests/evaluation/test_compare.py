@@ -170,7 +170,8 @@ def test_runs_driven_differently_compare_only_when_asked(run_dir, tmp_path):
                                           conditions=("oracle",), time_limit_s=4,
                                           record="none"), out=short, progress=False)
     base, new = load_run(run_dir), load_run(short)
-    with pytest.raises(VenturaError, match="time_limit_s.*--settings-may-differ"):
+    with pytest.raises(VenturaError,
+                       match=r"time_limit_s \(--time-limit\).*--settings-may-differ"):
         compare_runs(base, new, condition="oracle")
     res = compare_runs(base, new, condition="oracle", settings_may_differ=True)
     assert res["settings_differ"]["time_limit_s"] == [25.0, 4.0]
@@ -180,9 +181,42 @@ def test_runs_driven_differently_compare_only_when_asked(run_dir, tmp_path):
     assert res["table"]["all"]["new_only"] == 0 and res["table"]["all"]["new_success"] == 0
     proc = run_cli("eval", "compare", run_dir, short, "--condition", "oracle",
                    "--settings-may-differ", check=True)
-    assert "settings that differ (base -> new): time_limit_s 25 -> 4" in proc.stdout
+    assert "settings that differ (base -> new): time_limit_s (--time-limit) 25 -> 4" \
+        in proc.stdout
     proc = run_cli("eval", "compare", run_dir, short, "--condition", "oracle")
     assert proc.returncode == 2 and "--settings-may-differ" in proc.stderr
+
+
+def test_settings_differ_names_one_model_one_way_and_leaves_out_what_follows(run_dir, tmp_path):
+    """The bundled planner named by its folder in one run and left out in the other is the
+    same model, not a difference; a plan rate that differs lists plan_hz, not also the
+    effective rate that follows from it."""
+    from ventura_viz.system import BUNDLED_PLANNER
+
+    run = load_run(run_dir)
+    assert run["settings"]["planner"] == "bundled"
+    raw = json.loads((run_dir / "results.json").read_text())
+    raw["settings"]["planner"] = str(BUNDLED_PLANNER)     # as runs before the fix wrote it
+    raw["settings"]["guidance"] = 2.0
+    raw["settings"]["plan_hz"] = 4.0
+    raw["settings"]["plan_hz_effective"] = 4.0
+    (tmp_path / "named.json").write_text(json.dumps(raw))
+    res = compare_runs(run, load_run(tmp_path / "named.json"), condition="straight",
+                       settings_may_differ=True)
+    assert "planner" not in res["settings_differ"]
+    assert res["settings_differ"]["plan_hz"] == [2.0, 4.0]
+    assert res["settings_differ"]["guidance"] == [None, 2.0]
+    assert "plan_hz_effective" not in res["settings_differ"]
+    raw["settings"]["planner"] = str(tmp_path / "my_planner")
+    (tmp_path / "mine.json").write_text(json.dumps(raw))
+    res = compare_runs(run, load_run(tmp_path / "mine.json"), condition="straight",
+                       settings_may_differ=True)
+    assert res["settings_differ"]["planner"] == ["bundled", str(tmp_path / "my_planner")]
+
+
+def test_comparing_a_condition_a_run_lacks_says_so(run_dir):
+    with pytest.raises(VenturaError, match="no 'system' rollouts in this run"):
+        compare_runs(load_run(run_dir), load_run(run_dir))
 
 
 def test_cli_compare(run_dir, tmp_path):

@@ -33,6 +33,7 @@ import numpy as np
 
 from ventura_viz.errors import VenturaError, check_output_folder
 from ventura_viz.metrics import straight_ahead
+from ventura_viz.system import BUNDLED_GROUNDING, BUNDLED_PLANNER, model_label
 from ventura_viz.vocab import (
     GROUND_TRUTH_MASK_TOPIC,
     GROUND_TRUTH_TASK_TOPIC,
@@ -628,8 +629,8 @@ def _evaluate(cfg: ClosedLoopConfig, planner_dir, grounding_dir, guidance: float
     result = summarise(rows, cfg)
     result["settings"] = {**{k: (list(v) if isinstance(v, tuple) else v)
                              for k, v in asdict(cfg).items()},
-                          "planner": str(planner_dir or "bundled"),
-                          "grounding": str(grounding_dir or "bundled"),
+                          "planner": model_label(planner_dir, BUNDLED_PLANNER),
+                          "grounding": model_label(grounding_dir, BUNDLED_GROUNDING),
                           "simulated_time": "planning takes no simulated time",
                           "renderer": "MuJoCo sample world, flat ground, nominal camera mount",
                           "guidance_used": guidance,

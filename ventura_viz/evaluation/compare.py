@@ -16,6 +16,7 @@ from pathlib import Path
 
 from ventura_viz.errors import VenturaError
 from ventura_viz.evaluation.closed_loop import CONDITIONS, _group_order, table_groups, wilson
+from ventura_viz.system import BUNDLED_GROUNDING, BUNDLED_PLANNER, model_label
 
 # Settings that change what the robot sees or how it is driven: a comparison of two planners
 # should not differ in any of these (they would be compared too), so runs that do are refused
@@ -28,6 +29,12 @@ SCENE_SETTINGS = ("plan_hz", "control_hz", "time_limit_s", "width", "height", "r
 TASK_GROUPS = ("object_goal_seen", "object_goal_unseen", "obstacle_avoidance",
                "terrain_preference", "spatial")
 ALPHA = 0.05
+# The `eval closed-loop` flags that set some of them, to name in messages.
+SETTING_FLAGS = {"plan_hz": "--plan-hz", "time_limit_s": "--time-limit", "seed": "--seed",
+                 "steps": "--steps", "guidance": "--guidance", "ensemble": "--ensemble",
+                 "planner": "--planner", "grounding": "--grounding"}
+# Settings that follow from others: listed as a difference only where their source is not.
+DERIVED_FROM = {"plan_hz_effective": "plan_hz", "guidance_used": "guidance"}
 
 
 def load_run(path: str | Path) -> dict:
@@ -142,6 +149,31 @@ def _outcomes(res: dict, condition: str) -> dict:
 NOT_COMPARED = ("jobs", "record", "episodes", "tasks", "conditions", "torch_threads_per_scene")
 
 
+def _named(key: str) -> str:
+    """A setting as a person set it: `time_limit_s (--time-limit)`."""
+    return f"{key} ({SETTING_FLAGS[key]})" if key in SETTING_FLAGS else key
+
+
+def _setting(settings: dict, key: str):
+    """A run's setting, with the bundled models named one way whichever way the run named
+    them (runs before `model_label` recorded the bundled folder's path when it was given)."""
+    v = settings.get(key)
+    if key == "planner" and v is not None:
+        return model_label(v, BUNDLED_PLANNER)
+    if key == "grounding" and v is not None:
+        return model_label(v, BUNDLED_GROUNDING)
+    return v
+
+
+def _settings_differ(sa: dict, sb: dict) -> dict:
+    """{setting: [base, new]} for what the runs did differently, besides what is not compared
+    and what follows from a setting already listed."""
+    keys = [k for k in sorted(set(sa) | set(sb))
+            if k not in NOT_COMPARED and _setting(sa, k) != _setting(sb, k)]
+    return {k: [_setting(sa, k), _setting(sb, k)] for k in keys
+            if DERIVED_FROM.get(k) not in keys}
+
+
 def compare_runs(base: dict, new: dict | None = None, *, condition: str = "system",
                  baseline: str | None = None, settings_may_differ: bool = False) -> dict:
     """`new`'s `condition` against `base`'s on the scenes both drove; with `new` None,
@@ -157,15 +189,15 @@ def compare_runs(base: dict, new: dict | None = None, *, condition: str = "syste
         new = base
     else:
         sa, sb = base["settings"], new["settings"]
-        driven = [f"{k}: {sa.get(k)!r} in {_where(base)}, {sb.get(k)!r} here"
+        driven = [f"{_named(k)}: {sa.get(k)!r} in {_where(base)}, {sb.get(k)!r} here"
                   for k in SCENE_SETTINGS if sa.get(k) != sb.get(k)]
         if driven and not settings_may_differ:
             raise VenturaError(f"the runs drove their scenes differently ({'; '.join(driven)}); "
                                "rerun one with the other's settings, or give "
                                "--settings-may-differ to compare the settings themselves",
                                _where(new))
-        differ = {k: [sa.get(k), sb.get(k)] for k in sorted(set(sa) | set(sb))
-                  if k not in NOT_COMPARED and sa.get(k) != sb.get(k)}
+        differ = _settings_differ(sa, sb)
+    _outcomes(new, condition)   # a condition the run lacks says so before anything else
     same_run = new is base or ("_path" in new and "_path" in base and
                                Path(new["_path"]).resolve() == Path(base["_path"]).resolve())
     if same_run and base_condition == condition:
@@ -231,7 +263,7 @@ def markdown_comparison(res: dict) -> str:
     differ = res.get("settings_differ") or {}
     if differ:
         lines.append("settings that differ (base -> new): " + "; ".join(
-            f"{k} {a!r} -> {b!r}" for k, (a, b) in differ.items()))
+            f"{_named(k)} {a!r} -> {b!r}" for k, (a, b) in differ.items()))
     lines += ["",
              "Scene by scene on the scenes both drove. new only / base only: the scenes only "
              "that side succeeded on;",
