@@ -265,6 +265,19 @@ def test_train_planner_and_grounding_end_to_end(labelled_workspace, tmp_path):
             "--contrast-fraction", "0.5", check=True)
     assert (tmp_path / "planner" / "training.rrd").exists()
     assert (tmp_path / "planner" / "checkpoint" / "state.pt").exists()
+    psum = json.loads((tmp_path / "planner" / "training_summary.json").read_text())
+    assert psum["val_iou_measured_on"] == "val" and psum["val_samples"] > 0
+    # an export without val frames still trains, and says what its validation measured
+    export_dataset(labelled_workspace, tmp_path / "ds_noval",
+                   ExportOptions(statuses=("unreviewed",), mask_source="ground_truth",
+                                 stride=12, fractions=(1.0, 0.0, 0.0)))
+    proc = run_cli("train", "planner", "--data", tmp_path / "ds_noval", "--out",
+                   tmp_path / "planner_noval", "--steps", "2", "--vae-steps", "2",
+                   "--batch-size", "2", "--val-every", "2", "--resolution", "48", "64",
+                   "--vae-crop", "24", "32", check=True)
+    assert "no val samples" in proc.stderr and "training frames" in proc.stderr
+    psum = json.loads((tmp_path / "planner_noval" / "training_summary.json").read_text())
+    assert psum["val_iou_measured_on"] == "train" and psum["val_samples"] == 0
     import os
 
     umask = os.umask(0)

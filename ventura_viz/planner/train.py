@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import sys
 from dataclasses import asdict
 from pathlib import Path
 
@@ -272,6 +273,13 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
     val = _load_split(data, "val", cfg.resolution)
     if len(train) == 0:
         raise VenturaError("the export has no training samples", data)
+    # Without val frames the progress check still runs, on training frames; it then measures
+    # fit, not generalisation, and the run says so (stderr, training_summary.json).
+    validated_on = "val" if len(val) else "train"
+    if not len(val) and main:
+        print(f"note: {data} has no val samples: the validation IoU is measured on training "
+              "frames (an optimistic figure); export with a val split to measure it",
+              file=sys.stderr)
     if cfg.init_from and not (Path(cfg.init_from) / "planner_config.json").exists():
         raise VenturaError("--init-from needs a planner folder (with planner_config.json)",
                            cfg.init_from)
@@ -422,7 +430,8 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                 if main and (step % cfg.val_every == 0 or step == cfg.steps):
                     pipe.unet = acc.unwrap_model(unet)
                     pipe.unet.eval()
-                    iou, samples = validate(pipe, val if len(val) else train, cfg.val_samples)
+                    iou, samples = validate(pipe, val if validated_on == "val" else train,
+                                            cfg.val_samples)
                     pipe.unet.train()
                     history["val_iou"].append((step, iou))
                     log("val/mask_iou", iou, step)
@@ -454,7 +463,7 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                if history["loss"] else None, "val_iou": history["val_iou"],
                "config": asdict(cfg), "colour_input": pipe.colour_input,
                "train_samples": len(train), "val_samples": len(val),
-               "contrasted_samples": contrasted}
+               "val_iou_measured_on": validated_on, "contrasted_samples": contrasted}
     if main:
         pipe.save_pretrained(out)
         (out / "training_summary.json").write_text(json.dumps(summary, indent=1, default=str))
