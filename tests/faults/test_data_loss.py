@@ -397,3 +397,28 @@ def test_export_never_lands_among_the_workspace_files(labelled_workspace):
         assert_one_error(run_cli("export", "-w", ws.root, "--out", ws.root / inside),
                          "inside the workspace but not under its exports/")
     run_cli("export", "-w", ws.root, "--out", ws.root / "exports" / "ok", check=True)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_while_a_finished_job_winds_down_keeps_its_status(episodes_dir, tmp_path, sig):
+    """Ctrl-C just after a job finished, while the interpreter joins its threads (a process
+    pool's, in `export --jobs 2`), printed a threading traceback or ended the process by the
+    signal (status -2) after a complete export. Now the finished job's status stands. The
+    joined thread here is one that sleeps, started before the command runs."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "slow_exit.py"
+    script.write_text("import sys, threading, time\n"
+                      "threading.Thread(target=time.sleep, args=(6,)).start()\n"
+                      "from ventura_viz.commands import main\n"
+                      "sys.exit(main(sys.argv[1:]))\n")
+    mcap = sorted(episodes_dir.glob("*.mcap"))[0]
+    proc = subprocess.Popen([sys.executable, str(script), "info", str(mcap)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline()        # the job has printed: it is done or nearly
+    time.sleep(1.5)
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, (proc.returncode, err)
+    assert "Traceback" not in err

@@ -74,6 +74,26 @@ def terminate_like_ctrl_c() -> None:
     signal.signal(signal.SIGTERM, on_term)
 
 
+def leave_early_on_a_signal(code: int) -> None:
+    """The job is done and its outputs are in place: Ctrl-C or SIGTERM while the interpreter
+    winds down (joining a process pool's threads, releasing streams) ends it with the job's
+    own status, where Python's default killed it by the signal (status -2, as if the job had
+    been stopped) and could print a traceback from the clean-up."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def leave(signum, frame):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+
+    signal.signal(signal.SIGINT, leave)
+    signal.signal(signal.SIGTERM, leave)
+
+
 def main(argv: list[str] | None = None) -> int:
     import sqlite3
 
@@ -88,7 +108,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     terminate_like_ctrl_c()
     try:
-        return int(args._run(args) or 0)
+        code = int(args._run(args) or 0)
+        leave_early_on_a_signal(code)
+        return code
     except VenturaError as exc:
         print(f"ventura-viz: error: {exc}", file=sys.stderr)
         _exit_now_if_rerun_is_stuck(2)
