@@ -44,3 +44,24 @@ def check_output_folder(out: Path) -> None:
     or not exist yet: one line, before any work."""
     if out.exists() and not out.is_dir():
         raise VenturaError("--out is a file; give a folder", out)
+
+
+def check_run_folder(out: Path, own: frozenset[str], markers: frozenset[str], what: str) -> None:
+    """A training run's `--out`: new, empty, or a folder of an earlier run of the same kind
+    (resumed or left as it is). A folder with anything else in it is refused before any
+    write: a run would overwrite its files (a README.md became a model card) or mix model
+    files into an export or a workspace. `own`: the names a run writes; `markers`: those
+    only such a run has. Hidden entries (temp files) are not counted."""
+    check_output_folder(out)
+    if not out.is_dir():
+        return
+    entries = [p.name for p in out.iterdir() if not p.name.startswith(".")]
+    if not entries:
+        return
+    foreign = sorted(n for n in entries if n not in own)
+    if foreign or not any(n in markers for n in entries):
+        shown = ", ".join(foreign[:4] or sorted(entries)[:4]) + (", ..." if len(foreign) > 4
+                                                                   else "")
+        raise VenturaError(f"--out holds files that are not from a {what} run ({shown}); "
+                           "training would overwrite or mix with them: give a new or empty "
+                           "folder", out)

@@ -205,3 +205,27 @@ def test_nonsense_numbers_are_one_line(args, needle, tmp_path):
     stderr = out.stderr
     assert out.returncode == 2 and "Traceback" not in stderr, stderr
     assert needle in stderr, stderr
+
+
+@pytest.mark.parametrize("kind", ["planner", "grounding"])
+def test_training_never_writes_into_a_folder_of_other_files(kind, tmp_path):
+    """`--out` of a training run: a folder holding anything but an earlier run of that kind
+    (a project's README.md, an export, a workspace) is refused before any write; the README
+    used to become the model card. Empty and new folders are fine (checked by the training
+    tests), and so is an earlier run's folder (resumed, or left as it is)."""
+    proj = tmp_path / "proj"
+    proj.mkdir()
+    (proj / "README.md").write_text("my notes\n")
+    proc = run_cli("train", kind, "--data", tmp_path / "export", "--out", proj, "--steps", "2")
+    assert_one_error(proc, str(proj))
+    assert "not from a" in proc.stderr and "README.md" in proc.stderr
+    assert (proj / "README.md").read_text() == "my notes\n"
+    assert sorted(p.name for p in proj.iterdir()) == ["README.md"]
+    export = tmp_path / "export"
+    export.mkdir()
+    (export / "dataset.json").write_text("{}")
+    (export / "samples.parquet").write_bytes(b"PAR1")
+    proc = run_cli("train", kind, "--data", export, "--out", export, "--steps", "2")
+    assert_one_error(proc, str(export))
+    assert "dataset.json" in proc.stderr
+    assert sorted(p.name for p in export.iterdir()) == ["dataset.json", "samples.parquet"]

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ventura_viz.errors import VenturaError, check_output_folder
+from ventura_viz.errors import VenturaError, check_run_folder
 from ventura_viz.grounding.config import GroundingTrainConfig
 
 
@@ -79,6 +79,11 @@ def augment(images: torch.Tensor, plans: torch.Tensor, targets: torch.Tensor,
     return images, plans, targets
 
 
+# What a grounding run writes in its --out.
+RUN_FILES = frozenset({"grounding_config.json", "grounding.pt", "README.md", "training.rrd",
+                       "training_summary.json"})
+
+
 def train_grounding(data: str | Path, planner_dir: str | Path | None, out: str | Path,
                     cfg: GroundingTrainConfig, *, progress: bool = True) -> dict:
     from tqdm import tqdm
@@ -89,7 +94,7 @@ def train_grounding(data: str | Path, planner_dir: str | Path | None, out: str |
     from ventura_viz.rerun_log import RerunFile
 
     out = Path(out)
-    check_output_folder(out)
+    check_run_folder(out, RUN_FILES, RUN_FILES - {"README.md"}, "grounding training")
     torch.manual_seed(cfg.seed)
     pipe = None
     if cfg.plans == "predicted":

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ventura_viz.errors import VenturaError, check_output_folder
+from ventura_viz.errors import VenturaError, check_run_folder
 from ventura_viz.metrics import mask_iou
 from ventura_viz.planner.config import PLANNER_PRESETS, PlannerTrainConfig  # noqa: F401
 from ventura_viz.planner.model import unet_forward
@@ -222,6 +222,13 @@ def validate(pipe, ds, n: int, seed: int = 0) -> tuple[float, list]:
     return (float(np.mean(ious)) if ious else float("nan")), samples
 
 
+# What a planner run writes in its --out (the diffusers layout, its record and checkpoint), and
+# of those, what only a run has (a model card alone may be anyone's README).
+RUN_FILES = frozenset({"unet", "vae", "scheduler", "planner_config.json", "README.md",
+                       "training.rrd", "training_summary.json", "checkpoint"})
+RUN_MARKERS = RUN_FILES - {"README.md"}
+
+
 def finished_run(out: Path, steps: int) -> dict | None:
     """The summary of a run in `out` that already reached `steps`, or None. Such a run is
     left as it is: running it again must not rewrite its model, summary or training record."""
@@ -251,7 +258,7 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
             raise VenturaError("this folder holds a finished planner that does not read "
                                "colours; --colour-input would need another --out", out)
         return finished
-    check_output_folder(out)
+    check_run_folder(out, RUN_FILES, RUN_MARKERS, "planner training")
     torch.manual_seed(cfg.seed)
     mp = cfg.mixed_precision
     if mp == "auto":
