@@ -36,6 +36,27 @@ def test_empty_export_fails_clearly(labelled_workspace, tmp_path):
     assert "Traceback" not in proc.stderr
 
 
+def test_an_export_whose_recordings_missed_the_train_split_says_so(labelled_workspace,
+                                                                     tmp_path):
+    """Splits are drawn among every selected recording, reviewed or not: reviewed frames of
+    one recording that fell in test make an export without train samples, which the export
+    now says with the fix (it was only `train` refusing it); named with --recordings, the
+    same recording is the whole draw and goes to train."""
+    ws = labelled_workspace
+    rows = sorted(ws.store.recordings(), key=lambda r: r.name)
+    splits = split_recordings([r.name for r in rows], ExportOptions().fractions, 0)
+    lone = next(r for r in rows if splits[r.name] == "test")
+    ws.store.set_review(lone.id, 0, 30, "accepted")
+    res = export_dataset(ws, tmp_path / "one", ExportOptions())
+    assert set(res.counts["split"]) == {"test"}
+    assert any("no train/val samples" in n and "--split 1 0 0" in n for n in res.notes)
+    res = export_dataset(ws, tmp_path / "named", ExportOptions(recordings=(lone.name,)))
+    assert set(res.counts["split"]) == {"train"} and not res.notes
+    proc = run_cli("train", "planner", "--data", tmp_path / "one", "--out", tmp_path / "p",
+                   "--steps", "1")
+    assert proc.returncode == 2 and "--split 1 0 0" in proc.stderr
+
+
 def test_ventura_export_reads_back_with_datasets_and_loader(labelled_workspace, tmp_path):
     ws = labelled_workspace
     accept_all(ws)

@@ -432,6 +432,8 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
                 + ". Review frames first, or export other review statuses (e.g. --status "
                 "accepted unreviewed).")
         counts = _counts(samples)
+        notes += empty_split_notes(counts, split_recordings([r.name for r in rows],
+                                                            opts.fractions, opts.seed))
         meta = {"format": opts.format, "format_version": FORMAT_VERSION,
                 "tool_version": f"ventura-viz {__version__}", "created_at": time.time(),
                 "samples": len(samples), "waypoints": spec.to_dict(), "counts": counts,
@@ -474,6 +476,23 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
 
 def _left_out_text(left_out: dict) -> str:
     return ", ".join(f"{n} {why}" for why, n in sorted(left_out.items()))
+
+
+def empty_split_notes(counts: dict, splits: dict[str, str]) -> list[str]:
+    """Say so when a split got recordings but no sample: recordings are drawn into splits
+    among all the selected recordings, reviewed or not (so that reviewing more frames never
+    moves a recording to another split), and a few reviewed recordings may all land in val or
+    test, which `train` then refuses. `splits`: each selected recording's split."""
+    got = counts["split"]
+    empty = [s for s in SPLITS if s in splits.values() and not got.get(s)]
+    if not empty:
+        return []
+    fix = ("--split 1 0 0 puts every exported recording in train" if "train" in empty else
+           "export frames of more recordings to fill it")
+    return [f"no {'/'.join(empty)} samples: the {len(splits)} selected recordings are drawn "
+            "into splits whether or not their frames are exported, and those with exported "
+            f"frames fell in {'/'.join(s for s in SPLITS if got.get(s))}; {fix}, or name the "
+            "recordings with --recordings (the splits are then drawn among those alone)"]
 
 
 def _counts(samples: list[Sample]) -> dict:

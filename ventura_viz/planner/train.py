@@ -279,7 +279,9 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
     train = _load_split(data, "train", cfg.resolution)
     val = _load_split(data, "val", cfg.resolution)
     if len(train) == 0:
-        raise VenturaError("the export has no training samples", data)
+        raise VenturaError("the export has no training samples (its recordings all fell in "
+                           "val or test): export again with --split 1 0 0, or with frames of "
+                           "more recordings", data)
     # Without val frames the progress check still runs, on training frames; it then measures
     # fit, not generalisation, and the run says so (stderr, training_summary.json).
     validated_on = "val" if len(val) else "train"
