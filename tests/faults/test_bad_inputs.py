@@ -198,6 +198,14 @@ def test_a_recording_cut_mid_chunk_keeps_the_frames_it_holds(tmp_path):
     (("eval", "closed-loop", "--plan-hz", "100"), "--plan-hz"),
     (("eval", "closed-loop", "--tasks", "flying"), "unknown task type"),
     (("train", "planner", "--data", "X", "--out", "Y", "--steps", "-5"), "greater than 0"),
+    # the tiny VAE downsamples by 4: 50 rows came back as 48, a tensor-size traceback
+    (("train", "planner", "--data", "X", "--out", "Y", "--resolution", "50", "60"),
+     "multiples of 4"),
+    (("train", "planner", "--data", "X", "--out", "Y", "--contrast-fraction", "2"), "0 to 1"),
+    (("train", "planner", "--data", "X", "--out", "Y", "--resolution", "48", "64",
+      "--vae-crop", "100", "100"), "must fit"),
+    (("train", "planner", "--data", "X", "--out", "Y", "--init-from", "nowhere"),
+     "not a ventura-viz planner folder"),
 ])
 def test_nonsense_numbers_are_one_line(args, needle, tmp_path):
     args = [str(tmp_path / "ws") if a == "X" and i == 1 else a for i, a in enumerate(args)]
@@ -229,3 +237,40 @@ def test_training_never_writes_into_a_folder_of_other_files(kind, tmp_path):
     assert_one_error(proc, str(export))
     assert "dataset.json" in proc.stderr
     assert sorted(p.name for p in export.iterdir()) == ["dataset.json", "samples.parquet"]
+
+
+def test_a_damaged_export_is_one_line_for_training_and_evaluation(labelled_workspace, tmp_path):
+    """An export whose sample table is not Parquet, lacks a column, or whose dataset.json is
+    not an object: one line naming the file for `train planner` and `eval open-loop` (they
+    were pyarrow, KeyError and AttributeError tracebacks); a dataset.json given for the
+    folder says to give the folder."""
+    import shutil
+
+    import pyarrow.parquet as pq
+
+    from ventura_viz.datasets.export import ExportOptions, export_dataset
+
+    good = tmp_path / "good"
+    export_dataset(labelled_workspace, good, ExportOptions(statuses=("unreviewed",), stride=20))
+    cases = []
+    garbage = tmp_path / "garbage"
+    shutil.copytree(good, garbage)
+    (garbage / "samples.parquet").write_text("garbage\n")
+    cases.append((garbage, garbage / "samples.parquet", "not a readable Parquet table"))
+    nomask = tmp_path / "nomask"
+    shutil.copytree(good, nomask)
+    table = pq.read_table(good / "samples.parquet")
+    pq.write_table(table.drop(["mask_path"]), nomask / "samples.parquet")
+    cases.append((nomask, nomask / "samples.parquet", "no mask_path column"))
+    listed = tmp_path / "listed"
+    shutil.copytree(good, listed)
+    (listed / "dataset.json").write_text("[]")
+    cases.append((listed, listed / "dataset.json", "not a JSON object"))
+    cases.append((good / "dataset.json", good / "dataset.json", "give the export's folder"))
+    for k, (data, named, needle) in enumerate(cases):
+        cmds = [("train", "planner", "--data", data, "--out", tmp_path / "p", "--steps", "1")]
+        if k % 2 == 0:   # evaluation reads exports the same way (half the cases: time)
+            cmds.append(("eval", "open-loop", "--data", data))
+        for cmd in cmds:
+            assert_one_error(run_cli(*cmd), str(named), needle)
+        assert not (tmp_path / "p").exists()

@@ -13,6 +13,12 @@ from ventura_viz.errors import VenturaError
 from ventura_viz.vocab import WaypointSpec
 
 
+# The sample columns training and evaluation read (the export writes every column of
+# `schema.Sample`); a table without one is refused when opened, not mid-training.
+READ_COLUMNS = ("split", "image_path", "mask_path", "caption", "caption_variants", "waypoints",
+                "waypoints_complete", "task_type", "unseen")
+
+
 class PathPlanDataset:
     """Samples of a `ventura` export.
 
@@ -42,7 +48,16 @@ class PathPlanDataset:
             raise VenturaError(f"not a ventura export ({SAMPLES_NAME} missing)", self.root)
         if split not in SPLITS + ("all",):
             raise VenturaError(f"split must be {', '.join(SPLITS)} or all")
-        rows = pq.read_table(self.root / SAMPLES_NAME).to_pylist()
+        try:
+            table = pq.read_table(self.root / SAMPLES_NAME)
+        except (OSError, ValueError) as exc:   # pyarrow's ArrowInvalid is a ValueError
+            raise VenturaError(f"not a readable Parquet table ({exc})",
+                               self.root / SAMPLES_NAME) from None
+        missing = [c for c in READ_COLUMNS if c not in table.column_names]
+        if missing:
+            raise VenturaError(f"not a ventura sample table (no {', '.join(missing)} column"
+                               f"{'s' if len(missing) > 1 else ''})", self.root / SAMPLES_NAME)
+        rows = table.to_pylist()
         self.rows = [r for r in rows if split == "all" or r["split"] == split]
         self.split, self.size, self.normalise = split, size, normalise
         self.caption_variants = caption_variants

@@ -65,12 +65,17 @@ def read_meta(root: str | Path, want_format: str | None = None) -> dict:
     path = root / META_NAME
     if not root.exists():
         raise VenturaError("no such folder", root)
+    if not root.is_dir():
+        raise VenturaError(f"is a file; give the export's folder (the one holding "
+                           f"{META_NAME})", root)
     try:
         meta = json.loads(path.read_text())
     except FileNotFoundError:
         raise VenturaError(f"not an export ({META_NAME} missing)", root) from None
     except (OSError, ValueError) as exc:
         raise VenturaError(f"{META_NAME} is unreadable ({exc})", path) from exc
+    if not isinstance(meta, dict):
+        raise VenturaError(f"not an export's {META_NAME} (not a JSON object)", path)
     if want_format is not None and meta.get("format") != want_format:
         raise VenturaError(f"export format is {meta.get('format')!r}, need {want_format!r}", root)
     meta["waypoint_spec"] = WaypointSpec.from_dict(meta.get("waypoints"))

@@ -76,3 +76,39 @@ class PlannerTrainConfig:
     contrast_weight: float = 0.0
     contrast_fraction: float = 0.0
     colour_input: bool = False
+
+    def validate(self) -> None:
+        """Refuse settings that cannot train, in one line, before any data is read: image
+        sizes the VAE cannot encode and decode back to the same size, crops larger than the
+        frames, shares above one."""
+        if self.preset not in PLANNER_PRESETS:
+            raise VenturaError(f"unknown preset {self.preset!r} ({' or '.join(PLANNER_PRESETS)})")
+        if self.preset == "sd2" and not self.pretrained and not self.init_from:
+            raise VenturaError("--preset sd2 needs --pretrained (an SD2 folder or hub id)")
+        if self.init_from:
+            read_planner_config(self.init_from)   # a planner folder, or a clear refusal
+        if not 0.0 <= self.contrast_fraction <= 1.0:
+            raise VenturaError(f"--contrast-fraction is a share of each batch, 0 to 1 (got "
+                               f"{self.contrast_fraction:g})")
+        f = self.vae_factor()
+        h, w = self.resolution
+        if h % f or w % f:
+            raise VenturaError(f"--resolution {h} {w}: the VAE downsamples by {f}, so both "
+                               f"sides must be multiples of {f} (e.g. {h - h % f or f} "
+                               f"{w - w % f or f})")
+        if self.vae_crop:
+            ch, cw = self.vae_crop
+            if ch > h or cw > w or ch % f or cw % f:
+                raise VenturaError(f"--vae-crop {ch} {cw}: crops must fit in the --resolution "
+                                   f"{h} {w} frames and be multiples of {f}")
+
+    def vae_factor(self) -> int:
+        """How much the VAE downsamples: 4 for the tiny one, 8 for Stable Diffusion's, and
+        whatever the --init-from planner's VAE does."""
+        if self.init_from:
+            try:
+                vae = json.loads((Path(self.init_from) / "vae" / "config.json").read_text())
+                return 2 ** (len(vae["block_out_channels"]) - 1)
+            except (OSError, ValueError, KeyError, TypeError):
+                return 1   # loading it will say what is wrong
+        return 8 if self.preset == "sd2" else 4

@@ -259,6 +259,7 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                                "colours; --colour-input would need another --out", out)
         return finished
     check_run_folder(out, RUN_FILES, RUN_MARKERS, "planner training")
+    cfg.validate()
     torch.manual_seed(cfg.seed)
     mp = cfg.mixed_precision
     if mp == "auto":
@@ -282,16 +283,6 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
         raise VenturaError("the export has no training samples (its recordings all fell in "
                            "val or test): export again with --split 1 0 0, or with frames of "
                            "more recordings", data)
-    # Without val frames the progress check still runs, on training frames; it then measures
-    # fit, not generalisation, and the run says so (stderr, training_summary.json).
-    validated_on = "val" if len(val) else "train"
-    if not len(val) and main:
-        print(f"note: {data} has no val samples: the validation IoU is measured on training "
-              "frames (an optimistic figure); export with a val split to measure it",
-              file=sys.stderr)
-    if cfg.init_from and not (Path(cfg.init_from) / "planner_config.json").exists():
-        raise VenturaError("--init-from needs a planner folder (with planner_config.json)",
-                           cfg.init_from)
     out.mkdir(parents=True, exist_ok=True)   # only once the inputs are known to be good
     if cfg.init_from:
         pipe = PathPlanPipeline.from_pretrained(cfg.init_from, device=device)
@@ -311,13 +302,27 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
         add_colour_input(pipe.unet, int(pipe.vae.config.latent_channels))
     state_path = out / "checkpoint" / "state.pt"
     if state_path.exists():   # resuming: the checkpoint must fit this UNet (before any write)
-        saved = torch.load(state_path, map_location="cpu", weights_only=False)["unet"]
+        state = torch.load(state_path, map_location="cpu", weights_only=False)
+        was = state.get("resolution")   # checkpoints before it was recorded: not checked
+        if was is not None and tuple(was) != tuple(cfg.resolution):
+            raise VenturaError(
+                f"the run to resume here trained at --resolution {was[0]} {was[1]}, this run "
+                f"asks for {cfg.resolution[0]} {cfg.resolution[1]}: give the same, or another "
+                "--out", out)
+        saved = state["unet"]
         n_saved, n_now = saved["conv_in.weight"].shape[1], pipe.unet.conv_in.in_channels
         if n_saved != n_now:
             raise VenturaError(
                 f"the run to resume here was trained {'with' if n_saved > n_now else 'without'} "
                 f"--colour-input ({n_saved} UNet input channels, this run {n_now}): give the "
                 "same --colour-input as that run, or another --out", out)
+    # Without val frames the progress check still runs, on training frames; it then measures
+    # fit, not generalisation, and the run says so (stderr, training_summary.json).
+    validated_on = "val" if len(val) else "train"
+    if not len(val) and main:
+        print(f"note: {data} has no val samples: the validation IoU is measured on training "
+              "frames (an optimistic figure); export with a val split to measure it",
+              file=sys.stderr)
     ckpt = out / "checkpoint"
     rr = RerunFile(out / "training.rrd", application_id="ventura_viz_training") if main \
         else None
@@ -385,20 +390,22 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
         unet.train()
         opt = torch.optim.Adam(unet.parameters(), lr=cfg.lr)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(cfg))
-        start = 0
+        start, resumed_val_iou = 0, []
         if (ckpt / "state.pt").exists():
             state = torch.load(ckpt / "state.pt", map_location="cpu", weights_only=False)
             unet.load_state_dict(state["unet"])
             opt.load_state_dict(state["opt"])
             sched.load_state_dict(state["sched"])
             start = int(state["step"])
+            resumed_val_iou = [tuple(v) for v in state.get("val_iou", [])]
         unet, opt = acc.prepare(unet, opt)
         noise_sched = pipe.scheduler
         T = noise_sched.config.num_train_timesteps
         rank_seed = cfg.seed + start + 1_000_003 * acc.process_index
         g = torch.Generator().manual_seed(rank_seed)
         rng = np.random.default_rng(rank_seed)
-        history = {"loss": [], "val_iou": []}
+        # a resumed run's validation history goes on from its checkpoint's
+        history = {"loss": [], "val_iou": list(resumed_val_iou)}
         bar = tqdm(total=cfg.steps, initial=start, desc="planner", disable=not progress)
         step = start
         while step < cfg.steps:
@@ -457,7 +464,8 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                     tmp = ckpt / "state.pt.partial"
                     torch.save({"unet": acc.unwrap_model(unet).state_dict(),
                                 "opt": opt.state_dict(), "sched": sched.state_dict(),
-                                "step": step}, tmp)
+                                "step": step, "resolution": list(cfg.resolution),
+                                "val_iou": history["val_iou"]}, tmp)
                     tmp.replace(ckpt / "state.pt")
     finally:
         if bar is not None:
