@@ -42,16 +42,15 @@ class PlanningSystem:
 
 def model_label(folder: str | Path | None, bundled: Path) -> str:
     """How a run records the model it used: 'bundled' for the bundled folder however it was
-    named (left out, or its path), else the folder as given, so that two runs of one model
-    compare as the same."""
-    if folder is None or str(folder) == "bundled":
+    named (left out, or its path), else the folder's absolute path, so that two runs of one
+    model compare as the same whichever way they named it."""
+    if folder is None:
         return "bundled"
     try:
-        if Path(folder).resolve() == bundled.resolve():
-            return "bundled"
+        resolved = Path(folder).resolve()
     except OSError:
-        pass
-    return str(folder)
+        return str(folder)
+    return "bundled" if resolved == bundled.resolve() else str(resolved)
 
 
 def load_system(planner_dir: str | Path | None = None,

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import pytest
 
@@ -187,31 +188,48 @@ def test_runs_driven_differently_compare_only_when_asked(run_dir, tmp_path):
     assert proc.returncode == 2 and "--settings-may-differ" in proc.stderr
 
 
-def test_settings_differ_names_one_model_one_way_and_leaves_out_what_follows(run_dir, tmp_path):
-    """The bundled planner named by its folder in one run and left out in the other is the
-    same model, not a difference; a plan rate that differs lists plan_hz, not also the
-    effective rate that follows from it."""
+def test_settings_differ_compares_what_was_used_by_what_drove(run_dir, tmp_path):
+    """What the compared conditions used, not what was asked: a plan rate of 2.1 Hz drives at
+    2 Hz (the control ticks), as 2 Hz does, so the runs pair without a flag; 3 Hz drives at
+    2.857 Hz and that is what is listed. The model settings count only where both sides ran
+    the model: not for straight ahead. The bundled planner named by its folder, or left out,
+    is one model; another folder is named by its absolute path."""
     from ventura_viz.system import BUNDLED_PLANNER
 
     run = load_run(run_dir)
     assert run["settings"]["planner"] == "bundled"
     raw = json.loads((run_dir / "results.json").read_text())
-    raw["settings"]["planner"] = str(BUNDLED_PLANNER)     # as runs before the fix wrote it
-    raw["settings"]["guidance"] = 2.0
-    raw["settings"]["plan_hz"] = 4.0
-    raw["settings"]["plan_hz_effective"] = 4.0
-    (tmp_path / "named.json").write_text(json.dumps(raw))
-    res = compare_runs(run, load_run(tmp_path / "named.json"), condition="straight",
-                       settings_may_differ=True)
-    assert "planner" not in res["settings_differ"]
-    assert res["settings_differ"]["plan_hz"] == [2.0, 4.0]
-    assert res["settings_differ"]["guidance"] == [None, 2.0]
-    assert "plan_hz_effective" not in res["settings_differ"]
-    raw["settings"]["planner"] = str(tmp_path / "my_planner")
-    (tmp_path / "mine.json").write_text(json.dumps(raw))
-    res = compare_runs(run, load_run(tmp_path / "mine.json"), condition="straight",
-                       settings_may_differ=True)
-    assert res["settings_differ"]["planner"] == ["bundled", str(tmp_path / "my_planner")]
+
+    def variant(name: str, as_system: bool = False, **settings) -> dict:
+        r = json.loads(json.dumps(raw))
+        r["settings"].update(settings)
+        if as_system:   # the oracle's outcomes, filed as the system's: a run with a planner
+            for o in r["rollout_outcomes"]:
+                o["condition"] = "system" if o["condition"] == "oracle" else o["condition"]
+        (tmp_path / name).write_text(json.dumps(r))
+        return load_run(tmp_path / name)
+
+    same_rate = variant("hz21.json", plan_hz=2.1)
+    res = compare_runs(run, same_rate, condition="straight")    # no refusal: same driving
+    assert res["settings_differ"] == {}
+    faster = variant("hz3.json", plan_hz=3.0, plan_hz_effective=2.857)
+    with pytest.raises(VenturaError, match=r"plan_hz_effective \(--plan-hz\): 2\.0"):
+        compare_runs(run, faster, condition="straight")
+    res = compare_runs(run, faster, condition="straight", settings_may_differ=True)
+    assert res["settings_differ"] == {"plan_hz_effective": [2.0, 2.857]}
+    # straight ahead runs no planner: its guidance and folder are no difference
+    other = variant("other.json", planner=str(tmp_path / "mine"), guidance=3.0,
+                    guidance_used=3.0)
+    assert compare_runs(run, other, condition="straight")["settings_differ"] == {}
+    # the system does: guidance as used (left out = the recorded 5, so 5 is no difference)
+    base = variant("base.json", True, guidance=None, guidance_used=5.0)
+    named = variant("named.json", True, planner=str(BUNDLED_PLANNER), guidance=5.0,
+                    guidance_used=5.0)
+    assert compare_runs(base, named)["settings_differ"] == {}
+    mine = variant("mine.json", True, planner="mine", guidance=3.0, guidance_used=3.0)
+    res = compare_runs(base, mine)
+    assert res["settings_differ"] == {"guidance_used": [5.0, 3.0],
+                                      "planner": ["bundled", str(Path("mine").resolve())]}
 
 
 def test_comparing_a_condition_a_run_lacks_says_so(run_dir):

@@ -172,7 +172,7 @@ def _closed_loop(args: argparse.Namespace) -> int:
     print(markdown_table(res))
     n = res["episodes"]
     recorded = sum(1 for r in res["rollout_outcomes"] if r.get("recording"))
-    print(f"{n} scene{'s' * (n != 1)}, {res['rollouts']} rollouts in {res['wall_s']} s; "
+    print(f"{n} scene{'s' * (n != 1)}, {res['rollouts']} rollout{'s' * (res['rollouts'] != 1)} in {res['wall_s']} s; "
           f"results in {args.out}/results.json, the table in {args.out}/table.md, the "
           f"overview in {args.out}/overview.png and {args.out}/overview.rrd "
           f"(`rerun {args.out}/overview.rrd`)"

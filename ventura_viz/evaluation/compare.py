@@ -30,12 +30,21 @@ TASK_GROUPS = ("object_goal_seen", "object_goal_unseen", "obstacle_avoidance",
                "terrain_preference", "spatial")
 ALPHA = 0.05
 # The `eval closed-loop` flags that set some of them, to name in messages.
-SETTING_FLAGS = {"plan_hz": "--plan-hz", "time_limit_s": "--time-limit", "seed": "--seed",
-                 "steps": "--steps", "guidance": "--guidance", "ensemble": "--ensemble",
-                 "planner": "--planner", "grounding": "--grounding"}
-# Settings that follow from others: listed as a difference only where their source is not.
-DERIVED_FROM = {"plan_hz_effective": "plan_hz", "guidance_used": "guidance"}
-
+SETTING_FLAGS = {"plan_hz": "--plan-hz", "plan_hz_effective": "--plan-hz",
+                 "time_limit_s": "--time-limit", "seed": "--seed", "num_steps": "--steps",
+                 "guidance": "--guidance", "guidance_used": "--guidance",
+                 "ensemble": "--ensemble", "planner": "--planner", "grounding": "--grounding"}
+# A setting as asked and as it was used: where both runs recorded the used one, it is what is
+# compared (--plan-hz 2.1 drives at 2 Hz, as --plan-hz 2 does; --guidance left out is the
+# planner's recorded default).
+USED = {"plan_hz": "plan_hz_effective", "guidance": "guidance_used"}
+# What only matters to the conditions that run the planner, or the grounding policy: not a
+# difference between runs compared on a condition that does not (straight ahead, oracle).
+PLANNER_SETTINGS = ("planner", "guidance", "guidance_used", "num_steps", "ensemble")
+GROUNDING_SETTINGS = ("grounding",)
+USES_PLANNER = ("system", "empty_prompt")
+USES_GROUNDING = ("system", "empty_prompt", "gt_mask")
+USED_AS = {used: asked for asked, used in USED.items()}
 
 def load_run(path: str | Path) -> dict:
     """A closed-loop run's results: its output folder or its `results.json`."""
@@ -85,27 +94,30 @@ def _bad_outcome(r) -> str | None:
     return None
 
 
-def mcnemar_p(new_only: int, base_only: int) -> float:
+def mcnemar_p(new_only: int, base_only: int, *, exact: bool = False) -> float:
     """Exact two-sided McNemar p-value: the chance of a split of the discordant pairs at least
-    this uneven if neither side were better (binomial, p = 1/2)."""
+    this uneven if neither side were better (binomial, p = 1/2). Rounded to 4 places for
+    reading, unless `exact` (what the adjustment and the verdicts use)."""
     n = new_only + base_only
     if n == 0:
         return 1.0
     k = min(new_only, base_only)
-    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2 ** n
-    return round(min(1.0, 2 * tail), 4)
+    tail = math.fsum(math.comb(n, i) for i in range(k + 1)) / 2 ** n
+    p = min(1.0, 2 * tail)
+    return p if exact else round(p, 4)
 
 
 def holm_adjusted(p_values: dict[str, float]) -> dict[str, float]:
     """Holm's step-down adjustment (1979) of a family of p-values: the smallest times m, the
     next times m - 1, ..., each at least its predecessor's, capped at 1. A row whose adjusted
     p is under alpha is significant with the chance of any false verdict in the family at
-    most alpha, whatever the rows' dependence (the object-goal row overlaps its parts)."""
+    most alpha, whatever the rows' dependence (the object-goal row overlaps its parts). Give
+    it unrounded p-values; round what it returns for reading only."""
     order = sorted(p_values, key=lambda k: p_values[k])
     m, running, out = len(order), 0.0, {}
     for i, k in enumerate(order):
         running = max(running, min(1.0, (m - i) * p_values[k]))
-        out[k] = round(running, 4)
+        out[k] = running
     return out
 
 
@@ -156,22 +168,31 @@ def _named(key: str) -> str:
 
 def _setting(settings: dict, key: str):
     """A run's setting, with the bundled models named one way whichever way the run named
-    them (runs before `model_label` recorded the bundled folder's path when it was given)."""
+    them (runs before `model_label` recorded the folder as it was given)."""
     v = settings.get(key)
-    if key == "planner" and v is not None:
-        return model_label(v, BUNDLED_PLANNER)
-    if key == "grounding" and v is not None:
-        return model_label(v, BUNDLED_GROUNDING)
+    if key in ("planner", "grounding") and v is not None and v != "bundled":
+        return model_label(v, BUNDLED_PLANNER if key == "planner" else BUNDLED_GROUNDING)
     return v
 
 
-def _settings_differ(sa: dict, sb: dict) -> dict:
-    """{setting: [base, new]} for what the runs did differently, besides what is not compared
-    and what follows from a setting already listed."""
-    keys = [k for k in sorted(set(sa) | set(sb))
-            if k not in NOT_COMPARED and _setting(sa, k) != _setting(sb, k)]
-    return {k: [_setting(sa, k), _setting(sb, k)] for k in keys
-            if DERIVED_FROM.get(k) not in keys}
+def _compared_keys(sa: dict, sb: dict, conditions: tuple[str, ...]) -> list[str]:
+    """The settings that say how two runs drove `conditions` (the base's and the new's): the
+    used value where both recorded it, not the asked one; the model settings only where both
+    conditions run that model."""
+    keys = set(sa) | set(sb)
+    keys -= {asked for asked, used in USED.items() if used in sa and used in sb}
+    keys -= {used for asked, used in USED.items() if not (used in sa and used in sb)}
+    if not all(c in USES_PLANNER for c in conditions):
+        keys -= set(PLANNER_SETTINGS)
+    if not all(c in USES_GROUNDING for c in conditions):
+        keys -= set(GROUNDING_SETTINGS)
+    return sorted(k for k in keys if k not in NOT_COMPARED)
+
+
+def _settings_differ(sa: dict, sb: dict, conditions: tuple[str, ...]) -> dict:
+    """{setting: [base, new]} for what the runs did differently in driving `conditions`."""
+    return {k: [_setting(sa, k), _setting(sb, k)] for k in _compared_keys(sa, sb, conditions)
+            if _setting(sa, k) != _setting(sb, k)}
 
 
 def compare_runs(base: dict, new: dict | None = None, *, condition: str = "system",
@@ -189,14 +210,15 @@ def compare_runs(base: dict, new: dict | None = None, *, condition: str = "syste
         new = base
     else:
         sa, sb = base["settings"], new["settings"]
-        driven = [f"{_named(k)}: {sa.get(k)!r} in {_where(base)}, {sb.get(k)!r} here"
-                  for k in SCENE_SETTINGS if sa.get(k) != sb.get(k)]
+        differ = _settings_differ(sa, sb, (base_condition, condition))
+        driven = [f"{_named(k)}: {a!r} in {_where(base)}, {b!r} here"
+                  for k, (a, b) in differ.items() if USED_AS.get(k, k) in SCENE_SETTINGS]
         if driven and not settings_may_differ:
             raise VenturaError(f"the runs drove their scenes differently ({'; '.join(driven)}); "
-                               "rerun one with the other's settings, or give "
+                               "rerun one with the other's settings (those without a flag "
+                               "come from the ventura-viz version that ran it), or give "
                                "--settings-may-differ to compare the settings themselves",
                                _where(new))
-        differ = _settings_differ(sa, sb)
     _outcomes(new, condition)   # a condition the run lacks says so before anything else
     same_run = new is base or ("_path" in new and "_path" in base and
                                Path(new["_path"]).resolve() == Path(base["_path"]).resolve())
@@ -217,7 +239,7 @@ def compare_runs(base: dict, new: dict | None = None, *, condition: str = "syste
     for key in shared:
         for g in (*table_groups(key[2]), "all"):
             groups.setdefault(g, []).append(key)
-    table = {}
+    table, exact = {}, {}
     for g in sorted(groups, key=lambda g: (g == "all", _group_order(g))):
         keys = groups[g]
         n = len(keys)
@@ -232,13 +254,14 @@ def compare_runs(base: dict, new: dict | None = None, *, condition: str = "syste
                     "difference_ci95": ci,
                     "new_only": new_only, "base_only": base_only,
                     "p_value": mcnemar_p(new_only, base_only)}
+        exact[g] = mcnemar_p(new_only, base_only, exact=True)
     # `all` is the one question asked of every comparison, tested as it is; the task rows are
     # a family of several, so their verdicts read Holm-adjusted p-values (one row at 0.04
     # among six is what chance gives about a fifth of the time).
-    family = holm_adjusted({g: c["p_value"] for g, c in table.items() if g != "all"})
+    family = holm_adjusted({g: p for g, p in exact.items() if g != "all"})
     for g, c in table.items():
-        p = family.get(g, c["p_value"])
-        c["p_adjusted"] = p
+        p = family.get(g, exact[g])
+        c["p_adjusted"] = round(p, 4)
         c["verdict"] = ("new better" if p < ALPHA and c["new_only"] > c["base_only"] else
                         "base better" if p < ALPHA else "no clear difference")
     five = [table[g] for g in TASK_GROUPS if g in table]
@@ -256,6 +279,11 @@ def compare_runs(base: dict, new: dict | None = None, *, condition: str = "syste
         out["mean_of_task_groups_new"] = round(sum(c["new_success"] for c in five) / len(five), 3)
         out["task_groups_in_mean"] = [g for g in TASK_GROUPS if g in table]
     return out
+
+
+def _p(p: float) -> str:
+    """A p-value for reading: three places, and '<0.001' rather than a p of 0.000."""
+    return "<0.001" if p < 0.001 else f"{p:.3f}"
 
 
 def markdown_comparison(res: dict) -> str:
@@ -282,14 +310,15 @@ def markdown_comparison(res: dict) -> str:
         lines.append(f"| {g.replace('_', ' ')} | {c['n']} | {c['base_success']:.2f} | "
                      f"{c['new_success']:.2f} | {c['difference']:+.2f} [{lo:+.2f}, {hi:+.2f}] | "
                      f"{c['new_only']} | "
-                     f"{c['base_only']} | {c['p_value']:.3f} | "
-                     f"{c.get('p_adjusted', c['p_value']):.3f} | {c['verdict']} |")
+                     f"{c['base_only']} | {_p(c['p_value'])} | "
+                     f"{_p(c.get('p_adjusted', c['p_value']))} | {c['verdict']} |")
+    after = []   # paragraphs of their own: not rows of the table, nor one line
     if "mean_of_task_groups_base" in res:
-        lines.append(f"\nmean of the task groups ({', '.join(res['task_groups_in_mean'])}): "
+        after.append(f"mean of the task groups ({', '.join(res['task_groups_in_mean'])}): "
                      f"base {res['mean_of_task_groups_base']:.2f}, new "
                      f"{res['mean_of_task_groups_new']:.2f}")
     for side, groups in res["left_out_by_side"].items():
-        lines.append(f"left out, driven by {side} only: " + ", ".join(
+        after.append(f"left out, driven by {side} only: " + ", ".join(
             f"{n} {g.replace('_', ' ')}" for g, n in sorted(groups.items(),
                                                              key=lambda x: _group_order(x[0]))))
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + [x for a in after for x in ("", a)]) + "\n"
