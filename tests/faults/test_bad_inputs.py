@@ -267,10 +267,18 @@ def test_a_damaged_export_is_one_line_for_training_and_evaluation(labelled_works
     (listed / "dataset.json").write_text("[]")
     cases.append((listed, listed / "dataset.json", "not a JSON object"))
     cases.append((good / "dataset.json", good / "dataset.json", "give the export's folder"))
+    noimage = tmp_path / "noimage"
+    shutil.copytree(good, noimage)
+    train_row = next(r for r in table.to_pylist() if r["split"] == "train")
+    first_image = noimage / train_row["image_path"]   # training reads it first
+    first_image.unlink()
+    cases.append((noimage, first_image, "missing from the export"))
     for k, (data, named, needle) in enumerate(cases):
         cmds = [("train", "planner", "--data", data, "--out", tmp_path / "p", "--steps", "1")]
-        if k % 2 == 0:   # evaluation reads exports the same way (half the cases: time)
+        if k in (0, 2):   # evaluation reads exports the same way (two cases: time)
             cmds.append(("eval", "open-loop", "--data", data))
         for cmd in cmds:
-            assert_one_error(run_cli(*cmd), str(named), needle)
+            proc = run_cli(*cmd)
+            assert_one_error(proc, str(named), needle)
+            assert "WARN" not in proc.stderr    # OpenCV's own line about a missing file
         assert not (tmp_path / "p").exists()

@@ -59,6 +59,11 @@ class PathPlanDataset:
                                f"{'s' if len(missing) > 1 else ''})", self.root / SAMPLES_NAME)
         rows = table.to_pylist()
         self.rows = [r for r in rows if split == "all" or r["split"] == split]
+        # A missing file is found now, before a run creates anything, not an hour into it
+        # (a stat per file: about 50 ms for 10 000 samples).
+        for i, r in enumerate(self.rows):
+            for column in ("image_path", "mask_path"):
+                self._file(i, column)
         self.split, self.size, self.normalise = split, size, normalise
         self.caption_variants = caption_variants
         self._rng = np.random.default_rng(seed)
@@ -66,20 +71,30 @@ class PathPlanDataset:
     def __len__(self) -> int:
         return len(self.rows)
 
+    def _file(self, i: int, column: str) -> Path:
+        """Sample i's image or mask file; a missing one is said so here (OpenCV would print
+        a warning of its own before the error)."""
+        path = self.root / self.rows[i][column]
+        if not path.is_file():
+            raise VenturaError(f"missing from the export ({column} of sample {i})", path)
+        return path
+
     def load_image(self, i: int) -> np.ndarray:
         """RGB uint8 at the dataset's size."""
-        img = cv2.imread(str(self.root / self.rows[i]["image_path"]), cv2.IMREAD_COLOR)
+        path = self._file(i, "image_path")
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if img is None:
-            raise VenturaError("image is unreadable", self.root / self.rows[i]["image_path"])
+            raise VenturaError("image is unreadable", path)
         img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
         if self.size is not None:
             img = cv2.resize(img, (self.size[1], self.size[0]), interpolation=cv2.INTER_AREA)
         return img
 
     def load_mask(self, i: int) -> np.ndarray:
-        m = cv2.imread(str(self.root / self.rows[i]["mask_path"]), cv2.IMREAD_GRAYSCALE)
+        path = self._file(i, "mask_path")
+        m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if m is None:
-            raise VenturaError("mask is unreadable", self.root / self.rows[i]["mask_path"])
+            raise VenturaError("mask is unreadable", path)
         if self.size is not None:
             m = cv2.resize(m, (self.size[1], self.size[0]), interpolation=cv2.INTER_AREA)
         return (m > 127).astype(np.float32)
