@@ -102,6 +102,22 @@ def test_scrub_layers_polygon_undo_review_caption_export(app, browser, labelled_
     assert ui.textarea("Text").input_value() == text
     # typed markup stays text: no <b> element appears in the page
     assert page.locator("b", has_text="orange").count() == 0
+    # variants paraphrase the saved caption over its frames, never text typed but not saved
+    # (review: variants of unsaved text were stored beside an unrelated caption)
+    saved = next(c for c in store.captions(row.id, 40) if c.text == text)
+    ui.textarea("Text").fill("stay clear of the bench on the left")
+    ui.button("Generate variants")
+    time.sleep(2)
+    assert not any("bench" in c.text for c in store.captions(row.id))
+    ui.textarea("Text").fill(text)
+    deadline = time.time() + 20
+    while time.time() < deadline and not [c for c in store.captions(row.id)
+                                          if c.kind == "augmented" and "orange" in c.text]:
+        ui.button("Generate variants")
+        time.sleep(1.5)
+    made = [c for c in store.captions(row.id) if c.kind == "augmented" and "orange" in c.text]
+    assert made and all((c.frame_start, c.frame_end) == (saved.frame_start, saved.frame_end)
+                        for c in made)
 
     # export from the UI, then read it back
     ui.tab("Export")

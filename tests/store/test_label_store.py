@@ -93,6 +93,28 @@ def test_captions_reviews_and_history(ws):
         s.add_caption(rid, "   ", 0, 1)
 
 
+def test_a_new_caption_text_drops_the_variants_of_the_old_one(ws):
+    """Variants cover their caption's frames; once the caption says something else they would
+    be exported as paraphrases of the new text (review found "stay clear of the bench" beside
+    "keep driving forward"). They go in the same edit, and come back with its undo."""
+    s, rid = ws.store, ws.rec.id
+    cid = s.add_caption(rid, "navigate to the person in red", 0, 50, kind="seed")
+    v1 = s.add_caption(rid, "go to the person in red", 0, 50, kind="augmented")
+    v2 = s.add_caption(rid, "head for the person in red", 0, 50, kind="augmented")
+    other = s.add_caption(rid, "drive on", 60, 90, kind="augmented")    # another range
+    assert s.edit_caption(cid, task_type="object_goal") == 0          # same text: kept
+    assert s.edit_caption(cid, text="navigate to the person in red") == 0
+    assert s.edit_caption(cid, text="go to the bench, then stop") == 2
+    alive = {c.id for c in s.captions(rid)}
+    assert alive == {cid, other} and v1 not in alive and v2 not in alive
+    assert s.undo(rid)["action"] == "edit caption"
+    assert {c.id for c in s.captions(rid)} == {cid, v1, v2, other}
+    assert s.caption(cid).text == "navigate to the person in red"
+    # editing a variant itself leaves its siblings alone
+    assert s.edit_caption(v1, text="walk up to the person in red") == 0
+    assert v2 in {c.id for c in s.captions(rid)}
+
+
 def _edit_worker(db_root: str, rid: int, worker: int, n: int) -> None:
     w = Workspace(db_root)
     for i in range(n):

@@ -957,8 +957,17 @@ class LabelStore:
 
     def edit_caption(self, caption_id: int, *, text: str | None = None,
                      task_type: str | None = None, frame_start: int | None = None,
-                     frame_end: int | None = None) -> None:
+                     frame_end: int | None = None) -> int:
+        """Change a caption. A new text also drops (deletes, undoably, in the same edit) the
+        generated variants of the old one: the augmented captions over the same frames,
+        which is where variants are made; exported beside the new text they would teach
+        another instruction. Returns how many were dropped."""
         cap = self.caption(caption_id)
+        stale = []
+        if text is not None and _clean_text(text) != cap.text and cap.kind != "augmented":
+            stale = [c.id for c in self.captions(cap.recording_id, include_deleted=False)
+                     if c.kind == "augmented" and c.id != caption_id and
+                     (c.frame_start, c.frame_end) == (cap.frame_start, cap.frame_end)]
         changes: dict[str, Any] = {"edited_at": time.time()}
         if text is not None:
             changes["text"] = _clean_text(text)
@@ -973,6 +982,9 @@ class LabelStore:
             changes["frame_end"] = int(frame_end)
         with self._edit(cap.recording_id, "edit caption") as e:
             e.update("captions", {"id": caption_id}, changes)
+            for vid in stale:
+                e.update("captions", {"id": vid}, {"deleted": 1, "edited_at": changes["edited_at"]})
+        return len(stale)
 
     def delete_caption(self, caption_id: int) -> None:
         cap = self.caption(caption_id)

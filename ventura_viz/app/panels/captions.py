@@ -102,10 +102,13 @@ class CaptionsPanel(Panel):
         cid = self._ids.get(self.choice.value)
         if cid is None:
             return self.add()
-        self.s.store.edit_caption(cid, text=self.text.value, task_type=self._task(),
-                                  frame_start=int(self.start.value), frame_end=int(self.end.value))
+        dropped = self.s.store.edit_caption(cid, text=self.text.value, task_type=self._task(),
+                                            frame_start=int(self.start.value),
+                                            frame_end=int(self.end.value))
         self._shown = {id(f): f.value for f in (self.text, self.task, self.start, self.end)}
-        self.s.notify("Caption saved", f"caption #{cid} updated")
+        self.s.notify("Caption saved", f"caption #{cid} updated" + (
+            f"; its {dropped} variant(s) of the old text were removed (Generate variants "
+            "makes new ones; Ctrl+Z undoes)" if dropped else ""))
         self.s.store_changed()
 
     def add(self) -> None:
@@ -129,10 +132,21 @@ class CaptionsPanel(Panel):
         from ventura_viz.labels.captions import caption_variants
 
         s = self.s
-        text = self.text.value.strip()
-        if not text:
-            s.notify("Variants", "Select or type a caption first.")
+        cid = self._ids.get(self.choice.value)
+        # Variants paraphrase a saved caption and cover its frames (that is how an export
+        # and a later edit find them): text typed but not saved is not one.
+        if cid is None:
+            s.notify("Variants", "Save the caption first (Add new): variants paraphrase a "
+                                 "saved caption and cover its frames.")
             return
+        cap = s.store.caption(cid)
+        if cap.kind == "augmented":
+            s.notify("Variants", "This is a variant: select the caption it paraphrases.")
+            return
+        if self.text.value.strip() != cap.text:
+            s.notify("Variants", "Save your edit first: variants paraphrase the saved text.")
+            return
+        text = cap.text
         endpoint = s.app.caption_endpoint
         variants, warnings = caption_variants(
             text, 4, seed=s.frame, endpoint=endpoint,
@@ -142,7 +156,8 @@ class CaptionsPanel(Panel):
         existing = {c.text for c in s.store.captions(s.row.id, include_deleted=False)}
         new = [v for v in variants if v not in existing]
         for v in new:
-            s.store.add_caption(s.row.id, v, int(self.start.value), int(self.end.value),
-                                kind="augmented", task_type=self._task())
-        s.notify("Variants", f"added {len(new)} variant(s)")
+            s.store.add_caption(s.row.id, v, cap.frame_start, cap.frame_end,
+                                kind="augmented", task_type=cap.task_type)
+        s.notify("Variants", f"added {len(new)} variant(s) of caption #{cid}, frames "
+                             f"{cap.frame_start}..{cap.frame_end}")
         s.store_changed()
