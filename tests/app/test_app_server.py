@@ -115,6 +115,17 @@ def test_a_taken_port_is_an_error(labelled_workspace):
         proc = run_cli("app", "-w", labelled_workspace.root, "--no-autolabel", "--port", port,
                        timeout=60)
     assert proc.returncode == 2 and "choose another --port" in proc.stderr
+    # a port out of range, a host that is no address of this machine: one line each (review:
+    # an OverflowError traceback, and the host's fault blamed on the port)
+    proc = run_cli("app", "-w", labelled_workspace.root, "--no-autolabel", "--port", "99999")
+    assert proc.returncode == 2 and "0 to 65535" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    for host in ("256.1.1.1", "nosuchhost.invalid", "192.0.2.1"):
+        proc = run_cli("app", "-w", labelled_workspace.root, "--no-autolabel", "--host", host,
+                       "--token", "t" * 32, timeout=60)
+        assert proc.returncode == 2 and "not an address of this machine" in proc.stderr, \
+            proc.stderr
+        assert "--port" not in proc.stderr.splitlines()[-1]
 
 
 def open_rerun_viewer_link(page, app_url: str) -> str:

@@ -232,13 +232,27 @@ def check_port_free(host: str, port: int) -> None:
     """Raise a VenturaError when `port` is taken (0 means any free port)."""
     from ventura_viz.errors import VenturaError
 
+    import errno
+
     if port == 0:
         return
-    with socket.socket() as s:
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except socket.gaierror as exc:
+        raise VenturaError(f"--host {host!r} is not an address of this machine ({exc.strerror})"
+                           ": give one of its addresses or names, e.g. 127.0.0.1") from None
+    family, _, _, _, address = infos[0]
+    with socket.socket(family, socket.SOCK_STREAM) as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server will
         try:
-            s.bind((host, port))
+            s.bind(address)
         except OSError as exc:
+            if exc.errno == errno.EADDRNOTAVAIL:
+                raise VenturaError(f"--host {host!r} is not an address of this machine: give "
+                                   "one of its addresses, e.g. 127.0.0.1") from None
+            if exc.errno == errno.EACCES:
+                raise VenturaError(f"cannot serve on {host}:{port} (permission denied: ports "
+                                   "under 1024 need privileges): choose another --port") from None
             raise VenturaError(f"cannot serve on {host}:{port} ({exc.strerror}); another "
                                "program (another app?) uses it: choose another --port") from None
 

@@ -45,6 +45,14 @@ def nonnegative_int(text: str) -> int:
     return _number(int, text, nonnegative=True)
 
 
+def port_number(text: str) -> int:
+    """A TCP port: 0 (any free one) to 65535."""
+    port = _number(int, text, nonnegative=True)
+    if port > 65535:
+        raise argparse.ArgumentTypeError(f"a port is 0 to 65535, not {port}")
+    return port
+
+
 DEFAULT_WORKSPACE = Path(os.environ.get("VENTURA_WORKSPACE", "ventura_workspace"))
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 from ventura_viz.commands._args import (
     add_topic_args,
     add_workspace_arg,
-    nonnegative_int,
+    port_number,
     topic_kwargs,
 )
 
@@ -29,7 +29,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--token", default=os.environ.get("VENTURA_APP_TOKEN"),
                    help="access token for a non-loopback --host (default: $VENTURA_APP_TOKEN, "
                         "else a new random one)")
-    p.add_argument("--port", type=nonnegative_int, default=8080, help="port (default 8080)")
+    p.add_argument("--port", type=port_number, default=8080, help="port (default 8080; 0: any free one)")
     p.add_argument("--no-autolabel", action="store_true",
                    help="do not auto-label unlabelled recordings at start")
     p.add_argument("--planner", type=Path, help="planner model folder (default: bundled)")
