@@ -28,8 +28,10 @@ class AppProcess:
              str(self.port), *self.extra], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
             text=True, env=self.env)
         deadline = time.time() + 120
+        self.startup_lines = []
         while time.time() < deadline:
             line = self.proc.stdout.readline()
+            self.startup_lines.append(line)
             if "ventura-viz app: http" in line:
                 self.url = line.split()[2]
                 return self

@@ -259,3 +259,43 @@ def test_sigterm_while_the_app_is_still_auto_labelling_exits_143(episodes_dir, t
             assert "terminate called" not in out and "Traceback" not in out, out[-2000:]
         finally:
             app.stop()
+
+
+def test_recordings_moved_away_are_said_at_start_and_not_opened(episodes_dir, tmp_path, browser):
+    """A workspace whose recordings moved: each missing one is a warning at start and is not
+    opened (every tab failed with a traceback, opening the last one); with none left the app
+    does not start, in one line; passing the new folder relinks them."""
+    import shutil
+
+    from helpers import run_cli
+
+    data = tmp_path / "data"
+    data.mkdir()
+    for p in sorted(Path(episodes_dir).glob("*.mcap"))[:2]:
+        shutil.copy(p, data / p.name)
+    ws = tmp_path / "ws"
+    run_cli("workspace", "add", "-w", ws, data, check=True)
+    first, second = sorted(data.glob("*.mcap"))
+    away = tmp_path / "away"
+    away.mkdir()
+    first.rename(away / first.name)
+    app = AppProcess(ws, extra=["--no-autolabel"]).start()
+    try:
+        said = "".join(app.startup_lines)
+        assert "warning:" in said and f"recording {first.name!r} is no longer at" in said, said
+        page = browser.new_page()
+        Page(page).goto(app.url)      # the tab is built, on the recording still there
+        assert second.stem in page.content()
+        assert "could not set up" not in page.content()
+        page.close()
+    finally:
+        app.stop()
+    second.rename(away / second.name)
+    proc = run_cli("app", "-w", ws, "--no-autolabel", "--port", "0", timeout=60)
+    assert proc.returncode == 2 and "none of the workspace's 2 recordings" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    app = AppProcess(ws, paths=[away], extra=["--no-autolabel"]).start()   # relinked
+    try:
+        assert "warning" not in "".join(app.startup_lines)
+    finally:
+        app.stop()

@@ -60,6 +60,7 @@ class LabelApp:
             row = self.ws.store.register_recording(path, topics=self.topics)
             if self.autolabel and not self.ws.store.has_track_set(row.id):
                 pending.append((path, row))
+        self.unavailable = self._check_recordings()
         check_port_free(self.host, self.port)  # viser would silently take the next one
         if is_loopback(self.host):
             self.token = None
@@ -75,6 +76,27 @@ class LabelApp:
         self.server.on_client_disconnect(self._disconnect)
         if pending:
             threading.Thread(target=self._autolabel_all, args=(pending,), daemon=True).start()
+
+    def _check_recordings(self) -> dict[int, str]:
+        """The workspace's recordings whose files moved or changed, by id, with why; each is
+        said on the terminal at start, and none of them is opened. With none left to open the
+        app does not start (every tab would fail)."""
+        from ventura_viz.errors import VenturaError
+        from ventura_viz.store import StoreError
+
+        rows = self.ws.store.recordings()
+        unavailable = {}
+        for row in rows:
+            try:
+                self.ws.store.resolve_path(row.id)
+            except StoreError as exc:
+                unavailable[row.id] = str(exc)
+                print(f"ventura-viz app: warning: {exc}", file=sys.stderr, flush=True)
+        if rows and len(unavailable) == len(rows):
+            raise VenturaError(f"none of the workspace's {len(rows)} recordings is where it was "
+                               "labelled: pass their new locations (a folder is enough; they "
+                               "are recognised by content and relinked)", self.workspace)
+        return unavailable
 
     @property
     def url(self) -> str:

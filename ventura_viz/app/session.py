@@ -177,7 +177,8 @@ class Session:
                        self.captions, self.planner, self.export, self.rerun]
         self.commands = hotkeys.register(self)
         client.scene.set_up_direction("+z")
-        rows = self.store.recordings()
+        # recordings whose files moved are not opened (the terminal said so at start)
+        rows = [r for r in self.store.recordings() if r.id not in app.unavailable]
         if rows:
             rid, frame = self._last_position(rows)
             self.open_recording(rid, frame=frame)
