@@ -4,6 +4,7 @@ reload and restart, review ranges, export from the UI."""
 from __future__ import annotations
 
 import re
+import json
 import time
 
 import numpy as np
@@ -137,6 +138,16 @@ def test_scrub_layers_polygon_undo_review_caption_export(app, browser, labelled_
                 if f in table["edited"] or table["auto"].get(f, {}).get("success")}
     assert expected and {r["frame"] for r in rows} == expected  # failed auto labels stay out
     assert all(r["review_status"] == "accepted" for r in rows)
+    # the CLI's --min-mask-area, from the panel (review: no way to leave empty masks out)
+    ui.set_number("Min mask area", 0.05)
+    name.fill("ui-export-area")
+    name.press("Enter")
+    page.get_by_role("button", name="Export", exact=True).click()
+    out = ws.exports_dir / "ui-export-area"
+    deadline = time.time() + 60
+    while time.time() < deadline and not (out / "dataset.json").exists():
+        time.sleep(0.3)
+    assert json.loads((out / "dataset.json").read_text())["filters"]["min_mask_area"] == 0.05
     page.close()
 
 

@@ -24,6 +24,10 @@ class ExportPanel(Panel):
             self.tasks = gui.add_text("Task types", "", hint="comma-separated; empty = all")
             self.split = gui.add_vector3("Split train/val/test", (0.8, 0.1, 0.1), step=0.05)
             self.seed = gui.add_number("Split seed", 0, step=1)
+            self.min_area = gui.add_number("Min mask area", 0.0, min=0.0, max=1.0, step=0.01,
+                                           hint="leave out frames whose mask covers less of "
+                                                "the image than this share (0: keep every "
+                                                "frame; e.g. 0.01 drops empty masks)")
             self.overwrite = gui.add_checkbox("Overwrite existing", False)
             self.run = gui.add_button("Export", icon="download", color="blue")
             self.progress = gui.add_progress_bar(0.0, visible=False)
@@ -57,7 +61,8 @@ class ExportPanel(Panel):
             tasks = tuple(t.strip() for t in self.tasks.value.split(",") if t.strip()) or None
             opts = ExportOptions(format=self.format.value, statuses=statuses, task_types=tasks,
                                  fractions=tuple(float(x) for x in self.split.value),
-                                 seed=int(self.seed.value))
+                                 seed=int(self.seed.value),
+                                 min_mask_area=float(self.min_area.value))
 
             def on_progress(done: int, total: int) -> None:
                 self.progress.value = 100.0 * done / max(total, 1)

@@ -184,6 +184,16 @@ class LabelsPanel(Panel):
             hi += 1
         s.store.set_review(s.row.id, lo, hi, "accepted", note=self.note.value)
         self.last.value = f"accepted the fixed run {lo}..{hi} ({hi - lo + 1} frames)"
+        # A fix carried on past where the path leaves the view ends in empty masks: accepted,
+        # they would be exported as frames with no path. Say so; export's minimum mask area
+        # (or rejecting them, N) leaves them out.
+        empty = [f for f in range(lo, hi + 1)
+                 if (got := s.store.get_mask(s.row.id, f)) is not None and not got[0].any()]
+        if empty:
+            s.notify("Some accepted masks are empty",
+                     f"{len(empty)} of the {hi - lo + 1} accepted frames ({empty[0]}..{empty[-1]}"
+                     ") have an empty mask (the path is out of view): reject them (N), or "
+                     "export with a minimum mask area to leave them out.")
         s.store_changed()
         if hi < s.row.frames - 1:
             s.show_frame(hi + 1)
