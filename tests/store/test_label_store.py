@@ -221,6 +221,30 @@ def test_workspace_cli_add_list_review(tmp_path, make_ros2_mcap):
     assert bad.returncode == 2 and "outside 0..19" in bad.stderr
 
 
+def test_workspace_list_counts_failed_frames_still_to_fix(labelled_workspace):
+    """A failed auto label fixed by hand no longer counts as one to fix (review: the list
+    still said 36 failed after all 36 were fixed)."""
+    import json
+
+    from helpers import run_cli
+
+    ws = labelled_workspace
+    row = sorted(ws.store.recordings(), key=lambda r: r.name)[0]
+    failed = sorted(f for f, v in ws.store.mask_table(row.id)["auto"].items()
+                    if not v["success"])
+    assert len(failed) >= 2
+    mask = np.zeros((row.height, row.width), bool)
+    mask[row.height // 2:, row.width // 3: 2 * row.width // 3] = True
+    ws.store.set_mask(row.id, failed[0], mask)
+    listed = {r["id"]: r for r in json.loads(run_cli("workspace", "list", "-w", ws.root,
+                                                     "--json", check=True).stdout)}
+    got = listed[row.id]
+    assert got["auto_masks"] - got["auto_ok"] == len(failed)      # still failed auto labels
+    assert got["failed_unfixed"] == len(failed) - 1 and got["edited_masks"] == 1
+    text = run_cli("workspace", "list", "-w", ws.root, check=True).stdout
+    assert "to fix" in text.splitlines()[0]
+
+
 def _crumbs(n, horizon, seed0=0):
     from ventura_viz.labels.breadcrumbs import BandedTracks
 

@@ -137,16 +137,23 @@ def run(args: argparse.Namespace) -> int:
                          "auto_masks": len(table["auto"]),
                          "auto_ok": sum(1 for v in table["auto"].values() if v["success"]),
                          "edited_masks": len(table["edited"]),
+                         "propagated_masks": len(table["propagated"]),
+                         # failed auto labels nobody has fixed (edited or carried on)
+                         "failed_unfixed": sum(1 for f, v in table["auto"].items()
+                                               if not v["success"] and f not in table["edited"]
+                                               and f not in table["propagated"]),
                          "accepted": int((status == "accepted").sum()),
                          "rejected": int((status == "rejected").sum())})
         if args.json:
             print(json.dumps(rows))
         else:
+            # "to fix": failed auto labels with neither an edited nor a carried-on mask
             print(f"{'id':>3}  {'recording':<40} {'frames':>6} {'auto-ok':>7} {'failed':>6} "
-                  f"{'edited':>6} {'accepted':>8} {'rejected':>8}")
+                  f"{'to fix':>6} {'edited':>6} {'carried':>7} {'accepted':>8} {'rejected':>8}")
             for r in rows:
                 print(f"{r['id']:>3}  {r['name']:<40} {r['frames']:>6} {r['auto_ok']:>7} "
-                      f"{r['auto_masks'] - r['auto_ok']:>6} {r['edited_masks']:>6} "
+                      f"{r['auto_masks'] - r['auto_ok']:>6} {r['failed_unfixed']:>6} "
+                      f"{r['edited_masks']:>6} {r['propagated_masks']:>7} "
                       f"{r['accepted']:>8} {r['rejected']:>8}")
     return 0
 
