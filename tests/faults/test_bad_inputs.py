@@ -205,7 +205,7 @@ def test_a_recording_cut_mid_chunk_keeps_the_frames_it_holds(tmp_path):
     (("train", "planner", "--data", "X", "--out", "Y", "--resolution", "48", "64",
       "--vae-crop", "100", "100"), "must fit"),
     (("train", "planner", "--data", "X", "--out", "Y", "--init-from", "nowhere"),
-     "not a ventura-viz planner folder"),
+     "--init-from needs a planner folder"),
 ])
 def test_nonsense_numbers_are_one_line(args, needle, tmp_path):
     args = [str(tmp_path / "ws") if a == "X" and i == 1 else a for i, a in enumerate(args)]

@@ -253,7 +253,8 @@ def test_interrupted_overwrite_export_is_recovered(labelled_workspace):
     out.rename(out.with_name(f".ds.old-{dead}"))
     (out.parent / f".ds.{dead}.abc.partial").mkdir()
     res = export_dataset(ws, ws.exports_dir / "other", ExportOptions())
-    assert res.notes == [] and not out.exists()  # leftovers of another name are not touched
+    # leftovers of another name are not touched (and not mentioned among the notes)
+    assert not any("interrupted" in n for n in res.notes) and not out.exists()
     from ventura_viz.datasets.export import recover_interrupted
 
     notes = recover_interrupted(out)

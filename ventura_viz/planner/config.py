@@ -85,8 +85,9 @@ class PlannerTrainConfig:
             raise VenturaError(f"unknown preset {self.preset!r} ({' or '.join(PLANNER_PRESETS)})")
         if self.preset == "sd2" and not self.pretrained and not self.init_from:
             raise VenturaError("--preset sd2 needs --pretrained (an SD2 folder or hub id)")
-        if self.init_from:
-            read_planner_config(self.init_from)   # a planner folder, or a clear refusal
+        if self.init_from and not (Path(self.init_from) / CONFIG_NAME).is_file():
+            raise VenturaError(f"--init-from needs a planner folder (with {CONFIG_NAME})",
+                               self.init_from)
         if not 0.0 <= self.contrast_fraction <= 1.0:
             raise VenturaError(f"--contrast-fraction is a share of each batch, 0 to 1 (got "
                                f"{self.contrast_fraction:g})")
