@@ -60,8 +60,8 @@ def check_run_folder(out: Path, own: frozenset[str], markers: frozenset[str], wh
         return
     foreign = sorted(n for n in entries if n not in own)
     if foreign or not any(n in markers for n in entries):
-        shown = ", ".join(foreign[:4] or sorted(entries)[:4]) + (", ..." if len(foreign) > 4
-                                                                   else "")
+        names = foreign or sorted(entries)
+        shown = ", ".join(names[:4]) + (", ..." if len(names) > 4 else "")
         raise VenturaError(f"--out holds files that are not from a {what} run ({shown}); "
                            "training would overwrite or mix with them: give a new or empty "
                            "folder", out)

@@ -252,9 +252,9 @@ def rerun_binary() -> str:
 
 def check_port_free(host: str, port: int) -> None:
     """Raise a VenturaError when `port` is taken (0 means any free port)."""
-    from ventura_viz.errors import VenturaError
-
     import errno
+
+    from ventura_viz.errors import VenturaError
 
     if port == 0:
         return

@@ -228,6 +228,11 @@ def split_recordings(names: list[str], fractions, seed: int) -> dict[str, str]:
     return out
 
 
+def recording_splits(rows, opts: ExportOptions) -> dict[str, str]:
+    """Each selected recording's split (the draw among all of them, exported or not)."""
+    return split_recordings([r.name for r in rows], opts.fractions, opts.seed)
+
+
 def _recording_task(rec) -> dict:
     text = rec.text_at(GROUND_TRUTH_TASK_TOPIC, 0) if rec.texts else None
     if not text:
@@ -311,7 +316,7 @@ def collect_samples(ws: Workspace, opts: ExportOptions, progress: Callable | Non
     store = ws.store
     rows = selected_recordings(ws, opts)
     spec = spec or export_waypoint_spec(ws, rows)
-    splits = split_recordings([r.name for r in rows], opts.fractions, opts.seed)
+    splits = recording_splits(rows, opts)
     if order_by_split:
         rows = sorted(rows, key=lambda r: SPLITS.index(splits[r.name]))
     for row, frames, status in export_plan(ws, opts, rows):
@@ -432,8 +437,7 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
                 + ". Review frames first, or export other review statuses (e.g. --status "
                 "accepted unreviewed).")
         counts = _counts(samples)
-        notes += empty_split_notes(counts, split_recordings([r.name for r in rows],
-                                                            opts.fractions, opts.seed))
+        notes += empty_split_notes(counts, recording_splits(rows, opts))
         meta = {"format": opts.format, "format_version": FORMAT_VERSION,
                 "tool_version": f"ventura-viz {__version__}", "created_at": time.time(),
                 "samples": len(samples), "waypoints": spec.to_dict(), "counts": counts,

@@ -82,6 +82,7 @@ def augment(images: torch.Tensor, plans: torch.Tensor, targets: torch.Tensor,
 # What a grounding run writes in its --out.
 RUN_FILES = frozenset({"grounding_config.json", "grounding.pt", "README.md", "training.rrd",
                        "training_summary.json"})
+RUN_MARKERS = RUN_FILES - {"README.md"}   # a model card alone may be anyone's README
 
 
 def train_grounding(data: str | Path, planner_dir: str | Path | None, out: str | Path,
@@ -94,7 +95,7 @@ def train_grounding(data: str | Path, planner_dir: str | Path | None, out: str |
     from ventura_viz.rerun_log import RerunFile
 
     out = Path(out)
-    check_run_folder(out, RUN_FILES, RUN_FILES - {"README.md"}, "grounding training")
+    check_run_folder(out, RUN_FILES, RUN_MARKERS, "grounding training")
     torch.manual_seed(cfg.seed)
     pipe = None
     if cfg.plans == "predicted":

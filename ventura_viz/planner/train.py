@@ -290,26 +290,25 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
     elif cfg.preset == "tiny":
         pipe = PathPlanPipeline.tiny(tuple(cfg.resolution), device=device,
                                      colour_input=cfg.colour_input)
-    elif cfg.preset == "sd2":
-        if not cfg.pretrained:
-            raise VenturaError("--preset sd2 needs --pretrained (an SD2 folder or hub id)")
+    else:   # sd2, with --pretrained (cfg.validate checked both)
         pipe = PathPlanPipeline.sd2(cfg.pretrained, tuple(cfg.resolution), device=device)
-    else:
-        raise VenturaError(f"unknown preset {cfg.preset!r} (tiny or sd2)")
     if cfg.colour_input and not pipe.colour_input:
         from ventura_viz.planner.model import add_colour_input
 
         add_colour_input(pipe.unet, int(pipe.vae.config.latent_channels))
+    # Resuming: the checkpoint must fit this run (checked before any write; loaded once, and
+    # used below once the VAE stage is done).
     state_path = out / "checkpoint" / "state.pt"
-    if state_path.exists():   # resuming: the checkpoint must fit this UNet (before any write)
-        state = torch.load(state_path, map_location="cpu", weights_only=False)
-        was = state.get("resolution")   # checkpoints before it was recorded: not checked
+    resume = torch.load(state_path, map_location="cpu", weights_only=False) \
+        if state_path.exists() else None
+    if resume is not None:
+        was = resume.get("resolution")   # checkpoints before it was recorded: not checked
         if was is not None and tuple(was) != tuple(cfg.resolution):
             raise VenturaError(
                 f"the run to resume here trained at --resolution {was[0]} {was[1]}, this run "
                 f"asks for {cfg.resolution[0]} {cfg.resolution[1]}: give the same, or another "
                 "--out", out)
-        saved = state["unet"]
+        saved = resume["unet"]
         n_saved, n_now = saved["conv_in.weight"].shape[1], pipe.unet.conv_in.in_channels
         if n_saved != n_now:
             raise VenturaError(
@@ -391,13 +390,13 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
         opt = torch.optim.Adam(unet.parameters(), lr=cfg.lr)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(cfg))
         start, resumed_val_iou = 0, []
-        if (ckpt / "state.pt").exists():
-            state = torch.load(ckpt / "state.pt", map_location="cpu", weights_only=False)
-            unet.load_state_dict(state["unet"])
-            opt.load_state_dict(state["opt"])
-            sched.load_state_dict(state["sched"])
-            start = int(state["step"])
-            resumed_val_iou = [tuple(v) for v in state.get("val_iou", [])]
+        if resume is not None:
+            unet.load_state_dict(resume["unet"])
+            opt.load_state_dict(resume["opt"])
+            sched.load_state_dict(resume["sched"])
+            start = int(resume["step"])
+            resumed_val_iou = [tuple(v) for v in resume.get("val_iou", [])]
+            resume = None   # its tensors are the model's now
         unet, opt = acc.prepare(unet, opt)
         noise_sched = pipe.scheduler
         T = noise_sched.config.num_train_timesteps

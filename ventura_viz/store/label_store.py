@@ -963,14 +963,15 @@ class LabelStore:
         which is where variants are made; exported beside the new text they would teach
         another instruction. Returns how many were dropped."""
         cap = self.caption(caption_id)
+        text = None if text is None else _clean_text(text)
         stale = []
-        if text is not None and _clean_text(text) != cap.text and cap.kind != "augmented":
+        if text is not None and text != cap.text and cap.kind != "augmented":
             stale = [c.id for c in self.captions(cap.recording_id, include_deleted=False)
                      if c.kind == "augmented" and c.id != caption_id and
                      (c.frame_start, c.frame_end) == (cap.frame_start, cap.frame_end)]
         changes: dict[str, Any] = {"edited_at": time.time()}
         if text is not None:
-            changes["text"] = _clean_text(text)
+            changes["text"] = text
             if cap.kind != "human":
                 changes["kind"] = "human"  # a person rewrote it
                 changes["author"] = self.author

@@ -91,7 +91,7 @@ class RecordingsPanel(Panel):
         lines = ["| recording | frames | s | ok | reviewed |", "|---|---:|---:|---:|---:|"]
         for r in rows:
             name = r["name"].removesuffix(".mcap")
-            if r["id"] in getattr(self.s.app, "unavailable", {}):
+            if r["id"] in self.s.app.unavailable:
                 name += " (file moved: pass its new location)"
             lines.append(f"| {escape_markdown(name)} | {r['frames']} | {r['duration']:.1f} "
                          f"| {100 * r['quality']:.0f}% | {100 * r['reviewed']:.0f}% |")
