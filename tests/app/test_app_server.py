@@ -128,6 +128,33 @@ def test_a_taken_port_is_an_error(labelled_workspace):
         assert "--port" not in proc.stderr.splitlines()[-1]
 
 
+def test_a_refused_start_leaves_no_new_workspace(labelled_workspace, tmp_path):
+    """Review: `app BAD.mcap -w NEW` refused the file but left NEW/labels.sqlite behind. A new
+    (or empty) workspace folder is left as it was; an existing one keeps its labels."""
+    import socket
+
+    from helpers import run_cli
+
+    bad = tmp_path / "BAD.mcap"
+    bad.write_bytes(b"not an mcap file at all")
+    proc = run_cli("app", bad, "-w", tmp_path / "NEW", "--port", "0", timeout=60)
+    assert proc.returncode == 2 and "not an MCAP file" in proc.stderr
+    assert not (tmp_path / "NEW").exists()
+    (tmp_path / "EMPTY").mkdir()
+    proc = run_cli("app", bad, "-w", tmp_path / "EMPTY", "--port", "0", timeout=60)
+    assert proc.returncode == 2 and list((tmp_path / "EMPTY").iterdir()) == []
+    with socket.socket() as s:   # refused after the workspace was made: the port is taken
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        proc = run_cli("app", "-w", tmp_path / "NEW2", "--port", s.getsockname()[1],
+                       timeout=60)
+    assert proc.returncode == 2 and not (tmp_path / "NEW2").exists()
+    before = labelled_workspace.store.recordings()
+    proc = run_cli("app", bad, "-w", labelled_workspace.root, "--port", "0", timeout=60)
+    assert proc.returncode == 2 and (labelled_workspace.root / "labels.sqlite").exists()
+    assert [r.id for r in labelled_workspace.store.recordings()] == [r.id for r in before]
+
+
 def open_rerun_viewer_link(page, app_url: str) -> str:
     """In the app: Export tab, write the .rrd and wait for the viewer's link; returns it."""
     ui = Page(page)

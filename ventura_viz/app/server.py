@@ -9,6 +9,7 @@ labels yet, auto-labelled in the background with progress shown in every tab. St
 from __future__ import annotations
 
 import queue
+import shutil
 import socket
 import subprocess
 import sys
@@ -45,11 +46,28 @@ class LabelApp:
     token: str | None = None
 
     def __post_init__(self) -> None:
+        root = Path(self.workspace)
+        existed = root.exists()
+        was_empty = existed and root.is_dir() and not any(root.iterdir())
+        self.ws = Workspace(self.workspace)
+        try:
+            self._start()
+        except BaseException:
+            # A start refused (a bad recording, a port in use) leaves no new workspace behind,
+            # to be mistaken later for one that holds labels.
+            self.ws.store.close()
+            if not existed:
+                shutil.rmtree(root, ignore_errors=True)
+            elif was_empty:
+                for child in root.iterdir():
+                    shutil.rmtree(child) if child.is_dir() else child.unlink()
+            raise
+
+    def _start(self) -> None:
         import viser
 
         from ventura_viz.app.access import gated, is_loopback, new_token
 
-        self.ws = Workspace(self.workspace)
         self.jobs: list[Job] = []
         self.sessions: dict[int, object] = {}
         self._viewer = None
