@@ -163,11 +163,19 @@ def test_caption_survives_app_restart_and_second_tab_sees_edits(labelled_workspa
         a.input("Caption").click()
         a.page.get_by_role("option", name="(new caption)").click()
         a.textarea("Text").fill("keep to the sidewalk please")
+        # "from 30 to 0" is frames 0..30, as for a review range (review: a reversed caption
+        # range was refused while a reversed review range was put in order)
+        a.set_number("From frame", 30)
+        a.set_number("To frame", 0)
         a.page.get_by_role("button", name="Add new").click()
         deadline = time.time() + 10
         while time.time() < deadline and not any(
                 c.text == "keep to the sidewalk please" for c in ws.store.captions(row.id, 0)):
             time.sleep(0.2)
+        added = [c for c in ws.store.captions(row.id, 0) if c.text == "keep to the sidewalk please"]
+        assert [(c.frame_start, c.frame_end) for c in added] == [(0, 30)]
+        a.wait_text_input("To frame", "30", timeout=10)
+        assert a.value("From frame") == "0"
         # the other tab picks the edit up from the store
         b.tab("Captions")
         b.wait_text_input("Covering", str(len(ws.store.captions(row.id, 0))), timeout=15)

@@ -98,13 +98,22 @@ class CaptionsPanel(Panel):
     def _task(self):
         return None if self.task.value == "(none)" else self.task.value
 
+    def _range(self) -> tuple[int, int]:
+        """The form's frames in order: "from 50 to 10" means 10..50, as for a review range
+        (the form is put in order too, so it shows what is saved)."""
+        a, b = int(self.start.value), int(self.end.value)
+        if b < a:
+            a, b = b, a
+            self.start.value, self.end.value = a, b
+        return a, b
+
     def save(self) -> None:
         cid = self._ids.get(self.choice.value)
         if cid is None:
             return self.add()
+        a, b = self._range()
         dropped = self.s.store.edit_caption(cid, text=self.text.value, task_type=self._task(),
-                                            frame_start=int(self.start.value),
-                                            frame_end=int(self.end.value))
+                                            frame_start=a, frame_end=b)
         self._shown = {id(f): f.value for f in (self.text, self.task, self.start, self.end)}
         self.s.notify("Caption saved", f"caption #{cid} updated" + (
             f"; its {dropped} variant(s) of the old text were removed (Generate variants "
@@ -113,8 +122,9 @@ class CaptionsPanel(Panel):
 
     def add(self) -> None:
         s = self.s
-        cid = s.store.add_caption(s.row.id, self.text.value, int(self.start.value),
-                                  int(self.end.value), kind="human", task_type=self._task())
+        a, b = self._range()
+        cid = s.store.add_caption(s.row.id, self.text.value, a, b, kind="human",
+                                  task_type=self._task())
         s.store_changed()
         label = next((k for k, v in self._ids.items() if v == cid), None)
         if label:
