@@ -163,9 +163,15 @@ def test_every_hotkey(app, browser, labelled_workspace):
                what="the fix carried on")
     k.press("propagate", pause=1.0)
     wait_last_action(ui, "carried to")
+    # an empty mask at the run's end (a fix carried past where the path leaves the view):
+    # accepting the run says so (review: 28 empty masks were accepted without a word)
+    store.set_mask(row.id, failed[-1], np.zeros((row.height, row.width), np.uint8))
     k.press("accept_propagated")
     wait_until(lambda: (store.review_status(row.id)[failed[0]:failed[-1] + 1]
                         == "accepted").all(), what="the fixed run accepted")
+    page.get_by_text("Some accepted masks are empty").first.wait_for(timeout=10_000)
+    said = page.get_by_text("have an empty mask").first.inner_text()
+    assert f"..{failed[-1]})" in said, said
     ui.set_number("Frame", failed[0] + 3)
     wait_frame(ui, failed[0] + 3)
     k.focus()
