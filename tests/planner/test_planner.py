@@ -380,6 +380,17 @@ def test_train_planner_and_grounding_end_to_end(labelled_workspace, tmp_path):
                   "--init-from", tmp_path / "ds")
     assert bad.returncode == 2 and "--init-from" in bad.stderr
     assert not (tmp_path / "ft2").exists()
+    # resuming on another export goes on, and says so (review: it said only "resumed")
+    import shutil
+
+    shutil.copytree(tmp_path / "ds", tmp_path / "ds_copy")
+    more = run_cli("train", "planner", "--data", tmp_path / "ds_copy", "--out", tmp_path / "ft",
+                   "--init-from", tmp_path / "planner", "--steps", "3", "--batch-size", "2",
+                   "--resolution", "48", "64", "--colour-input", check=True)
+    assert "trained up to step 2 on" in more.stderr and "ds_copy" in more.stderr, more.stderr
+    moved = json.loads(more.stdout.strip().splitlines()[0])
+    assert moved["resumed_from_step"] == 2 and moved["steps_this_run"] == 1
+    assert moved["resumed_on_other_data"] == str((tmp_path / "ds").resolve())
     # Ctrl-C in the VAE stage: exit 130 and one line; the training record so far is published
     # whole, and no temp file stays behind
     import signal

@@ -315,6 +315,13 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                 f"the run to resume here was trained {'with' if n_saved > n_now else 'without'} "
                 f"--colour-input ({n_saved} UNet input channels, this run {n_now}): give the "
                 "same --colour-input as that run, or another --out", out)
+    # A resumed run on other data is allowed (the same export re-made, or grown), but not
+    # silent: its steps so far saw the other data. The checkpoint names the export it used.
+    data_used = resume.get("data") if resume is not None else None
+    if data_used and data_used != str(data.resolve()) and main:
+        print(f"note: the run in {out} was trained up to step {int(resume['step'])} on "
+              f"{data_used}; its remaining steps use {data} (to start a new run from its "
+              "weights instead, give another --out and --init-from it)", file=sys.stderr)
     # Without val frames the progress check still runs, on training frames; it then measures
     # fit, not generalisation, and the run says so (stderr, training_summary.json).
     validated_on = "val" if len(val) else "train"
@@ -464,6 +471,7 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                     torch.save({"unet": acc.unwrap_model(unet).state_dict(),
                                 "opt": opt.state_dict(), "sched": sched.state_dict(),
                                 "step": step, "resolution": list(cfg.resolution),
+                                "data": str(data.resolve()),
                                 "val_iou": history["val_iou"]}, tmp)
                     tmp.replace(ckpt / "state.pt")
     finally:
@@ -479,7 +487,9 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                if history["loss"] else None, "val_iou": history["val_iou"],
                "config": asdict(cfg), "colour_input": pipe.colour_input,
                "train_samples": len(train), "val_samples": len(val),
-               "val_iou_measured_on": validated_on, "contrasted_samples": contrasted}
+               "val_iou_measured_on": validated_on, "contrasted_samples": contrasted,
+               "resumed_on_other_data": data_used
+               if data_used and data_used != str(data.resolve()) else None}
     if main:
         pipe.save_pretrained(out)
         (out / "training_summary.json").write_text(json.dumps(summary, indent=1, default=str))
