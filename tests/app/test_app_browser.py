@@ -55,11 +55,15 @@ def test_scrub_layers_polygon_undo_review_caption_export(app, browser, labelled_
     auto = store.get_mask(row.id, 40, "auto")[0]
     ui.tab("Label")
     ui.button("Add (P)")
+    # a button that does not apply yet is shown disabled (review: all looked enabled)
+    apply_btn = page.get_by_role("button", name="Apply polygon (Enter)", exact=True).first
+    assert apply_btn.is_disabled()
     x0, y0, x1, y1 = canvas_box(page)
     w, h = x1 - x0, y1 - y0
     click_vertices(page, ui, [(x0 + fx * w, y0 + fy * h) for fx, fy in
                               ((0.35, 0.08), (0.65, 0.08), (0.65, 0.25), (0.35, 0.25))])
     ui.wait_text_input("Tool", "4 vertices")
+    assert apply_btn.is_enabled()
     ui.button("Apply polygon (Enter)")
     deadline = time.time() + 10
     while time.time() < deadline and store.get_mask(row.id, 40)[1] != "edited":

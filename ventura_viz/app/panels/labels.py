@@ -208,12 +208,14 @@ class LabelsPanel(Panel):
                                    if mode in ("add", "subtract") else ""))
         if s.rec is not None:
             s.canvas.draw_polygon([], s.polygon_colour)
+        self.refresh_buttons()
 
     def on_canvas_click(self, px) -> None:
         s = self.s
         if s.edit.mode not in ("add", "subtract") or s.row is None:
             return
         s.edit.polygon.append(px)
+        self.refresh_buttons()
         self.mode_text.value = f"{MODES[s.edit.mode]}: {len(s.edit.polygon)} vertices"
         s.canvas.draw_polygon(s.edit.polygon, s.polygon_colour)   # no image re-encode
 
@@ -228,6 +230,7 @@ class LabelsPanel(Panel):
         if not s.edit.polygon:
             return
         s.edit.polygon.pop()
+        self.refresh_buttons()
         self.mode_text.value = f"{MODES.get(s.edit.mode, 'none')}: {len(s.edit.polygon)} vertices"
         s.canvas.draw_polygon(s.edit.polygon, s.polygon_colour)
 
@@ -263,6 +266,7 @@ class LabelsPanel(Panel):
             s.notify("Carry on", "Still carrying the last fix on; try again in a moment.")
             return
         self._busy = True
+        self.refresh_buttons()
         self.progress.visible = True
         self.progress.value = 0.0
         self.last.value = f"carrying frame {f}'s mask on..."
@@ -349,6 +353,21 @@ class LabelsPanel(Panel):
         edited = sorted(self.s.mask_table.get("edited", {}))
         set_if_changed(self.keyframes, (", ".join(map(str, edited[:40])) +
                                         (" ..." if len(edited) > 40 else "")) or "none")
+        self.refresh_buttons()
+
+    def refresh_buttons(self) -> None:
+        """Buttons that could only answer "not here" are shown disabled (review: they looked
+        enabled); their hotkeys still answer with why."""
+        s = self.s
+        drawing = s.edit.mode in ("add", "subtract")
+        set_if_changed(self.apply, not (drawing and len(s.edit.polygon) >= 3), "disabled")
+        set_if_changed(self.vertex, not s.edit.polygon, "disabled")
+        set_if_changed(self.cancel, s.edit.mode == "none", "disabled")
+        here = s.states[s.frame] if s.row is not None and s.frame < len(s.states) else None
+        set_if_changed(self.run_btn, here not in ("edited", "propagated"), "disabled")
+        keyframe = s.row is not None and s.frame in s.mask_table.get("edited", {})
+        set_if_changed(self.reset, not keyframe, "disabled")
+        set_if_changed(self.again, not keyframe or self._busy, "disabled")
 
 
 def _runs(frames: list[int]) -> list[tuple[int, int]]:
