@@ -247,6 +247,42 @@ def test_lerobot_export_round_trip(labelled_workspace, tmp_path):
     assert "Traceback" not in bad.stderr and not (tmp_path / "lr4").exists()
 
 
+def test_lerobot_export_of_frames_without_odometry_and_of_sizes_it_cannot_mix(
+        labelled_workspace, tmp_path, make_mp4):
+    """Review: a video without odometry was exported with NaN in every action and a
+    stats.json that was not JSON; recordings one dataset cannot hold were found only once the
+    video was being encoded."""
+    from ventura_viz.datasets.lerobot import STATS_PATH
+
+    ws = labelled_workspace
+    clip = make_mp4("no_poses.mp4", n=12, sidecar=False)   # 96 x 64, no odometry
+    run_cli("workspace", "add", "-w", ws.root, clip, check=True)
+    row = next(r for r in ws.store.recordings() if r.name == "no_poses.mp4")
+    assert not row.has_poses
+    for f in range(4):   # edited masks: exported whatever the auto-labeller made of it
+        ws.store.set_mask(row.id, f, np.ones((row.height, row.width), np.uint8))
+    accept_all(ws)
+    out = tmp_path / "lr"
+    proc = run_cli("export", "-w", ws.root, "--out", out, "--format", "lerobot", check=True)
+    assert "LeRobot's action is the waypoints" in proc.stdout + proc.stderr
+    def no_nan(token):
+        raise AssertionError(f"{STATS_PATH} holds {token}")
+    stats = json.loads((out / STATS_PATH).read_text(), parse_constant=no_nan)
+    assert np.isfinite(np.asarray(stats["action"]["mean"], float)).all()
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert info["total_episodes"] == len(ws.store.recordings()) - 1   # the clip left out
+    # with odometry it counts, and its other image size is refused before anything is written
+    clip2 = make_mp4("with_poses.mp4", n=14)   # other frames: another recording
+    run_cli("workspace", "add", "-w", ws.root, clip2, check=True)
+    row2 = next(r for r in ws.store.recordings() if r.name == "with_poses.mp4")
+    ws.store.set_mask(row2.id, 0, np.ones((row2.height, row2.width), np.uint8))
+    accept_all(ws)
+    bad = run_cli("export", "-w", ws.root, "--out", tmp_path / "lr2", "--format", "lerobot")
+    assert bad.returncode == 2 and "with_poses.mp4 is 96x64" in bad.stderr, bad.stderr
+    assert "one image size" in bad.stderr and "Traceback" not in bad.stderr
+    assert not (tmp_path / "lr2").exists() and not list(tmp_path.glob(".lr2*"))
+
+
 def test_the_read_back_check_catches_truncated_and_missing_files(labelled_workspace, tmp_path):
     from ventura_viz.datasets.export import validate_export
 

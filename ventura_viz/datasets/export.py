@@ -567,12 +567,30 @@ def _write_gnm(ws, root: Path, opts, tick, left_out, spec, images):
     yield from samples
 
 
-def _write_lerobot(ws, root: Path, opts, tick, left_out, spec, _images):
-    from ventura_viz.datasets.lerobot import write_lerobot
+NO_ACTION = "without odometry (LeRobot's action is the waypoints)"
 
-    yield from write_lerobot(root, collect_samples(ws, opts, tick, left_out, spec,
-                                                   order_by_split=True), spec,
-                             stride=opts.stride)
+
+def _write_lerobot(ws, root: Path, opts, tick, left_out, spec, _images):
+    from ventura_viz.datasets.lerobot import check_recordings, write_lerobot
+
+    # What one dataset cannot hold is said before any frame is encoded (it was found at the
+    # second recording, seconds into the video).
+    check_recordings([row for row, frames, _ in export_plan(ws, opts,
+                                                            selected_recordings(ws, opts))
+                      if row.has_poses and _with_usable_masks(ws, opts, row, frames)],
+                     opts.stride)
+
+    def with_actions():
+        # A frame without odometry has no waypoints, and in LeRobot the waypoints are the
+        # action: left out, as GNM does, not written as NaN.
+        for s, rec, mask in collect_samples(ws, opts, tick, left_out, spec,
+                                            order_by_split=True):
+            if not np.isfinite(np.asarray(s.waypoints, np.float64)).all():
+                left_out[NO_ACTION] = left_out.get(NO_ACTION, 0) + 1
+                continue
+            yield s, rec, mask
+
+    yield from write_lerobot(root, with_actions(), spec, stride=opts.stride)
 
 
 def _write_mcap(ws, root: Path, opts, tick, left_out, spec, _images):

@@ -70,6 +70,17 @@ def _stats(values: np.ndarray) -> dict:
             "count": [int(len(v))]}
 
 
+def _finite(tree):
+    """JSON has no NaN: a statistic that is not a number is written as null."""
+    if isinstance(tree, dict):
+        return {k: _finite(v) for k, v in tree.items()}
+    if isinstance(tree, list):
+        return [_finite(v) for v in tree]
+    if isinstance(tree, float) and not np.isfinite(tree):
+        return None
+    return tree
+
+
 def _image_stats(sums: np.ndarray, squares: np.ndarray, lo, hi, n: int) -> dict:
     """Per channel, values in [0, 1], shaped (C, 1, 1) as LeRobot stores image statistics."""
     mean = sums / max(n, 1)
@@ -93,6 +104,30 @@ def lerobot_fps(fps: float, stride: int, recording: str) -> int:
                            f"of frames per second (strides that do: "
                            f"{', '.join(map(str, good[:8]))})")
     return whole
+
+
+def check_recordings(rows, stride: int) -> None:
+    """Refuse, before anything is encoded, what one LeRobot dataset cannot hold: recordings
+    (RecordingRows, those with frames to export) of different frame rates or image sizes, and
+    an odd width or height (H.264)."""
+    first = None
+    for row in rows:
+        fps = lerobot_fps(row.fps or 10.0, stride, row.name)
+        if row.width % 2 or row.height % 2:
+            raise VenturaError(f"LeRobot export: {row.name} is {row.width}x{row.height}; H.264 "
+                               "video needs an even width and height (the other formats take "
+                               "it as it is)")
+        if first is None:
+            first = (row, fps)
+        elif fps != first[1]:
+            raise VenturaError(f"LeRobot export: {row.name} runs at {fps} fps, "
+                               f"{first[0].name} at {first[1]}; a LeRobot dataset has one frame "
+                               "rate (export them apart with --recordings)")
+        elif (row.width, row.height) != (first[0].width, first[0].height):
+            raise VenturaError(f"LeRobot export: {row.name} is {row.width}x{row.height}, "
+                               f"{first[0].name} {first[0].width}x{first[0].height}; a LeRobot "
+                               "dataset has one image size (export them apart with "
+                               "--recordings)")
 
 
 def episode_splits(episodes: list[dict]) -> dict[str, str]:
@@ -255,7 +290,7 @@ def write_lerobot(root: Path, items, spec, stride: int = 1,
              MASK: _image_stats(msk[0], msk[1], msk[2], msk[3], msk[4])}
     for k, name in enumerate(DEFAULT_FEATURES):
         stats[name] = _stats(t[:, k])
-    (root / STATS_PATH).write_text(json.dumps(stats, indent=1))
+    (root / STATS_PATH).write_text(json.dumps(_finite(stats), indent=1, allow_nan=False))
     info = {"codebase_version": CODEBASE_VERSION, "robot_type": robot_type,
             "total_episodes": len(episodes), "total_frames": index, "total_tasks": len(tasks),
             "chunks_size": CHUNK_SIZE, "data_files_size_in_mb": 100,
