@@ -274,8 +274,10 @@ def test_a_flush_that_writes_nothing_is_given_up_not_waited_on_for_ever(tmp_path
     from ventura_viz import rerun_log
     from ventura_viz.errors import VenturaError
 
-    monkeypatch.setattr(rerun_log, "FLUSH_STEP_S", 0.01)
     rec = rerun_log.RerunFile(tmp_path / "stuck.rrd", application_id="stuck_flush_test")
+    # shortened once the file writer is up: opening waits in the same steps, and 0.01 s steps
+    # gave up on a start that was merely slow on a busy machine (seen once)
+    monkeypatch.setattr(rerun_log, "FLUSH_STEP_S", 0.01)
     rec.log_scalar("/loss", 1.0)
     calls = []
 

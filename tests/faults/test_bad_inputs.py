@@ -69,8 +69,14 @@ def test_long_and_non_utf8_names(make_ros2_mcap, tmp_path):
     src = make_ros2_mcap(n=12)
     long_rec = tmp_path / ("r" * 241 + ".mcap")  # 246 bytes: fine, but a temp name beside it
     os.rename(src, long_rec)                       # with a suffix was not
+    # `log` takes labels from a workspace that exists: a mistyped -w is refused, not made
+    # (review: it made an empty workspace and logged the recording without labels, silently)
+    typo = run_cli("log", long_rec, "-w", tmp_path / "wss")
+    assert_one_error(typo, "no workspace here")
+    assert not (tmp_path / "wss").exists()
+    run_cli("workspace", "add", long_rec, "-w", tmp_path / "ws", check=True)
     out = run_cli("log", long_rec, "-w", tmp_path / "ws", check=True)
-    assert ".rrd" in out.stdout
+    assert ".rrd" in out.stdout and "has no labels in" in out.stderr
     assert not [p for p in (tmp_path / "ws" / "rerun").iterdir() if "partial" in p.name]
     bad = os.fsdecode(b"rec_\xff\xfe.mcap")
     os.rename(long_rec, tmp_path / bad)

@@ -121,12 +121,23 @@ def _log(args: argparse.Namespace, out: Path | None, viewer: str | None,
         check_output(out)
         rec = open_recording(args.path, **topic_kwargs(args))
     else:
-        from ventura_viz.store.workspace import Workspace
+        from ventura_viz.store.workspace import DB_NAME, Workspace
 
         if out is not None:
             check_output(out)
-        ws = Workspace(args.workspace)
+        # Labels come from a workspace that exists: a mistyped -w made a new, empty one and
+        # logged the recording without a word about its labels (review).
+        if not (Path(args.workspace) / DB_NAME).exists():
+            raise VenturaError("no workspace here: give the workspace the recording was "
+                               "labelled in (-w), auto-label it into one first (ventura-viz "
+                               "autolabel PATH -w WS), or log the recording alone "
+                               "(--no-labels --out FILE)", args.workspace)
+        ws = Workspace(args.workspace, create=False)
         row = ws.store.register_recording(args.path, topics=topic_kwargs(args))
+        if not ws.store.has_track_set(row.id) and not any(ws.store.mask_table(row.id).values()):
+            print(f"note: {row.name} has no labels in {ws.root} (it is now registered there); "
+                  f"it is logged without them: auto-label it with `ventura-viz autolabel "
+                  f"{args.path} -w {ws.root}`", file=sys.stderr)
         rec = ws.open_recording(row.id)
         store, rid = ws.store, row.id
         out = check_output(out or ws.rerun_dir / f"{row.file_stem}.rrd")
