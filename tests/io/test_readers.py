@@ -89,6 +89,24 @@ def test_mp4_with_sidecar_and_seeking(make_mp4):
         assert diff < min(others), f"frame {i} is not the frame asked for"
 
 
+def test_sidecar_intrinsics_that_cannot_be_this_cameras_are_refused(make_mp4):
+    """Review: intrinsics for 640x480 beside a 96x64 video, or a negative focal length, were
+    taken as they were."""
+    import json
+
+    from ventura_viz.io import RecordingError
+
+    path = make_mp4(n=5)
+    sidecar = path.with_name(path.name + ".json")
+    data = json.loads(sidecar.read_text())
+    for change, needle in ((dict(width=640, height=480), "for 640x480 images"),
+                           (dict(K=[[-5, 0, 48], [0, 70, 32], [0, 0, 1]]), "fx -5")):
+        sidecar.write_text(json.dumps({**data, "intrinsics": {**data["intrinsics"], **change}}))
+        with pytest.raises(RecordingError, match=needle) as err:
+            open_recording(path)
+        assert sidecar.name in str(err.value)
+
+
 def test_image_folder_and_gnm(image_folder, gnm_folder):
     rec = open_recording(image_folder)
     assert rec.format == "image-folder" and len(rec) == 15 and not rec.has_poses

@@ -104,12 +104,22 @@ def load_sidecar(sidecar: Path | None) -> dict[str, Any]:
     return data
 
 
-def sidecar_geometry(data: dict, start_ns: int, sidecar: Path | None
+def sidecar_geometry(data: dict, start_ns: int, sidecar: Path | None,
+                     image_size: tuple[int, int] | None = None
                      ) -> tuple[CameraIntrinsics | None, PoseTrack | None]:
+    """The sidecar's intrinsics and poses, checked: a camera matrix for other image sizes, or
+    with a focal length that is not positive, would project every label wrongly."""
     intr = pose = None
     try:
         if "intrinsics" in data:
             intr = CameraIntrinsics.from_dict(data["intrinsics"])
+            fx, fy = float(intr.K[0, 0]), float(intr.K[1, 1])
+            if not np.isfinite(intr.K).all() or fx <= 0 or fy <= 0:
+                raise ValueError(f"intrinsics: the focal lengths must be positive numbers "
+                                 f"(fx {fx:g}, fy {fy:g})")
+            if image_size is not None and (intr.width, intr.height) != tuple(image_size):
+                raise ValueError(f"intrinsics are for {intr.width}x{intr.height} images, the "
+                                 f"video's are {image_size[0]}x{image_size[1]}")
         if "poses" in data:
             p = data["poses"]
             t = start_ns + (np.asarray(p["t_s"], np.float64) * 1e9).astype(np.int64)
@@ -148,7 +158,7 @@ def read_video(path: Path, **_: Any) -> Recording:
     data = load_sidecar(sidecar)
     start_ns = int(data.get("start_time_ns", 0))
     times = start_ns + np.round((np.asarray(pts, np.float64) - pts[0]) * tb * 1e9).astype(np.int64)
-    intr, pose = sidecar_geometry(data, start_ns, sidecar)
+    intr, pose = sidecar_geometry(data, start_ns, sidecar, (width, height))
     return Recording(source=path, format="video", timestamps_ns=times,
                      images=VideoSource(path, pts, key_pts), intrinsics=intr, pose_track=pose,
                      metadata={"codec": codec, "image_size": (width, height),
