@@ -51,6 +51,28 @@ def test_register_by_fingerprint_relinks_moved_file(ws, tmp_path):
     assert len(ws.store.recordings()) == 1
 
 
+def test_a_link_to_a_read_only_log_is_registered_as_the_link_with_its_sidecar(tmp_path,
+                                                                               make_mp4):
+    """Review: a video linked into a folder of one's own, with a sidecar beside the link, was
+    registered by its target's path: without the sidecar (no intrinsics, no poses) and under
+    the target's name, while `info` on the link used both."""
+    import shutil
+
+    from ventura_viz.io import open_recording
+
+    clip = make_mp4("original.mp4", n=8)
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    shutil.move(str(clip.with_name(clip.name + ".json")), mine / "link.mp4.json")
+    (mine / "link.mp4").symlink_to(clip)
+    assert open_recording(mine / "link.mp4").has_poses
+    w = Workspace(tmp_path / "ws_link")
+    row = w.store.register_recording(mine / "link.mp4")
+    assert row.name == "link.mp4" and row.has_poses and row.path == str(mine / "link.mp4")
+    assert w.open_recording(row.id).intrinsics is not None
+    assert w.store.find_recording(mine / "link.mp4").id == row.id
+
+
 def test_mask_edit_undo_redo_scoped_to_recording(ws, make_ros2_mcap):
     s, rid = ws.store, ws.rec.id
     other = s.register_recording(make_ros2_mcap(name="other.mcap", n=12)).id

@@ -454,7 +454,9 @@ class LabelStore:
         from ventura_viz.io import open_recording
         from ventura_viz.io.summary import summarise
 
-        path = Path(path).resolve()
+        # Absolute, but through symlinks as given: a link to a read-only log, with a sidecar
+        # beside the link, is opened the way `info` opens it (sidecar, name) (review).
+        path = Path(os.path.abspath(path))
         try:
             str(path).encode("utf-8")
         except UnicodeEncodeError:
@@ -536,8 +538,8 @@ class LabelStore:
             r = conn.execute("SELECT * FROM recordings WHERE id = ?", (int(s),)).fetchone()
         p = Path(s)
         if r is None and p.exists():
-            r = (conn.execute("SELECT * FROM recordings WHERE path = ?",
-                              (str(p.resolve()),)).fetchone()
+            r = (conn.execute("SELECT * FROM recordings WHERE path IN (?, ?)",
+                              (os.path.abspath(p), str(p.resolve()))).fetchone()
                  or conn.execute("SELECT * FROM recordings WHERE fingerprint = ?",
                                  (fingerprint_path(p),)).fetchone())
         if r is None:
