@@ -98,7 +98,12 @@ def test_resumable_and_force(episodes_dir, tmp_path):
     first = run_cli("autolabel", path, "-w", tmp_path / "ws", check=True)
     assert "labelled" in first.stdout
     again = run_cli("autolabel", path, "-w", tmp_path / "ws", check=True)
-    assert "skipped" in again.stdout
+    assert "skipped" in again.stdout and "changed nothing" not in again.stderr
+    # labelling flags on a skipped recording change nothing, and that is said (review)
+    flagged = run_cli("autolabel", path, "-w", tmp_path / "ws", "--camera-height", "1.0",
+                      "--reset-geometry", check=True)
+    assert "skipped" in flagged.stdout
+    assert "--camera-height, --reset-geometry changed nothing" in flagged.stderr
     forced = run_cli("autolabel", path, "-w", tmp_path / "ws", "--force", check=True)
     assert "labelled" in forced.stdout
 

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from ventura_viz.commands._args import (
+    GEOMETRY_FLAGS,
     add_geometry_args,
     add_topic_args,
     add_workspace_arg,
@@ -123,10 +124,29 @@ def run(args: argparse.Namespace) -> int:
                              force=args.force, endpoint=endpoint, jobs=args.jobs or 1,
                              progress=True)
     print_summary(results)
+    ignored = _flags_without_effect(args, geo)
+    skipped = [r for r in results if r["status"] == "skipped"]
+    if skipped and ignored:
+        # Review: the flags were taken without a word on recordings already labelled.
+        print(f"note: {len(skipped)} recording(s) were labelled already and skipped; "
+              f"{', '.join(ignored)} changed nothing for them: give --force to label them "
+              "again with it", file=sys.stderr)
     errors = list(dict.fromkeys(r["error"] for r in results if r["status"] == "error"))
     for e in errors:
         print(f"ventura-viz: error: {e}", file=sys.stderr)
     return 2 if errors else 0
+
+
+def _flags_without_effect(args: argparse.Namespace, geo: dict) -> list[str]:
+    """The labelling flags given (set apart from their defaults) that only act on a labelling
+    run: a skipped recording is not run."""
+    flags = [flag for flag, name, _ in GEOMETRY_FLAGS if name in geo["geometry"]]
+    for flag, given in (("--robot", bool(args.robot)),
+                        ("--no-self-calibration", args.no_self_calibration),
+                        ("--reset-geometry", args.reset_geometry)):
+        if given:
+            flags.append(flag)
+    return flags
 
 
 def print_summary(results: list[dict]) -> None:
