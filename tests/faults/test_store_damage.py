@@ -235,6 +235,8 @@ def test_check_and_recover_leave_nothing_behind(labelled_workspace):
     run_cli("workspace", "recover", "-w", root, "--empty", "--force", check=True)
     assert not stale.exists()
     assert list(root.glob("labels.sqlite.replaced-*")), "the healthy file is kept, named so"
+    # nothing of the temp database stays, its lock file included (review)
+    assert not [p.name for p in root.iterdir() if "recovering" in p.name]
 
 
 def test_recover_refuses_a_store_in_use_and_empty_salvage(labelled_workspace):

@@ -24,7 +24,12 @@ import time
 from pathlib import Path
 
 from ventura_viz.procs import pid_alive
-from ventura_viz.store.label_store import POST_MIGRATIONS, LabelStore, StoreError
+from ventura_viz.store.label_store import (
+    POST_MIGRATIONS,
+    LabelStore,
+    StoreError,
+    in_use_path,
+)
 from ventura_viz.store.schema import SCHEMA_VERSION
 
 # Tables in the order their rows are copied (parents before children).
@@ -270,8 +275,9 @@ def recover_store(root: str | Path, *, from_backup: str | Path | None = None,
     root = Path(root)
     db = root / "labels.sqlite"
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    for stale in root.glob(".labels.sqlite.recovering-*"):  # what a killed recover left
-        pid = stale.name.split("recovering-")[1].split("-")[0]
+    for stale in [*root.glob(".labels.sqlite.recovering-*"),   # what a killed recover left
+                  *root.glob("..labels.sqlite.recovering-*.inuse")]:
+        pid = stale.name.split("recovering-")[1].split("-")[0].split(".")[0]
         if pid.isdigit() and not pid_alive(int(pid)):
             stale.unlink(missing_ok=True)
     new = root / f".labels.sqlite.recovering-{os.getpid()}"
@@ -340,7 +346,9 @@ def recover_store(root: str | Path, *, from_backup: str | Path | None = None,
             report["kept_damaged_file"] = str(kept)
         os.replace(new, db)
     finally:
-        for p in (new, Path(f"{new}-wal"), Path(f"{new}-shm")):
+        # the temp database's own lock file too (opening it to check made one; review: a
+        # `..labels.sqlite.recovering-PID.inuse` was left per recovery)
+        for p in (new, Path(f"{new}-wal"), Path(f"{new}-shm"), in_use_path(new)):
             p.unlink(missing_ok=True)
         if lock is not None:
             os.close(lock)
