@@ -155,6 +155,14 @@ def test_frame_decode_errors_name_the_file(tmp_path):
     assert info["decode_failures"] == 1 and info["failed_frames"] == [2]
 
 
+def test_a_file_that_is_no_video_is_said_in_plain_words(tmp_path):
+    fake = tmp_path / "fake.mp4"
+    fake.write_text("not a video")
+    line = assert_one_error(run_cli("info", fake), "fake.mp4: not a readable video")
+    # FFmpeg's words without its error number and the path said a second time (review)
+    assert "Errno" not in line and line.count("fake.mp4") == 1, line
+
+
 def test_python_api_raises_library_errors_for_os_failures(tmp_path):
     from ventura_viz.errors import RecordingError
     from ventura_viz.io import open_recording

@@ -140,7 +140,9 @@ def read_video(path: Path, **_: Any) -> Recording:
     try:
         container = av.open(str(path))
     except Exception as exc:  # PyAV raises a family of FFmpeg errors
-        raise RecordingError(f"not a readable video ({exc})", path) from exc
+        # FFmpeg's own words, without its error number and the path said again (review)
+        why = getattr(exc, "strerror", None) or str(exc)
+        raise RecordingError(f"not a readable video ({why})", path) from exc
     with container:
         if not container.streams.video:
             raise RecordingError("no video stream", path)
