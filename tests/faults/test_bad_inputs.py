@@ -97,6 +97,9 @@ def test_review_note_and_export_names(labelled_workspace, tmp_path):
     assert_one_error(run_cli("workspace", "review", "-w", ws.root, row.name, "--note",
                              "x" * 2500), "review note is longer than 2000")
     run_cli("workspace", "review", "-w", ws.root, row.name, "--frames", "0:10", check=True)
+    assert_one_error(run_cli("workspace", "review", "-w", ws.root, row.name, "--frames",
+                             f"0:{row.frames + 5}"),
+                     f"is outside 0..{row.frames - 1} ({row.name} has {row.frames} frames)")
     assert_one_error(run_cli("export", "-w", ws.root, "--out", ws.exports_dir / ("e" * 240)),
                      "too long")
 

@@ -79,8 +79,9 @@ def topic_kwargs(args: argparse.Namespace) -> dict:
     return {k: v for k, v in got.items() if v is not None}
 
 
-def parse_range(text: str, frames: int) -> tuple[int, int]:
-    """START:END (inclusive; either may be left out) or 'all', checked against `frames`."""
+def parse_range(text: str, frames: int, recording: str = "") -> tuple[int, int]:
+    """START:END (inclusive; either may be left out) or 'all', checked against `frames` (of
+    `recording`, named in the error)."""
     if text == "all":
         return 0, frames - 1
     try:
@@ -91,7 +92,8 @@ def parse_range(text: str, frames: int) -> tuple[int, int]:
     if start > end:
         raise VenturaError(f"frame range {text!r} is reversed: START must not be after END")
     if not 0 <= start <= end < frames:
-        raise VenturaError(f"frame range {text!r} is outside 0..{frames - 1}")
+        raise VenturaError(f"frame range {text!r} is outside 0..{frames - 1}"
+                           + (f" ({recording} has {frames} frames)" if recording else ""))
     return start, end
 
 

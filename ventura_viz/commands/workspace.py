@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"{row.name}: id {row.id}, {row.frames} frames, at {row.path}")
     elif args.action == "review":
         rows = [ws.store.find_recording(r) for r in args.recordings]
-        ranges = [parse_range(args.frames, row.frames) for row in rows]  # all valid first
+        ranges = [parse_range(args.frames, row.frames, row.name) for row in rows]  # all valid first
         with ws.store.transaction():
             for row, (start, end) in zip(rows, ranges):
                 ws.store.set_review(row.id, start, end, args.status, note=args.note)
