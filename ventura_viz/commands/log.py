@@ -121,13 +121,15 @@ def _log(args: argparse.Namespace, out: Path | None, viewer: str | None,
         check_output(out)
         rec = open_recording(args.path, **topic_kwargs(args))
     else:
-        from ventura_viz.store.workspace import DB_NAME, Workspace
+        from ventura_viz.store.workspace import DB_NAME, MARKER, Workspace
 
         if out is not None:
             check_output(out)
         # Labels come from a workspace that exists: a mistyped -w made a new, empty one and
         # logged the recording without a word about its labels (review).
-        if not (Path(args.workspace) / DB_NAME).exists():
+        # (A workspace that lost its database is Workspace's own error, not this one.)
+        root = Path(args.workspace)
+        if not (root / DB_NAME).exists() and not (root / MARKER).exists():
             raise VenturaError("no workspace here: give the workspace the recording was "
                                "labelled in (-w), auto-label it into one first (ventura-viz "
                                "autolabel PATH -w WS), or log the recording alone "

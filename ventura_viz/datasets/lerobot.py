@@ -112,22 +112,27 @@ def check_recordings(rows, stride: int) -> None:
     an odd width or height (H.264)."""
     first = None
     for row in rows:
-        fps = lerobot_fps(row.fps or 10.0, stride, row.name)
-        if row.width % 2 or row.height % 2:
-            raise VenturaError(f"LeRobot export: {row.name} is {row.width}x{row.height}; H.264 "
-                               "video needs an even width and height (the other formats take "
-                               "it as it is)")
-        if first is None:
-            first = (row, fps)
-        elif fps != first[1]:
-            raise VenturaError(f"LeRobot export: {row.name} runs at {fps} fps, "
-                               f"{first[0].name} at {first[1]}; a LeRobot dataset has one frame "
-                               "rate (export them apart with --recordings)")
-        elif (row.width, row.height) != (first[0].width, first[0].height):
-            raise VenturaError(f"LeRobot export: {row.name} is {row.width}x{row.height}, "
-                               f"{first[0].name} {first[0].width}x{first[0].height}; a LeRobot "
-                               "dataset has one image size (export them apart with "
-                               "--recordings)")
+        first = _check_fits(row.name, lerobot_fps(row.fps or 10.0, stride, row.name),
+                            (row.width, row.height), first)
+
+
+def _check_fits(name: str, fps: int, size: tuple[int, int], first: tuple | None) -> tuple:
+    """Raise unless a recording (`fps`, `size`) fits the dataset begun by `first` (its name,
+    fps and size; None for the first one). Returns `first`, or this one when it is first."""
+    if size[0] % 2 or size[1] % 2:
+        raise VenturaError(f"LeRobot export: {name} is {size[0]}x{size[1]}; H.264 video needs "
+                           "an even width and height (the other formats take it as it is)")
+    if first is None:
+        return name, fps, size
+    if fps != first[1]:
+        raise VenturaError(f"LeRobot export: {name} runs at {fps} fps, {first[0]} at "
+                           f"{first[1]}; a LeRobot dataset has one frame rate (export them "
+                           "apart with --recordings)")
+    if size != first[2]:
+        raise VenturaError(f"LeRobot export: {name} is {size[0]}x{size[1]}, {first[0]} "
+                           f"{first[2][0]}x{first[2][1]}; a LeRobot dataset has one image size "
+                           "(export them apart with --recordings)")
+    return first
 
 
 def episode_splits(episodes: list[dict]) -> dict[str, str]:
@@ -167,6 +172,7 @@ def write_lerobot(root: Path, items, spec, stride: int = 1,
     cam = [np.zeros(3), np.zeros(3), np.full(3, np.inf), np.full(3, -np.inf), 0]
     msk = [np.zeros(1), np.zeros(1), np.full(1, np.inf), np.full(1, -np.inf), 0]
     index = 0
+    first = None         # (name, fps, size) of the dataset's first recording
     current = None       # (recording id, episode dict)
     rows: list[dict] = []
     schema = pa.schema([
@@ -183,25 +189,17 @@ def write_lerobot(root: Path, items, spec, stride: int = 1,
 
     try:
         for s, rec, mask in items:
-            rec_fps = lerobot_fps(rec.fps or 10.0, stride, s.recording)
+            if current is None or current[0] != s.recording_id:   # each recording once
+                first = _check_fits(s.recording, lerobot_fps(rec.fps or 10.0, stride,
+                                                             s.recording),
+                                    (s.width, s.height), first)
             if size is None:
-                size, fps = (s.width, s.height), rec_fps
-                if s.width % 2 or s.height % 2:
-                    raise VenturaError(f"LeRobot export: {s.recording} is {s.width}x{s.height}; "
-                                       "H.264 video needs an even width and height")
+                size, fps = first[2], first[1]
                 writer = pq.ParquetWriter(data_file, schema)
                 container = av.open(str(video_file), "w")
                 stream = container.add_stream("libx264", rate=fps)
                 stream.width, stream.height, stream.pix_fmt = s.width, s.height, "yuv420p"
                 stream.options = {"g": "2", "crf": "18"}   # short GOP: cheap random access
-            elif rec_fps != fps and current is not None and current[0] != s.recording_id:
-                raise VenturaError(f"LeRobot export: {s.recording} runs at {rec_fps} fps, the "
-                                   f"first recording at {fps}; a LeRobot dataset has one frame "
-                                   "rate (export them apart with --recordings)")
-            if (s.width, s.height) != size:
-                raise VenturaError(f"LeRobot export: {s.recording} is {s.width}x{s.height}, the "
-                                   f"first recording {size[0]}x{size[1]}; a LeRobot dataset has "
-                                   "one image size (export them apart with --recordings)")
             if current is None or current[0] != s.recording_id:
                 if current is not None:
                     flush_rows()
