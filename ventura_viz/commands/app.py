@@ -50,14 +50,12 @@ def run(args: argparse.Namespace) -> int:
               "access token (in the URL below; keep it private)", file=sys.stderr)
     print(f"ventura-viz app: {app.url}  (workspace {args.workspace}, Ctrl-C to stop)",
           flush=True)
-    try:
-        app.serve_forever()
-    except SystemExit as exc:
-        # SIGTERM or SIGHUP: the servers and the viewer are stopped. Leave as Ctrl-C does
-        # (commands.main), without interpreter exit: with the background auto-labeller
-        # still starting up, finalisation aborted (`terminate called without an active
-        # exception`, status -6). The label store's writes are committed or rolled back.
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(exc.code if isinstance(exc.code, int) else 1)
-    return 0
+    code = app.serve_forever()
+    # Ctrl-C, SIGTERM or SIGHUP: the servers and the viewer are stopped. Leave without
+    # interpreter exit, as commands.main does on Ctrl-C: with the background auto-labeller
+    # still starting up, finalisation aborted (`terminate called without an active
+    # exception`, status -6). The label store's writes are committed or rolled back.
+    print(f"ventura-viz: {'interrupted' if code == 130 else 'terminated'}", file=sys.stderr)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
