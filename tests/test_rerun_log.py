@@ -140,7 +140,7 @@ def test_log_connect_streams_to_a_viewer_and_fails_clearly_without_one(labelled_
     import socket
     import time
 
-    from ventura_viz.app.server import rerun_binary
+    from ventura_viz.rerun_log import rerun_binary
 
     ws = labelled_workspace
     rec_path = sorted(episodes_dir.glob("*.mcap"))[0]
@@ -188,7 +188,8 @@ def test_log_serve_streams_to_its_own_web_viewer_on_loopback(labelled_workspace,
     import urllib.parse
     import urllib.request
 
-    from ventura_viz.app.server import free_port, rerun_binary
+    from ventura_viz.net import free_port
+    from ventura_viz.rerun_log import rerun_binary
 
     ws = labelled_workspace
     rec_path = sorted(episodes_dir.glob("*.mcap"))[0]

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
 from pathlib import Path
 from typing import Iterable
 
@@ -635,3 +636,17 @@ def append_planner_run(folder: str | Path, run: dict, *, index: int, title: str,
             rf.log_waypoints(run["waypoints"], rec, mount or CameraMount.for_recording(rec),
                              name="plan_waypoints", colour=(0, 200, 255))
     return out
+
+
+def rerun_binary() -> str:
+    """The rerun-sdk viewer binary itself: the `rerun` console script is a Python wrapper that
+    runs it as a grandchild, which signals to the wrapper would not reach."""
+    try:
+        import rerun_cli
+
+        exe = Path(rerun_cli.__file__).parent / "rerun"
+        if exe.exists():
+            return str(exe)
+    except ImportError:
+        pass
+    return str(Path(sys.executable).with_name("rerun"))

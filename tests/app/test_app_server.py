@@ -167,31 +167,6 @@ def open_rerun_viewer_link(page, app_url: str) -> str:
     return link.get_attribute("href")
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
-def test_the_rerun_viewer_ends_with_the_app(labelled_workspace, browser, sig):
-    app = AppProcess(labelled_workspace.root).start()
-    try:
-        page = browser.new_page(viewport=VIEWPORT)
-        open_rerun_viewer_link(page, app.url)
-        deadline = time.time() + 20
-        while time.time() < deadline and not _descendants(app.proc.pid):
-            time.sleep(0.2)
-        time.sleep(1.0)
-        kids = _descendants(app.proc.pid)
-        assert kids, "the viewer should run below the app"
-        os.kill(app.proc.pid, sig)
-        app.proc.wait(timeout=30)
-        deadline = time.time() + 15
-        while time.time() < deadline and any(_running(k) for k in kids):
-            time.sleep(0.2)
-        alive = [k for k in kids if _running(k)]
-        for k in alive:  # do not leave them to slow down the rest of the suite
-            os.kill(k, signal.SIGKILL)
-        assert not alive, f"processes left running: {alive}"
-    finally:
-        app.stop()
-
-
 BLOCK_MODEL_EXTRA = """
 import sys
 
@@ -249,7 +224,16 @@ def test_the_rerun_viewer_shows_the_recording(labelled_workspace, browser):
         parsed = urlparse(url)
         assert parsed.hostname == "127.0.0.1"
         source = parse_qs(parsed.query)["url"][0]
-        assert source.startswith("rerun+http://127.0.0.1:") and source.endswith("/proxy")
+        # The page loads the file itself, over plain HTTP from the app: no gRPC server (which
+        # kept a core busy for as long as it ran) and no child process.
+        assert source.startswith("http://127.0.0.1:") and source.endswith(".rrd")
+        with urllib.request.urlopen(source, timeout=30) as answer:
+            served = answer.read()
+            assert answer.headers["Access-Control-Allow-Origin"] == \
+                f"http://127.0.0.1:{parsed.port}"
+        rrd = labelled_workspace.rerun_dir / f"{row.file_stem}.rrd"
+        assert served == rrd.read_bytes()
+        assert _descendants(app.proc.pid) == [], "the viewer should need no process of its own"
         viewer = browser.new_page(viewport={"width": 900, "height": 600})   # cheaper to render
         viewer.goto(url)
         import io
@@ -267,23 +251,32 @@ def test_the_rerun_viewer_shows_the_recording(labelled_workspace, browser):
             shot = np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
             share = float((np.abs(shot.astype(float) - sky).sum(axis=2) < 25).mean())
         assert share >= 0.01, "the viewer should show the recording's camera image"
+        app.stop()   # nothing is left serving: the viewer and the files go with the app
+        from ventura_viz.net import unreachable
+
+        assert unreachable("127.0.0.1", parsed.port, 5) is not None
+        assert unreachable("127.0.0.1", urlparse(source).port, 5) is not None
     finally:
         app.stop()
 
 
 def test_sigterm_while_the_app_is_still_auto_labelling_exits_143(episodes_dir, tmp_path):
-    """SIGTERM a second after start, with the background auto-labeller starting up on a new
-    recording: the app leaves with 143 like Ctrl-C's 130, not an abort at interpreter exit
-    (`terminate called without an active exception`, -6, seen in 2 of 3 tries before)."""
+    """SIGTERM (and Ctrl-C) soon after start, with the background auto-labeller starting up
+    on a new recording: the app leaves with 143 (130), not an abort (-6): at interpreter exit
+    (`terminate called without an active exception`, 2 of 3 tries before), or from a handler
+    that raised inside the main loop's Queue.get ("release unlocked lock", CI at stop 34)."""
     recording = sorted(Path(episodes_dir).glob("*.mcap"))[0]
-    for attempt in range(3):
+    tries = [(signal.SIGTERM, 1.0, 143, "terminated"), (signal.SIGTERM, 0.3, 143, "terminated"),
+             (signal.SIGINT, 2.0, 130, "interrupted")]
+    for attempt, (signum, wait_s, status, word) in enumerate(tries):
         app = AppProcess(tmp_path / f"ws{attempt}", paths=[recording]).start()
         try:
-            time.sleep(1.0)
-            os.kill(app.proc.pid, signal.SIGTERM)
+            time.sleep(wait_s)
+            os.kill(app.proc.pid, signum)
             out = app.proc.stdout.read()
-            assert app.proc.wait(timeout=30) == 143, out[-2000:]
+            assert app.proc.wait(timeout=30) == status, out[-2000:]
             assert "terminate called" not in out and "Traceback" not in out, out[-2000:]
+            assert f"ventura-viz: {word}" in out, out[-2000:]
         finally:
             app.stop()
 
@@ -326,3 +319,32 @@ def test_recordings_moved_away_are_said_at_start_and_not_opened(episodes_dir, tm
         assert "warning" not in "".join(app.startup_lines)
     finally:
         app.stop()
+
+
+def test_the_rrd_file_server_serves_its_folders_rrd_files_and_nothing_else(tmp_path):
+    from ventura_viz.app.server import FileServer
+
+    folder = tmp_path / "ws" / "rerun"
+    (folder / "planner_runs").mkdir(parents=True)
+    (folder / "a.rrd").write_bytes(b"RRF2 a")
+    (folder / "planner_runs" / "run 1.rrd").write_bytes(b"RRF2 run")
+    (folder / "notes.txt").write_text("not a recording")
+    (tmp_path / "ws" / "outside.rrd").write_bytes(b"outside")
+    (folder / "link.rrd").symlink_to(tmp_path / "ws" / "outside.rrd")
+    files = FileServer(folder, suffix=".rrd", origin="http://127.0.0.1:9").start()
+    try:
+        with urllib.request.urlopen(f"{files.url}/v1/a.rrd", timeout=10) as answer:
+            assert answer.read() == b"RRF2 a"
+            assert answer.headers["Access-Control-Allow-Origin"] == "http://127.0.0.1:9"
+            assert answer.headers["Cache-Control"] == "no-store"
+        with urllib.request.urlopen(f"{files.url}/v7/planner_runs/run%201.rrd",
+                                    timeout=10) as answer:
+            assert answer.read() == b"RRF2 run"
+        for refused in ("/a.rrd", "/v1/notes.txt", "/v1/../outside.rrd",
+                        "/v1/%2e%2e/outside.rrd", "/v1/link.rrd", "/v1/missing.rrd", "/v1/"):
+            with pytest.raises(urllib.error.HTTPError) as err:
+                urllib.request.urlopen(files.url + refused, timeout=10)
+            assert err.value.code == 404, refused
+    finally:
+        files.stop()
+

@@ -8,10 +8,9 @@ labels yet, auto-labelled in the background with progress shown in every tab. St
 
 from __future__ import annotations
 
-import queue
+import os
 import shutil
 import socket
-import subprocess
 import sys
 import threading
 import time
@@ -19,7 +18,6 @@ import urllib.parse
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ventura_viz.procs import die_with_parent
 from ventura_viz.store.workspace import Workspace
 
 
@@ -217,55 +215,36 @@ class LabelApp:
             self._viewer = RerunViewer(self.ws.rerun_dir)
         return self._viewer
 
-    def serve_forever(self) -> None:
+    def serve_forever(self) -> int:
+        """Serve until SIGINT (Ctrl-C), SIGTERM or SIGHUP; stop the servers and the viewer and
+        return the exit status for it (130, or 128 + the signal)."""
         import signal
 
+        caught: list[int] = []
+
         def stop(signum, _frame):
-            # Once: a second signal (`timeout make demo` sends one to the process group and
-            # make forwards another) landing in the cleanup the first one started broke a
-            # lock mid-release (a traceback, or an abort).
-            for sig in (signal.SIGTERM, signal.SIGHUP):
+            # Only note it: raising from a handler lands wherever the main thread is, and
+            # inside a Queue.get's Condition.wait it broke the lock mid-reacquire ("release
+            # unlocked lock", then an abort, status -6: CI, stop 34). Later signals (`timeout
+            # make demo` signals the group and make forwards another) are ignored.
+            for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
                 signal.signal(sig, signal.SIG_IGN)
-            raise SystemExit(128 + signum)
+            caught.append(signum)
 
-        global _main_calls
-
-        for sig in (signal.SIGTERM, signal.SIGHUP):
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, stop)
-        _main_calls = queue.Queue()
         try:
-            while True:
-                try:
-                    fn, done = _main_calls.get(timeout=1.0)
-                except queue.Empty:
-                    continue
-                try:
-                    done.put((True, fn()))
-                except Exception as exc:  # handed back to the caller
-                    done.put((False, exc))
+            while not caught:
+                time.sleep(0.2)
         finally:
-            _main_calls = None
             self.stop()
+        return 130 if caught[0] == signal.SIGINT else 128 + caught[0]
 
     def stop(self) -> None:
         """Stop serving and end the child processes (the Rerun viewer)."""
         if self._viewer is not None:
             self._viewer.stop()
         self.server.stop()
-
-
-def rerun_binary() -> str:
-    """The rerun-sdk viewer binary itself: the `rerun` console script is a Python wrapper that
-    runs it as a grandchild, which signals to the wrapper would not reach."""
-    try:
-        import rerun_cli
-
-        exe = Path(rerun_cli.__file__).parent / "rerun"
-        if exe.exists():
-            return str(exe)
-    except ImportError:
-        pass
-    return str(Path(sys.executable).with_name("rerun"))
 
 
 def check_port_free(host: str, port: int) -> None:
@@ -297,71 +276,121 @@ def check_port_free(host: str, port: int) -> None:
                                "program (another app?) uses it: choose another --port") from None
 
 
-_main_calls: "queue.Queue" = None   # set while serve_forever runs
-
-
-def on_main_thread(fn):
-    """Run `fn` on the thread that runs `serve_forever` (the process's main thread) and return
-    its result; directly when nothing serves (tests, scripts)."""
-    if _main_calls is None or threading.current_thread() is threading.main_thread():
-        return fn()
-    done: "queue.Queue" = queue.Queue(maxsize=1)
-    _main_calls.put((fn, done))
-    ok, value = done.get(timeout=60)
-    if not ok:
-        raise value
-    return value
-
-
-def wait_for_port(port: int, proc: subprocess.Popen, timeout_s: float = 20.0) -> None:
-    """Until something accepts connections on 127.0.0.1:`port` (or `proc` ends)."""
-    deadline = time.time() + timeout_s
-    while time.time() < deadline and proc.poll() is None:
-        with socket.socket() as s:
-            s.settimeout(0.5)
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.1)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 class RerunViewer:
-    """`rerun --serve-web` bound to 127.0.0.1, serving one .rrd at a time."""
+    """rerun-sdk's web viewer, and the workspace's .rrd files over plain HTTP, both on
+    127.0.0.1. The page opens a file by its `?url=http://.../NAME.rrd`.
+
+    Not `rerun --serve-web FILE.rrd`, which it was: that gRPC server kept a core at 100% for as
+    long as it ran, with or without a viewer connected (rerun 0.41; an idle web viewer server,
+    in process here, uses none). The page loads the file itself, so any number of tabs can
+    view different recordings at once."""
 
     def __init__(self, folder: Path):
-        self.folder = folder
-        self.proc: subprocess.Popen | None = None
-        self.file: Path | None = None
-        self.web_port = free_port()
-        self.grpc_port = free_port()
+        self.folder = Path(folder)
+        self.web_port: int | None = None
+        self._files: "FileServer | None" = None
 
     def url_for(self, rrd: Path) -> str:
-        if self.proc is None or self.proc.poll() is not None or self.file != rrd:
-            self.stop()
-            # Started from the main thread: the child's parent-death signal fires when the
-            # *thread* that started it ends, and a UI callback's thread may end any time.
-            self.proc = on_main_thread(lambda: subprocess.Popen(
-                [rerun_binary(), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
-                 str(self.web_port), "--port", str(self.grpc_port), str(rrd)],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                preexec_fn=die_with_parent))
-            self.file = rrd
-            wait_for_port(self.web_port, self.proc)   # the link works when it is shown
-        # The viewer page opens what its `url` parameter names; without it, Rerun's welcome
-        # page with no data.
-        source = urllib.parse.quote(f"rerun+http://127.0.0.1:{self.grpc_port}/proxy", safe="")
+        rrd = Path(rrd)
+        try:
+            rel = rrd.resolve().relative_to(self.folder.resolve())
+        except ValueError:
+            raise ValueError(f"{rrd} is not in the workspace's Rerun folder {self.folder}") \
+                from None
+        if self.web_port is None:
+            import rerun as rr
+
+            from ventura_viz.net import free_port
+
+            port = free_port()
+            rr.serve_web_viewer(web_port=port, open_browser=False)
+            self.web_port = port
+        if self._files is None:
+            self._files = FileServer(self.folder, suffix=".rrd",
+                                     origin=f"http://127.0.0.1:{self.web_port}").start()
+        # A new path for each version of the file: the page (and the browser's cache) never
+        # shows an .rrd written before the one just asked for.
+        version = rrd.stat().st_mtime_ns
+        source = urllib.parse.quote(f"{self._files.url}/v{version}/{rel.as_posix()}", safe="")
         return f"http://127.0.0.1:{self.web_port}/?url={source}"
 
     def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-        self.proc = None
+        # The web viewer's server lives in rerun-sdk's threads until the process ends: it has
+        # no stop, and idle it costs nothing.
+        if self._files is not None:
+            self._files.stop()
+            self._files = None
+
+
+class FileServer:
+    """Files under `folder` ending in `suffix`, read-only over HTTP on 127.0.0.1, with CORS for
+    one origin (the viewer's page), and nothing else: no listings, no other files. A path's
+    first part (`v<anything>/`) is a version tag and is dropped."""
+
+    def __init__(self, folder: Path, suffix: str, origin: str):
+        self.folder, self.suffix, self.origin = Path(folder).resolve(), suffix, origin
+        self._httpd = None
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self._httpd.server_address[1]}"
+
+    def start(self) -> "FileServer":
+        import http.server
+
+        server = self
+
+        class Handler(http.server.BaseHTTPRequestHandler):
+            def do_GET(self):
+                self._send(body=True)
+
+            def do_HEAD(self):
+                self._send(body=False)
+
+            def _send(self, body: bool) -> None:
+                path = server.find(self.path)
+                if path is None:
+                    self.send_error(404)
+                    return
+                try:
+                    f = open(path, "rb")
+                except OSError:
+                    self.send_error(404)
+                    return
+                with f:
+                    size = os.fstat(f.fileno()).st_size
+                    self.send_response(200)
+                    self.send_header("Content-Type", "application/octet-stream")
+                    self.send_header("Content-Length", str(size))
+                    self.send_header("Cache-Control", "no-store")
+                    self.send_header("Access-Control-Allow-Origin", server.origin)
+                    self.end_headers()
+                    if body:
+                        try:
+                            shutil.copyfileobj(f, self.wfile, 1 << 20)
+                        except (BrokenPipeError, ConnectionResetError):
+                            pass   # the page went away
+
+            def log_message(self, *args) -> None:
+                pass
+
+        self._httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self._httpd.daemon_threads = True
+        threading.Thread(target=self._httpd.serve_forever, daemon=True,
+                         name="rrd-files").start()
+        return self
+
+    def find(self, url_path: str) -> "Path | None":
+        parts = urllib.parse.unquote(urllib.parse.urlsplit(url_path).path).split("/")[1:]
+        if len(parts) < 2 or not parts[0].startswith("v") or not parts[-1].endswith(self.suffix):
+            return None
+        path = (self.folder / "/".join(parts[1:])).resolve()
+        if not path.is_relative_to(self.folder) or not path.is_file():
+            return None
+        return path
+
+    def stop(self) -> None:
+        if self._httpd is not None:
+            self._httpd.shutdown()
+            self._httpd.server_close()
+            self._httpd = None

@@ -218,7 +218,8 @@ class WebViewer:
         import subprocess
         import urllib.parse
 
-        from ventura_viz.app.server import free_port, rerun_binary, wait_for_port
+        from ventura_viz.net import free_port, wait_for_port
+        from ventura_viz.rerun_log import rerun_binary
         from ventura_viz.procs import die_with_parent
 
         web, grpc = free_port(), free_port()

@@ -1,7 +1,7 @@
-"""Rerun: write the open recording with all its labels to an .rrd, serve it with rerun-sdk's
-own web viewer on 127.0.0.1, and open it: as a link, or embedded in a floating window of the
-app. The viewer is opened on the recording's data (its `?url=rerun+http://.../proxy`), never
-on Rerun's empty welcome page."""
+"""Rerun: write the open recording with all its labels to an .rrd and open it in rerun-sdk's
+own web viewer on 127.0.0.1: as a link, or embedded in a floating window of the app. The
+viewer is opened on the recording's data (its `?url=http://.../NAME.rrd`, served by the app),
+never on Rerun's empty welcome page."""
 
 from __future__ import annotations
 
