@@ -107,6 +107,25 @@ def test_sidecar_intrinsics_that_cannot_be_this_cameras_are_refused(make_mp4):
         assert sidecar.name in str(err.value)
 
 
+def test_folder_intrinsics_for_other_images_are_refused(image_folder):
+    """An image folder's `recording.json` intrinsics are checked against its images, as a
+    video's sidecar is against the video."""
+    import json
+
+    from ventura_viz.io import RecordingError
+
+    h, w = synthetic_frame(0).shape[:2]
+    sidecar = image_folder / "recording.json"
+    good = {"K": [[50, 0, w / 2], [0, 50, h / 2], [0, 0, 1]], "width": w, "height": h}
+    sidecar.write_text(json.dumps({"intrinsics": good}))
+    assert open_recording(image_folder).intrinsics.width == w
+    sidecar.write_text(json.dumps({"intrinsics": {**good, "width": w * 2}}))
+    with pytest.raises(RecordingError, match=f"for {w * 2}x{h} images, the folder's "
+                                             rf"\(0.png\) are {w}x{h}") as err:
+        open_recording(image_folder)
+    assert "recording.json" in str(err.value)
+
+
 def test_image_folder_and_gnm(image_folder, gnm_folder):
     rec = open_recording(image_folder)
     assert rec.format == "image-folder" and len(rec) == 15 and not rec.has_poses

@@ -105,7 +105,7 @@ def load_sidecar(sidecar: Path | None) -> dict[str, Any]:
 
 
 def sidecar_geometry(data: dict, start_ns: int, sidecar: Path | None,
-                     image_size: tuple[int, int] | None = None
+                     image_size: tuple[int, int] | None = None, images: str = "the video's"
                      ) -> tuple[CameraIntrinsics | None, PoseTrack | None]:
     """The sidecar's intrinsics and poses, checked: a camera matrix for other image sizes, or
     with a focal length that is not positive, would project every label wrongly."""
@@ -118,8 +118,8 @@ def sidecar_geometry(data: dict, start_ns: int, sidecar: Path | None,
                 raise ValueError(f"intrinsics: the focal lengths must be positive numbers "
                                  f"(fx {fx:g}, fy {fy:g})")
             if image_size is not None and (intr.width, intr.height) != tuple(image_size):
-                raise ValueError(f"intrinsics are for {intr.width}x{intr.height} images, the "
-                                 f"video's are {image_size[0]}x{image_size[1]}")
+                raise ValueError(f"intrinsics are for {intr.width}x{intr.height} images, "
+                                 f"{images} are {image_size[0]}x{image_size[1]}")
         if "poses" in data:
             p = data["poses"]
             t = start_ns + (np.asarray(p["t_s"], np.float64) * 1e9).astype(np.int64)
