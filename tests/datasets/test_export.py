@@ -57,6 +57,37 @@ def test_an_export_whose_recordings_missed_the_train_split_says_so(labelled_work
     assert proc.returncode == 2 and "--split 1 0 0" in proc.stderr
 
 
+def test_an_export_says_how_many_samples_have_no_caption(labelled_workspace, episodes_dir,
+                                                        tmp_path):
+    """A real log brings no instruction: its frames export with an empty caption, which the
+    planner learns as the empty prompt. The export says so, naming the recording."""
+    from ventura_viz.io import open_recording
+    from ventura_viz.io.mcap_writer import CAMERA_INFO_TOPIC, IMAGE_TOPIC, Ros2McapWriter
+    from ventura_viz.jobs.autolabel import AutolabelConfig, autolabel_recording
+
+    ws = labelled_workspace
+    first = sorted(ws.store.recordings(), key=lambda r: r.name)[0]
+    src = open_recording(sorted(episodes_dir.glob("*.mcap"))[0])
+    bare = tmp_path / "no_task.mcap"   # camera only, as a real log: no task text
+    with Ros2McapWriter(bare) as w:
+        for i in range(40):
+            t = int(src.timestamps_ns[i])
+            w.compressed_image(IMAGE_TOPIC, t, bytes(src.encoded(i).data))
+            w.camera_info(CAMERA_INFO_TOPIC, t, src.intrinsics)
+    autolabel_recording(ws, bare, AutolabelConfig())
+    accept_all(ws)
+    captioned = export_dataset(ws, tmp_path / "a", ExportOptions(recordings=(first.name,)))
+    assert not any("no caption" in n for n in captioned.notes)
+    res = export_dataset(ws, tmp_path / "b",
+                         ExportOptions(recordings=(first.name, "no_task.mcap")))
+    note = next(n for n in res.notes if "have no caption" in n)
+    assert "no_task.mcap" in note and first.name not in note
+    assert note.startswith(f"{res.samples - captioned.samples} of {res.samples} samples ")
+    proc = run_cli("export", "-w", ws.root, "--out", tmp_path / "c", "--recordings",
+                   "no_task.mcap", check=True)
+    assert "have no caption (no_task.mcap)" in proc.stdout
+
+
 def test_ventura_export_reads_back_with_datasets_and_loader(labelled_workspace, tmp_path):
     ws = labelled_workspace
     accept_all(ws)

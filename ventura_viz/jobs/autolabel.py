@@ -413,10 +413,15 @@ def _import_ground_truth(store, recording_id: int, rec, staged_for: int | None =
 
 def _add_captions(store, recording_id: int, rec, cfg: AutolabelConfig,
                   endpoint: ChatEndpoint | None) -> list[str]:
-    """Seed caption from the log's task (if any) and its variants; never required."""
+    """Seed caption from the log's task (if any) and its variants; never required, but said
+    when the recording ends up with none (real logs seldom carry their instruction)."""
     text = rec.text_at(GROUND_TRUTH_TASK_TOPIC, 0) if rec.texts else None
     if not text:
-        return []
+        if store.captions(recording_id):
+            return []
+        return [f"no caption: the log has no task text on {GROUND_TRUTH_TASK_TOPIC}; caption "
+                "it in the app's Captions tab (an export trains its frames as the empty "
+                "instruction until then)"]
     try:
         task = json.loads(text)
     except ValueError:
