@@ -15,7 +15,7 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from ventura_viz.errors import RecordingError, os_error_reason
-from ventura_viz.io.codecs import encode_png
+from ventura_viz.io.codecs import encode_jpeg, encode_png
 from ventura_viz.io.recording import CameraIntrinsics, Recording
 
 _TYPESTORE = None
@@ -216,16 +216,22 @@ CAMERA_INFO_TOPIC = "/camera/camera_info"
 ODOM_TOPIC = "/odom"
 
 
-def copy_recording(w: Ros2McapWriter, rec: Recording, *, progress: bool = False) -> None:
-    """Write all of `rec` into `w`: frames as logged (raw frames become PNG so the copy is
-    lossless), camera info per frame, odometry, aligned channels, texts and MCAP metadata."""
+def copy_recording(w: Ros2McapWriter, rec: Recording, *, progress: bool = False,
+                   jpeg_quality: int | None = None) -> None:
+    """Write all of `rec` into `w`: frames as logged, camera info per frame, odometry, aligned
+    channels, texts and MCAP metadata. Frames that are not compressed images (a video's,
+    decoded) become PNG so the copy is lossless, or JPEG at `jpeg_quality`: PNG of a decoded
+    video is many times the video's size."""
     from tqdm import tqdm
 
     for i in tqdm(range(len(rec)), desc=f"convert {rec.source.name}", unit="frame",
                   disable=not progress):
         t = int(rec.timestamps_ns[i])
         enc = rec.encoded(i)
-        if enc.kind == "raw":
+        if enc.kind == "raw" and jpeg_quality is not None:
+            w.compressed_image(IMAGE_TOPIC, t, encode_jpeg(np.asarray(enc.data), jpeg_quality),
+                               "jpeg")
+        elif enc.kind == "raw":
             w.compressed_image(IMAGE_TOPIC, t, encode_png(np.asarray(enc.data)), "png")
         else:
             w.compressed_image(IMAGE_TOPIC, t, bytes(enc.data), enc.kind)
@@ -246,9 +252,10 @@ def copy_recording(w: Ros2McapWriter, rec: Recording, *, progress: bool = False)
         w.metadata(name, values)
 
 
-def write_recording(rec: Recording, out: str | Path, *, progress: bool = False) -> Path:
+def write_recording(rec: Recording, out: str | Path, *, progress: bool = False,
+                    jpeg_quality: int | None = None) -> Path:
     """Convert any Recording to a ROS 2 MCAP file (atomically)."""
     out = Path(out)
     with Ros2McapWriter(out) as w:
-        copy_recording(w, rec, progress=progress)
+        copy_recording(w, rec, progress=progress, jpeg_quality=jpeg_quality)
     return out
