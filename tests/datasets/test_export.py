@@ -86,6 +86,11 @@ def test_an_export_says_how_many_samples_have_no_caption(labelled_workspace, epi
     proc = run_cli("export", "-w", ws.root, "--out", tmp_path / "c", "--recordings",
                    "no_task.mcap", check=True)
     assert "have no caption (no_task.mcap)" in proc.stdout
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    column = pq.read_schema(tmp_path / "c" / "samples.parquet").field("caption_variants")
+    assert column.type == pa.list_(pa.string())   # typed though every list is empty
 
 
 def test_ventura_export_reads_back_with_datasets_and_loader(labelled_workspace, tmp_path):

@@ -45,6 +45,7 @@ from ventura_viz.datasets.schema import (
     SAMPLES_NAME,
     SPLITS,
     Sample,
+    samples_arrow_schema,
 )
 from ventura_viz.store.label_store import StoredMask, file_stem
 from ventura_viz.store.workspace import Workspace
@@ -537,7 +538,8 @@ def _write_ventura(ws, root: Path, opts, tick, left_out, spec, images):
         (root / s.mask_path).write_bytes(mask.png)   # as stored: encode_mask's PNG
         samples.append(s)
     if samples:
-        table = pa.Table.from_pylist([asdict(s) for s in samples])
+        table = pa.Table.from_pylist([asdict(s) for s in samples],
+                                     schema=samples_arrow_schema())
         pq.write_table(table, root / SAMPLES_NAME)
     yield from samples
 

@@ -58,6 +58,17 @@ class Sample:
 SAMPLE_COLUMNS = tuple(f.name for f in fields(Sample))
 
 
+def samples_arrow_schema():
+    """samples.parquet's column types, from `Sample`: inferred from the rows, a column whose
+    every value is empty (no caption variants, no intrinsics) was typed list<null>."""
+    import pyarrow as pa
+
+    types = {str: pa.string(), int: pa.int64(), bool: pa.bool_(), float: pa.float64(),
+             "str": pa.string(), "int": pa.int64(), "bool": pa.bool_(),
+             "list[str]": pa.list_(pa.string()), "list[float]": pa.list_(pa.float64())}
+    return pa.schema([(f.name, types[f.type]) for f in fields(Sample)])
+
+
 def read_meta(root: str | Path, want_format: str | None = None) -> dict:
     """An export's dataset.json, checked, with `waypoint_spec` (a WaypointSpec: exports from
     before it was recorded used the default)."""
