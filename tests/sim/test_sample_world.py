@@ -26,7 +26,8 @@ def episode(tmp_path_factory):
 
 
 def test_same_seed_same_frames_and_masks(tmp_path):
-    cfg = EpisodeConfig(seed=4, task_type="object_goal", **SMALL)
+    # 3 s of driving: every frame is drawn from the seed as much as in a whole episode
+    cfg = EpisodeConfig(seed=4, task_type="object_goal", max_duration_s=3.0, **SMALL)
     a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
     generate_episode(cfg, a)
     generate_episode(cfg, b)
@@ -36,7 +37,8 @@ def test_same_seed_same_frames_and_masks(tmp_path):
         np.testing.assert_array_equal(ra.frame(i), rb.frame(i))
         np.testing.assert_array_equal(ra.channels[GROUND_TRUTH_MASK_TOPIC].get(i),
                                       rb.channels[GROUND_TRUTH_MASK_TOPIC].get(i))
-    c = open_recording(generate_episode(EpisodeConfig(seed=5, task_type="object_goal", **SMALL),
+    c = open_recording(generate_episode(EpisodeConfig(seed=5, task_type="object_goal",
+                                                      max_duration_s=1.0, **SMALL),
                                         tmp_path / "c.mcap")["path"])
     assert not np.array_equal(ra.frame(0), c.frame(0))
 

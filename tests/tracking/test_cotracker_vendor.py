@@ -19,6 +19,7 @@ pytestmark = pytest.mark.skipif(not (VENDOR / "hubconf.py").exists(),
                                 reason=f"no CoTracker code at {VENDOR}")
 
 
+@pytest.mark.slow   # about a minute and 2 GB: `make test-slow` runs it
 def test_real_architecture_in_windows_on_a_24_frame_clip(episodes_dir):
     from ventura_viz.io import open_recording
     from ventura_viz.tracking import make_tracker
