@@ -19,6 +19,42 @@ def die_with_parent() -> None:
         pass
 
 
+def start_lasting_child(argv: list[str], **popen_kwargs):
+    """`subprocess.Popen(argv, preexec_fn=die_with_parent)`, from a thread that lives as long
+    as this process: the parent-death signal fires when the *thread* that started the child
+    ends, and the caller's thread (a UI callback's) may end any time."""
+    import queue
+    import subprocess
+    import threading
+
+    global _launcher
+    with _launcher_lock:
+        if _launcher is None:
+            requests: "queue.Queue" = queue.Queue()
+
+            def serve() -> None:
+                while True:
+                    args, kwargs, answer = requests.get()
+                    try:
+                        answer.put((True, subprocess.Popen(args, preexec_fn=die_with_parent,
+                                                           **kwargs)))
+                    except BaseException as exc:  # handed to the caller
+                        answer.put((False, exc))
+
+            threading.Thread(target=serve, daemon=True, name="child-launcher").start()
+            _launcher = requests
+    answer: "queue.Queue" = queue.Queue(maxsize=1)
+    _launcher.put((list(argv), popen_kwargs, answer))
+    ok, value = answer.get()
+    if not ok:
+        raise value
+    return value
+
+
+_launcher = None
+_launcher_lock = __import__("threading").Lock()
+
+
 def pool_worker_init() -> None:
     """A process pool's initializer: the worker dies with its parent, and its progress bars
     take a lock of their own: tqdm's default lock is shared between processes, and a worker

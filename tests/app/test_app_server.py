@@ -96,6 +96,33 @@ def _descendants(pid: int) -> list[int]:
     return out
 
 
+def _listening(pid: int) -> list[tuple[str, int]]:
+    """The TCP (IPv4 and IPv6) addresses a process listens on."""
+    import socket
+
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    out = []
+    for table, family in (("tcp", socket.AF_INET), ("tcp6", socket.AF_INET6)):
+        for line in Path(f"/proc/net/{table}").read_text().splitlines()[1:]:
+            f = line.split()
+            if f[3] == "0A" and f[9] in inodes:   # LISTEN
+                host, port = f[1].split(":")
+                raw = bytes.fromhex(host)
+                if family == socket.AF_INET:
+                    raw = raw[::-1]
+                else:
+                    raw = b"".join(raw[i:i + 4][::-1] for i in range(0, 16, 4))
+                out.append((socket.inet_ntop(family, raw), int(port, 16)))
+    return out
+
+
 def _running(pid: int) -> bool:
     try:
         return "zombie" not in Path(f"/proc/{pid}/status").read_text().lower()
@@ -167,6 +194,31 @@ def open_rerun_viewer_link(page, app_url: str) -> str:
     return link.get_attribute("href")
 
 
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_the_rerun_viewer_ends_with_the_app(labelled_workspace, browser, sig):
+    app = AppProcess(labelled_workspace.root).start()
+    try:
+        page = browser.new_page(viewport=VIEWPORT)
+        open_rerun_viewer_link(page, app.url)
+        deadline = time.time() + 20
+        while time.time() < deadline and not _descendants(app.proc.pid):
+            time.sleep(0.2)
+        time.sleep(1.0)
+        kids = _descendants(app.proc.pid)
+        assert kids, "the viewer should run below the app"
+        os.kill(app.proc.pid, sig)
+        app.proc.wait(timeout=30)
+        deadline = time.time() + 15
+        while time.time() < deadline and any(_running(k) for k in kids):
+            time.sleep(0.2)
+        alive = [k for k in kids if _running(k)]
+        for k in alive:  # do not leave them to slow down the rest of the suite
+            os.kill(k, signal.SIGKILL)
+        assert not alive, f"processes left running: {alive}"
+    finally:
+        app.stop()
+
+
 BLOCK_MODEL_EXTRA = """
 import sys
 
@@ -233,7 +285,11 @@ def test_the_rerun_viewer_shows_the_recording(labelled_workspace, browser):
                 f"http://127.0.0.1:{parsed.port}"
         rrd = labelled_workspace.rerun_dir / f"{row.file_stem}.rrd"
         assert served == rrd.read_bytes()
-        assert _descendants(app.proc.pid) == [], "the viewer should need no process of its own"
+        # One process below the app, the viewer's page server, listening on loopback only
+        # (rerun-sdk's in-process server would listen on every interface)
+        kids = _descendants(app.proc.pid)
+        assert len(kids) == 1
+        assert _listening(kids[0]) == [("127.0.0.1", parsed.port)]
         viewer = browser.new_page(viewport={"width": 900, "height": 600})   # cheaper to render
         viewer.goto(url)
         import io

@@ -280,15 +280,19 @@ class RerunViewer:
     """rerun-sdk's web viewer, and the workspace's .rrd files over plain HTTP, both on
     127.0.0.1. The page opens a file by its `?url=http://.../NAME.rrd`.
 
-    Not `rerun --serve-web FILE.rrd`, which it was: that gRPC server kept a core at 100% for as
-    long as it ran, with or without a viewer connected (rerun 0.41; an idle web viewer server,
-    in process here, uses none). The page loads the file itself, so any number of tabs can
+    The viewer is `rerun --serve-web --bind 127.0.0.1` given a file's URL, which serves the
+    viewer's page only. Not `rerun --serve-web FILE.rrd`, which it was: that gRPC server kept
+    a core at 100% for as long as it ran, viewer or not (rerun 0.41); the page-only server
+    idles at no CPU. Nor rerun-sdk's in-process `serve_web_viewer`, which has no bind address
+    and listens on every interface. The page loads the file itself, so any number of tabs can
     view different recordings at once."""
 
     def __init__(self, folder: Path):
         self.folder = Path(folder)
+        self.proc = None
         self.web_port: int | None = None
         self._files: "FileServer | None" = None
+        self._lock = threading.Lock()
 
     def url_for(self, rrd: Path) -> str:
         rrd = Path(rrd)
@@ -297,26 +301,44 @@ class RerunViewer:
         except ValueError:
             raise ValueError(f"{rrd} is not in the workspace's Rerun folder {self.folder}") \
                 from None
-        if self.web_port is None:
-            import rerun as rr
+        with self._lock:
+            if self._files is None:
+                self._files = FileServer(self.folder, suffix=".rrd").start()
+            # A new path for each version of the file: the page (and the browser's cache)
+            # never shows an .rrd written before the one just asked for.
+            source = f"{self._files.url}/v{rrd.stat().st_mtime_ns}/{rel.as_posix()}"
+            if self.proc is None or self.proc.poll() is not None:
+                self._start_viewer(source)
+        return f"http://127.0.0.1:{self.web_port}/?url={urllib.parse.quote(source, safe='')}"
 
-            from ventura_viz.net import free_port
+    def _start_viewer(self, source: str) -> None:
+        import subprocess
 
-            port = free_port()
-            rr.serve_web_viewer(web_port=port, open_browser=False)
-            self.web_port = port
-        if self._files is None:
-            self._files = FileServer(self.folder, suffix=".rrd",
-                                     origin=f"http://127.0.0.1:{self.web_port}").start()
-        # A new path for each version of the file: the page (and the browser's cache) never
-        # shows an .rrd written before the one just asked for.
-        version = rrd.stat().st_mtime_ns
-        source = urllib.parse.quote(f"{self._files.url}/v{version}/{rel.as_posix()}", safe="")
-        return f"http://127.0.0.1:{self.web_port}/?url={source}"
+        from ventura_viz.errors import VenturaError
+        from ventura_viz.net import free_port, wait_for_port
+        from ventura_viz.procs import start_lasting_child
+        from ventura_viz.rerun_log import rerun_binary
+
+        port = free_port()
+        self.proc = start_lasting_child(
+            [rerun_binary(), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
+             str(port), source], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        wait_for_port(port, self.proc)   # the link works when it is shown
+        if self.proc.poll() is not None:
+            raise VenturaError("Rerun's web viewer did not start (`rerun --serve-web`)")
+        self.web_port = port
+        self._files.origin = f"http://127.0.0.1:{port}"
 
     def stop(self) -> None:
-        # The web viewer's server lives in rerun-sdk's threads until the process ends: it has
-        # no stop, and idle it costs nothing.
+        import subprocess
+
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        self.proc = None
         if self._files is not None:
             self._files.stop()
             self._files = None
@@ -327,7 +349,7 @@ class FileServer:
     one origin (the viewer's page), and nothing else: no listings, no other files. A path's
     first part (`v<anything>/`) is a version tag and is dropped."""
 
-    def __init__(self, folder: Path, suffix: str, origin: str):
+    def __init__(self, folder: Path, suffix: str, origin: str = ""):
         self.folder, self.suffix, self.origin = Path(folder).resolve(), suffix, origin
         self._httpd = None
 
@@ -363,7 +385,8 @@ class FileServer:
                     self.send_header("Content-Type", "application/octet-stream")
                     self.send_header("Content-Length", str(size))
                     self.send_header("Cache-Control", "no-store")
-                    self.send_header("Access-Control-Allow-Origin", server.origin)
+                    if server.origin:
+                        self.send_header("Access-Control-Allow-Origin", server.origin)
                     self.end_headers()
                     if body:
                         try:
