@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import DT_NS, H, K, W, pose_at, synthetic_frame
+from helpers import DT_NS, H, K, W, pose_at, run_cli, synthetic_frame
 from ventura_viz.io import open_recording
 
 
@@ -124,6 +124,24 @@ def test_folder_intrinsics_for_other_images_are_refused(image_folder):
                                              rf"\(0.png\) are {w}x{h}") as err:
         open_recording(image_folder)
     assert "recording.json" in str(err.value)
+
+
+def test_a_frame_of_another_size_is_a_bad_frame_not_a_crash(image_folder):
+    """Review: one larger image in a folder broke optical flow with an OpenCV traceback in
+    `info`, `autolabel` and the app. It is now a bad frame, named, like an undecodable one."""
+    import cv2
+
+    from ventura_viz.errors import FrameDecodeError
+
+    h, w = synthetic_frame(0).shape[:2]
+    cv2.imwrite(str(image_folder / "3.png"), np.zeros((h * 2, w * 2, 3), np.uint8))
+    rec = open_recording(image_folder)
+    assert rec.image_size == (w, h)
+    with pytest.raises(FrameDecodeError, match=rf"frame 3 \(3.png\) is {w * 2}x{h * 2}, the "
+                                               rf"recording's frames are {w}x{h}"):
+        rec.frame(3)
+    proc = run_cli("info", image_folder, "--verify", check=True)
+    assert "1 frame(s) failed: [3]" in proc.stdout
 
 
 def test_image_folder_and_gnm(image_folder, gnm_folder):

@@ -160,6 +160,11 @@ class LabelApp:
                 job.message = f"{res.labelled} frames labelled, {res.failed} flagged"
             except VenturaError as exc:
                 job.state, job.message = "failed", str(exc)
+            except Exception as exc:   # a bug: said, and the other recordings still labelled
+                import traceback
+
+                traceback.print_exc()
+                job.state, job.message = "failed", f"internal error ({type(exc).__name__}: {exc})"
             job.done = job.total
             for s in list(self.sessions.values()):
                 try:

@@ -38,6 +38,9 @@ class FileImageSource(ImageSource):
     def __len__(self) -> int:
         return len(self._files)
 
+    def where(self, index: int) -> str:
+        return f"frame {index} ({self._files[index].name})"
+
     def encoded(self, index: int) -> EncodedImage:
         data = self._files[index].read_bytes()
         return EncodedImage(compressed_kind(self._files[index].suffix, data), data)

@@ -138,6 +138,10 @@ class ImageSource(abc.ABC):
     def decode(self, index: int) -> np.ndarray:
         return decode_encoded(self.encoded(index))
 
+    def where(self, index: int) -> str:
+        """Where frame `index` is, for a message ("frame 3", "frame 3 (003.png)")."""
+        return f"frame {index}"
+
 
 class LRUCache:
     """A small thread-safe least-recently-used cache (the app's threads share recordings)."""
@@ -230,13 +234,24 @@ class Recording:
 
     def _decode(self, index: int, enc: EncodedImage | None = None) -> np.ndarray:
         try:
-            return decode_encoded(enc) if enc is not None else self.images.decode(index)
+            img = decode_encoded(enc) if enc is not None else self.images.decode(index)
         except FrameDecodeError as exc:
             if exc.path is not None:
                 raise
             raise FrameDecodeError(f"frame {index}: {exc}", self.source) from exc
         except Exception as exc:  # a codec's own error: name the frame and file
             raise FrameDecodeError(f"frame {index} failed to decode ({exc})", self.source) from exc
+        # Every frame the size of the others (an image folder can mix sizes): a frame of
+        # another size is a bad frame, skipped and said like an undecodable one, where it
+        # broke optical flow and the masks' arrays with a traceback.
+        size = self.metadata.get("image_size") or (
+            (self.intrinsics.width, self.intrinsics.height) if self.intrinsics is not None
+            else None)
+        if size and tuple(size) != (0, 0) and (img.shape[1], img.shape[0]) != tuple(size):
+            raise FrameDecodeError(f"{self.images.where(index)} is {img.shape[1]}x"
+                                   f"{img.shape[0]}, the recording's frames are "
+                                   f"{size[0]}x{size[1]}", self.source)
+        return img
 
     def encoded(self, index: int) -> EncodedImage:
         """The frame's bytes as logged (JPEG/PNG untouched), for re-encoding-free export."""
