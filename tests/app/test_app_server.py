@@ -322,8 +322,9 @@ def test_sigterm_while_the_app_is_still_auto_labelling_exits_143(episodes_dir, t
     (`terminate called without an active exception`, 2 of 3 tries before), or from a handler
     that raised inside the main loop's Queue.get ("release unlocked lock", CI at stop 34)."""
     recording = sorted(Path(episodes_dir).glob("*.mcap"))[0]
-    tries = [(signal.SIGTERM, 1.0, 143, "terminated"), (signal.SIGTERM, 0.3, 143, "terminated"),
-             (signal.SIGINT, 2.0, 130, "interrupted")]
+    # 0.3 s: still importing the verbs, before the app's own handlers (review: a traceback)
+    tries = [(signal.SIGTERM, 1.0, 143, "terminated"), (signal.SIGHUP, 0.3, 129, "terminated"),
+             (signal.SIGINT, 2.0, 130, "interrupted"), (signal.SIGINT, 0.3, 130, "interrupted")]
     for attempt, (signum, wait_s, status, word) in enumerate(tries):
         app = AppProcess(tmp_path / f"ws{attempt}", paths=[recording]).start()
         try:

@@ -69,9 +69,13 @@ def terminate_like_ctrl_c() -> None:
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
             os.kill(os.getpid(), signal.SIGTERM)
             return
-        raise Terminated()
+        exc = Terminated()
+        exc.signum = signum
+        raise exc
 
     signal.signal(signal.SIGTERM, on_term)
+    if signal.getsignal(signal.SIGHUP) is signal.SIG_DFL:   # not under nohup
+        signal.signal(signal.SIGHUP, on_term)   # the terminal closed: as SIGTERM
 
 
 def leave_early_on_a_signal(code: int) -> None:
@@ -101,13 +105,15 @@ def main(argv: list[str] | None = None) -> int:
     for stream in (sys.stdout, sys.stderr):
         if hasattr(stream, "reconfigure"):
             stream.reconfigure(errors="backslashreplace")
-    from ventura_viz.commands.eval import normalise_argv
-
-    argv = normalise_argv(list(sys.argv[1:] if argv is None else argv))
-    parser = build_parser(next((a for a in argv if a in VERBS), ""))
-    args = parser.parse_args(argv)
+    # Before the verbs are imported (half a second): Ctrl-C or SIGTERM then was a traceback
+    # from an import, or a death by the signal (review).
     terminate_like_ctrl_c()
     try:
+        from ventura_viz.commands.eval import normalise_argv
+
+        argv = normalise_argv(list(sys.argv[1:] if argv is None else argv))
+        parser = build_parser(next((a for a in argv if a in VERBS), ""))
+        args = parser.parse_args(argv)
         code = int(args._run(args) or 0)
         leave_early_on_a_signal(code)
         return code
@@ -122,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
         # can hang joining a process pool whose workers were killed mid-message.
         sys.stdout.flush()
         sys.stderr.flush()
-        os._exit(143 if terminated else 130)
+        os._exit(128 + getattr(exc, "signum", 15) if terminated else 130)
     except BrokenPipeError:
         return 0
     except OSError as exc:  # expected on a full disk, an unreadable file, a too-long name
