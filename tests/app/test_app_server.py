@@ -388,6 +388,7 @@ def test_the_rrd_file_server_serves_its_folders_rrd_files_and_nothing_else(tmp_p
     (folder / "notes.txt").write_text("not a recording")
     (tmp_path / "ws" / "outside.rrd").write_bytes(b"outside")
     (folder / "link.rrd").symlink_to(tmp_path / "ws" / "outside.rrd")
+    (folder / "notes.rrd").symlink_to(folder / "notes.txt")   # inside, but not an .rrd
     files = FileServer(folder, suffix=".rrd", origin="http://127.0.0.1:9").start()
     try:
         with urllib.request.urlopen(f"{files.url}/v1/a.rrd", timeout=10) as answer:
@@ -398,7 +399,8 @@ def test_the_rrd_file_server_serves_its_folders_rrd_files_and_nothing_else(tmp_p
                                     timeout=10) as answer:
             assert answer.read() == b"RRF2 run"
         for refused in ("/a.rrd", "/v1/notes.txt", "/v1/../outside.rrd",
-                        "/v1/%2e%2e/outside.rrd", "/v1/link.rrd", "/v1/missing.rrd", "/v1/"):
+                        "/v1/%2e%2e/outside.rrd", "/v1/link.rrd", "/v1/missing.rrd", "/v1/",
+                        "/v1/notes.rrd", "/v1/a%00.rrd", "/v1/" + "x" * 5000 + ".rrd"):
             with pytest.raises(urllib.error.HTTPError) as err:
                 urllib.request.urlopen(files.url + refused, timeout=10)
             assert err.value.code == 404, refused

@@ -409,11 +409,17 @@ class FileServer:
         return self
 
     def find(self, url_path: str) -> "Path | None":
+        """The file a request names, or None (404): inside the folder and ending in the
+        suffix once links are followed; a name the file system cannot take is not there."""
         parts = urllib.parse.unquote(urllib.parse.urlsplit(url_path).path).split("/")[1:]
         if len(parts) < 2 or not parts[0].startswith("v") or not parts[-1].endswith(self.suffix):
             return None
-        path = (self.folder / "/".join(parts[1:])).resolve()
-        if not path.is_relative_to(self.folder) or not path.is_file():
+        try:
+            path = (self.folder / "/".join(parts[1:])).resolve()
+            if not path.is_relative_to(self.folder) or not path.name.endswith(self.suffix) \
+                    or not path.is_file():
+                return None
+        except (OSError, ValueError):   # a NUL byte, a name too long
             return None
         return path
 
