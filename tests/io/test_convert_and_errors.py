@@ -35,13 +35,17 @@ def test_convert_video_round_trip(make_mp4, tmp_path):
     np.testing.assert_array_equal(a.frame(5), b.frame(5))  # raw frames stored losslessly (PNG)
     np.testing.assert_allclose(a.intrinsics.K, b.intrinsics.K)
     small = tmp_path / "video_jpeg.mcap"
-    proc = run_cli("convert", src, small, "--jpeg", "90", check=True)
+    proc = run_cli("convert", "--jpeg", src, small, "--jpeg-quality", "90", check=True)
     assert "MB)" in proc.stdout
     c = open_recording(small)
     assert c.encoded(5).kind == "jpeg" and small.stat().st_size < out.stat().st_size
     assert np.abs(c.frame(5).astype(int) - a.frame(5)).mean() < 8   # JPEG: close, not equal
-    bad = run_cli("convert", src, tmp_path / "x.mcap", "--jpeg", "0")
+    bad = run_cli("convert", src, tmp_path / "x.mcap", "--jpeg", "--jpeg-quality", "0")
     assert bad.returncode == 2 and "not a JPEG quality" in bad.stderr
+    bad = run_cli("convert", src, tmp_path / "x.mcap", "--jpeg-quality", "50")
+    assert bad.returncode == 2 and "add --jpeg" in bad.stderr
+    again = run_cli("convert", small, tmp_path / "again.mcap", "--jpeg", check=True)
+    assert "--jpeg changed nothing: the frames are jpeg images already" in again.stdout
 
 
 def test_info_json_keys(make_ros2_mcap):

@@ -16,10 +16,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("path", type=Path, metavar="PATH", help="input recording")
     p.add_argument("out", type=Path, metavar="OUT.mcap", help="output MCAP file")
     p.add_argument("--overwrite", action="store_true", help="replace OUT.mcap if it exists")
-    p.add_argument("--jpeg", type=jpeg_quality, nargs="?", const=95, metavar="QUALITY",
-                   help="store a video's frames as JPEG at QUALITY (1-100; 95 when left out) "
-                        "instead of lossless PNG, many times larger than the video; frames "
-                        "that are JPEG or PNG already are copied as they are either way")
+    p.add_argument("--jpeg", action="store_true",
+                   help="store a video's frames as JPEG (see --jpeg-quality) instead of "
+                        "lossless PNG, which is many times the video's size; frames that are "
+                        "JPEG or PNG already are copied as they are either way")
+    p.add_argument("--jpeg-quality", type=jpeg_quality, default=95, metavar="Q",
+                   help="JPEG quality for --jpeg, 1-100 (default 95)")
     add_topic_args(p)
 
 
@@ -42,11 +44,18 @@ def run(args: argparse.Namespace) -> int:
     if args.out.exists() and not args.out.is_dir() and not args.overwrite:
         raise VenturaError("exists; choose another name or pass --overwrite", args.out)
     rec = open_recording(args.path, **topic_kwargs(args))
-    out = write_recording(rec, args.out, progress=True, jpeg_quality=args.jpeg)
+    if args.jpeg_quality != 95 and not args.jpeg:
+        raise VenturaError("--jpeg-quality applies with --jpeg: add --jpeg")
+    reencode = rec.encoded(0).kind == "raw" if len(rec) else False
+    out = write_recording(rec, args.out, progress=True,
+                          jpeg_quality=args.jpeg_quality if args.jpeg else None)
     size = out.stat().st_size
     print(f"wrote {out} ({len(rec)} frames, {size / 1e6:.1f} MB)")
     source = rec.source.stat().st_size if rec.source.is_file() else 0
-    if args.jpeg is None and rec.format == "video" and source and size > 4 * source:
-        print(f"note: {size / source:.0f}x the video's size: its frames are stored as lossless "
+    if args.jpeg and not reencode:
+        print(f"note: --jpeg changed nothing: the frames are {rec.encoded(0).kind} images "
+              "already, copied as they are")
+    elif not args.jpeg and reencode and source and size > 4 * source:
+        print(f"note: {size / source:.0f}x the input's size: its frames are stored as lossless "
               "PNG; --jpeg stores them as JPEG (quality 95)")
     return 0
