@@ -124,6 +124,12 @@ def test_folder_intrinsics_for_other_images_are_refused(image_folder):
                                              rf"\(0.png\) are {w}x{h}") as err:
         open_recording(image_folder)
     assert "recording.json" in str(err.value)
+    for data, needle in (({"fps": -5}, "fps must be a positive number"),
+                         ({"fps": "fast"}, "fps must be a positive number"),
+                         ({"intrinsics": {"K": good["K"], "height": h}}, "lacks the key 'width'")):
+        sidecar.write_text(json.dumps(data))
+        with pytest.raises(RecordingError, match=needle):
+            open_recording(image_folder)
 
 
 def test_a_frame_of_another_size_is_a_bad_frame_not_a_crash(image_folder):

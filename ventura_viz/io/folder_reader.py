@@ -71,7 +71,13 @@ def read_folder(path: Path, **_: Any) -> Recording:
     gnm = (path / "traj_data.pkl").exists()
     sidecar = path / "recording.json"
     data = load_sidecar(sidecar if sidecar.exists() else None)
-    fps = float(data.get("fps", 4.0 if gnm else 10.0))
+    try:
+        fps = float(data.get("fps", 4.0 if gnm else 10.0))
+    except (TypeError, ValueError):
+        fps = float("nan")
+    if not np.isfinite(fps) or fps <= 0:
+        raise RecordingError(f"fps must be a positive number of frames a second, not "
+                             f"{data.get('fps')!r}", sidecar)
     ts_file = path / "timestamps.txt"
     if ts_file.exists():
         try:

@@ -129,8 +129,10 @@ def sidecar_geometry(data: dict, start_ns: int, sidecar: Path | None,
             if not (len(t) == len(pos) == len(q)):
                 raise ValueError("poses: t_s, position and orientation_xyzw differ in length")
             pose = PoseTrack(t, pos, q)
-    except (KeyError, ValueError, TypeError) as exc:
-        raise RecordingError(f"sidecar geometry is malformed ({exc})", sidecar) from exc
+    except KeyError as exc:
+        raise RecordingError(f"sidecar geometry lacks the key {exc}", sidecar) from exc
+    except (ValueError, TypeError) as exc:
+        raise RecordingError(f"sidecar geometry is not usable ({exc})", sidecar) from exc
     return intr, pose
 
 
