@@ -77,15 +77,16 @@ def test_an_export_says_how_many_samples_have_no_caption(labelled_workspace, epi
     autolabel_recording(ws, bare, AutolabelConfig())
     accept_all(ws)
     captioned = export_dataset(ws, tmp_path / "a", ExportOptions(recordings=(first.name,)))
-    assert not any("no caption" in n for n in captioned.notes)
+    assert not any("caption" in n for n in captioned.notes)
     res = export_dataset(ws, tmp_path / "b",
                          ExportOptions(recordings=(first.name, "no_task.mcap")))
     note = next(n for n in res.notes if "have no caption" in n)
     assert "no_task.mcap" in note and first.name not in note
-    assert note.startswith(f"{res.samples - captioned.samples} of {res.samples} samples ")
+    assert note.startswith(f"{res.samples - captioned.samples} of {res.samples} samples have no "
+                           "caption (no_task.mcap)")
     proc = run_cli("export", "-w", ws.root, "--out", tmp_path / "c", "--recordings",
                    "no_task.mcap", check=True)
-    assert "have no caption (no_task.mcap)" in proc.stdout
+    assert "note: none of the " in proc.stdout and "has a caption (no_task.mcap)" in proc.stdout
     import pyarrow as pa
     import pyarrow.parquet as pq
 

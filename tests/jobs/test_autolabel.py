@@ -69,7 +69,7 @@ def test_no_odometry_gets_masks_but_no_waypoints(tmp_path, episodes_dir):
     ws = Workspace(tmp_path / "ws")
     res = autolabel_recording(ws, path, AutolabelConfig())
     assert res.status == "labelled" and res.labelled > 10 and res.waypoints == 0
-    assert any(w.startswith("no caption: the log has no task text") for w in res.warnings)
+    assert any(w.startswith("no caption: the recording carries no instruction") for w in res.warnings)
     row = ws.store.recordings()[0]
     assert ws.store.waypoint_frames(row.id) == set()
 

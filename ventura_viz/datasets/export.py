@@ -442,11 +442,13 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
         uncaptioned = sorted({s.recording for s in samples if not s.caption})
         if uncaptioned:
             n = sum(1 for s in samples if not s.caption)
-            names = ", ".join(uncaptioned[:3]) + (f" and {len(uncaptioned) - 3} more"
-                                                  if len(uncaptioned) > 3 else "")
-            notes.append(f"{n} of {len(samples)} samples have no caption ({names}): the planner "
-                         "learns them as the empty instruction. Caption them in the app's "
-                         "Captions tab to train instruction following")
+            names = ", ".join(uncaptioned) if len(uncaptioned) <= 4 else \
+                ", ".join(uncaptioned[:3]) + f" and {len(uncaptioned) - 3} more"
+            count = f"none of the {n} samples has a caption" if n == len(samples) else \
+                f"{n} of {len(samples)} samples have no caption"
+            notes.append(f"{count} ({names}): the planner learns them as the empty "
+                         "instruction. Caption them in the app's Captions tab to train "
+                         "instruction following")
         meta = {"format": opts.format, "format_version": FORMAT_VERSION,
                 "tool_version": f"ventura-viz {__version__}", "created_at": time.time(),
                 "samples": len(samples), "waypoints": spec.to_dict(), "counts": counts,

@@ -419,9 +419,9 @@ def _add_captions(store, recording_id: int, rec, cfg: AutolabelConfig,
     if not text:
         if store.captions(recording_id):
             return []
-        return [f"no caption: the log has no task text on {GROUND_TRUTH_TASK_TOPIC}; caption "
-                "it in the app's Captions tab (an export trains its frames as the empty "
-                "instruction until then)"]
+        return ["no caption: the recording carries no instruction; caption it in the app's "
+                "Captions tab (until then an export trains its frames as the empty "
+                "instruction)"]
     try:
         task = json.loads(text)
     except ValueError:
