@@ -230,3 +230,18 @@ def test_geometry_is_resolved_stored_printed_and_exported(tmp_path):
     store.close()
     bad = run_cli("autolabel", path, "-w", ws, "--force", "--camera-pitch", "400")
     assert bad.returncode == 2 and "--camera-pitch" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_two_files_of_one_name_get_one_row_each(make_ros2_mcap, tmp_path):
+    """Review: labelling a second `rec.mcap` from another folder (registered as `rec (b).mcap`)
+    listed the first one as well, as "not run" with 0 frames."""
+    from ventura_viz.jobs.autolabel import label_many
+
+    first = make_ros2_mcap(name="rec.mcap", n=24)
+    (tmp_path / "b").mkdir()
+    second = make_ros2_mcap(name="b/rec.mcap", n=26)   # another recording
+    ws = tmp_path / "ws"
+    label_many(ws, [first], AutolabelConfig())
+    results = label_many(ws, [second], AutolabelConfig())
+    assert [r["status"] for r in results] == ["labelled"], results
+    assert results[0]["recording"] != "rec.mcap"

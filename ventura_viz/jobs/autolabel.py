@@ -491,21 +491,25 @@ def label_many(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig, *,
     work = [(ws_root, str(p), cfg, topics, force, endpoint, 1 + (i % max(jobs, 1)), progress)
             for i, p in enumerate(paths)]
     results: list[dict] = []
+    ran: set[int] = set()   # by position: a result names the recording as registered, which
+    # can differ from its file's name ("name (folder).mcap" beside another of that name)
     overall = tqdm(total=len(work), desc="recordings", unit="rec", position=0,
                    disable=not progress)
     try:
         if jobs <= 1:
-            for j in work:
+            for i, j in enumerate(work):
                 results.append(_label_one(j))
+                ran.add(i)
                 overall.update(1)
                 if results[-1].get("fatal"):
                     break
         else:
             pool = ProcessPoolExecutor(max_workers=jobs, initializer=pool_worker_init)
             try:
-                futures = [pool.submit(_label_one, j) for j in work]
+                futures = {pool.submit(_label_one, j): i for i, j in enumerate(work)}
                 for fut in as_completed(futures):
                     results.append(fut.result())
+                    ran.add(futures[fut])
                     overall.update(1)
                     if results[-1].get("fatal"):
                         break
@@ -525,7 +529,6 @@ def label_many(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig, *,
             pool.shutdown(wait=True, cancel_futures=True)
     finally:
         overall.close()
-    done = {r["recording"] for r in results}
     results += [{"recording": Path(j[1]).name, "status": "not run", "warnings": []}
-                for j in work if Path(j[1]).name not in done]
+                for i, j in enumerate(work) if i not in ran]
     return results
