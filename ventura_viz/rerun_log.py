@@ -7,7 +7,7 @@ Entity layout:
     /world/robot                robot pose per frame; /world/robot/waypoints (robot frame)
     /world/robot/camera         pinhole + camera mount; image, masks, crumbs as children
     /captions, /log             caption text, events
-    /quality/*, /train/*        scalar series
+    /quality/*, /crumb_count/*, /train/*   scalar series
 Timelines: `frame` (sequence) and `log_time` (timestamp).
 """
 
@@ -22,7 +22,7 @@ from typing import Iterable
 import numpy as np
 
 from ventura_viz.errors import VenturaError
-from ventura_viz.geometry import CameraMount, project_robot_points
+from ventura_viz.geometry import CameraMount, assumed_intrinsics, project_robot_points
 from ventura_viz.io.recording import Recording
 from ventura_viz.procs import pid_alive
 from ventura_viz.vocab import (
@@ -104,8 +104,11 @@ def blueprint():
                 row_shares=[4, 1]),
             rrb.Vertical(
                 rrb.Spatial3DView(origin="world", name="3D"),
+                # fractions (0-1) apart from the crumb count (tens to hundreds), which on one
+                # axis flattened them to a line at 0
                 rrb.TimeSeriesView(origin="quality", name="label quality"),
-                row_shares=[3, 2]),
+                rrb.TimeSeriesView(origin="crumb_count", name="visible crumbs"),
+                row_shares=[3, 2, 1]),
             column_shares=[3, 2]),
         rrb.TimePanel(state="expanded"), collapse_panels=False)
 
@@ -325,9 +328,12 @@ class RerunFile:
         T = mount.robot_from_camera()
         self.stream.log(CAMERA, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]),
                         static=True)
-        if rec.intrinsics is not None:
-            w, h = rec.image_size
-            self.stream.log(CAMERA, rr.Pinhole(image_from_camera=rec.intrinsics.K,
+        w, h = rec.image_size
+        # Without intrinsics, the auto-labeller's assumed ones (65 degrees across): without a
+        # pinhole the 3D view cannot hold the camera's image and reported errors instead.
+        intr = rec.intrinsics or (assumed_intrinsics(w, h) if w and h else None)
+        if intr is not None:
+            self.stream.log(CAMERA, rr.Pinhole(image_from_camera=intr.K,
                                                resolution=[w, h],
                                                camera_xyz=rr.ViewCoordinates.RDF,
                                                image_plane_distance=0.6), static=True)
@@ -585,9 +591,11 @@ def log_recording(rec: Recording, out: str | Path, *, store=None, recording_id: 
                     rf.log_mask(kind, got[0])
                     if kind == "auto":
                         q = got[2]
-                        for key in ("visible_crumbs", "inside_fraction", "solidity"):
+                        for key in ("inside_fraction", "solidity"):
                             if key in q:
                                 rf.log_scalar(f"quality/{key}", q[key])
+                        if "visible_crumbs" in q:
+                            rf.log_scalar("crumb_count/visible", q["visible_crumbs"])
                 elif kind in ("edited", "propagated") and i - 1 in table.get(kind, ()):
                     rf.log_mask(kind, None)   # a run of them ended: clear the layer
             if crumbs is not None:
