@@ -51,7 +51,8 @@ class RerunPanel(Panel):
             self._last = out
             self.path.value = str(out)
             self.serve()
-            s.notify("Rerun", f"wrote {out.name}; the viewer is at {self._url}")
+            s.notify("Rerun", f"wrote {out.name}: open it with the link under Rerun, "
+                              f"or tick \"Show the viewer in the app\"")
         except Exception as exc:  # report, keep the app alive
             s.notify("Rerun failed", str(exc), error=True)
         finally:
@@ -76,7 +77,20 @@ class RerunPanel(Panel):
         if not self.embed.value:
             return
         if self._url is None:
-            self.s.notify("Rerun", "Write the .rrd first.")
+            # One written before (by another tab, an earlier run of the app, `log`): show it
+            done = self.s.ws.rerun_dir / f"{self.s.row.file_stem}.rrd" \
+                if self.s.row is not None else None
+            if done is None or not done.is_file():
+                self.s.notify("Rerun", "Write the .rrd first.")
+                return
+            import time
+
+            self._last = done
+            self.path.value = str(done)
+            self.s.notify("Rerun", f"showing {done.name} as written at "
+                          f"{time.strftime('%H:%M', time.localtime(done.stat().st_mtime))}; "
+                          "write it again for the labels as they are now")
+            self.serve()   # embeds it
             return
         self._window = gui.add_panel()
         with self._window.add_tab("Rerun", icon="eye"):
