@@ -27,8 +27,10 @@ def _status(url: str, cookie: str | None = None) -> int:
         return exc.code
 
 
-def _listening_ports(pid: int) -> set[int]:
-    """TCP ports the process listens on (from /proc: its socket inodes in LISTEN state)."""
+def _listening(pid: int) -> list[tuple[str, int]]:
+    """The TCP (IPv4 and IPv6) addresses a process listens on."""
+    import socket
+
     inodes = set()
     for fd in Path(f"/proc/{pid}/fd").iterdir():
         try:
@@ -37,13 +39,24 @@ def _listening_ports(pid: int) -> set[int]:
             continue
         if target.startswith("socket:["):
             inodes.add(target[8:-1])
-    ports = set()
-    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
-        for line in Path(table).read_text().splitlines()[1:]:
+    out = []
+    for table, family in (("tcp", socket.AF_INET), ("tcp6", socket.AF_INET6)):
+        for line in Path(f"/proc/net/{table}").read_text().splitlines()[1:]:
             f = line.split()
-            if f[3] == "0A" and f[9] in inodes:  # 0A: LISTEN
-                ports.add(int(f[1].rsplit(":", 1)[1], 16))
-    return ports
+            if f[3] == "0A" and f[9] in inodes:   # LISTEN
+                host, port = f[1].split(":")
+                raw = bytes.fromhex(host)
+                if family == socket.AF_INET:
+                    raw = raw[::-1]
+                else:
+                    raw = b"".join(raw[i:i + 4][::-1] for i in range(0, 16, 4))
+                out.append((socket.inet_ntop(family, raw), int(port, 16)))
+    return out
+
+
+def _listening_ports(pid: int) -> set[int]:
+    """TCP ports the process listens on."""
+    return {port for _, port in _listening(pid)}
 
 
 def test_off_loopback_the_app_needs_its_token(labelled_workspace, browser):
@@ -93,33 +106,6 @@ def _descendants(pid: int) -> list[int]:
         kids = [k for k, v in parent.items() if v == p]
         out += kids
         frontier += kids
-    return out
-
-
-def _listening(pid: int) -> list[tuple[str, int]]:
-    """The TCP (IPv4 and IPv6) addresses a process listens on."""
-    import socket
-
-    inodes = set()
-    for fd in Path(f"/proc/{pid}/fd").iterdir():
-        try:
-            target = os.readlink(fd)
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inodes.add(target[8:-1])
-    out = []
-    for table, family in (("tcp", socket.AF_INET), ("tcp6", socket.AF_INET6)):
-        for line in Path(f"/proc/net/{table}").read_text().splitlines()[1:]:
-            f = line.split()
-            if f[3] == "0A" and f[9] in inodes:   # LISTEN
-                host, port = f[1].split(":")
-                raw = bytes.fromhex(host)
-                if family == socket.AF_INET:
-                    raw = raw[::-1]
-                else:
-                    raw = b"".join(raw[i:i + 4][::-1] for i in range(0, 16, 4))
-                out.append((socket.inet_ntop(family, raw), int(port, 16)))
     return out
 
 
