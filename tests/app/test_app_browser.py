@@ -155,6 +155,11 @@ def test_scrub_layers_polygon_undo_review_caption_export(app, browser, labelled_
     page.close()
 
 
+# A minute (two app starts): `make test-slow`. In the default suite, a caption edited in the
+# app is read back from the label file by another connection and after a reload
+# (test_scrub_layers_polygon_undo_review_caption_export), and
+# test_a_store_change_from_elsewhere_keeps_a_caption_being_typed covers edits from elsewhere.
+@pytest.mark.slow
 def test_caption_survives_app_restart_and_second_tab_sees_edits(labelled_workspace, browser):
     ws = labelled_workspace
     row = ws.store.recordings()[0]

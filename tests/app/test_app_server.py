@@ -180,7 +180,10 @@ def open_rerun_viewer_link(page, app_url: str) -> str:
     return link.get_attribute("href")
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+# SIGTERM's case is also test_the_rerun_viewer_shows_the_recording's end (nothing serves after
+# app.stop()); kill -9, which no handler sees, is the one that needs the parent-death signal.
+@pytest.mark.parametrize("sig", [pytest.param(signal.SIGTERM, marks=pytest.mark.slow),
+                                 signal.SIGKILL])
 def test_the_rerun_viewer_ends_with_the_app(labelled_workspace, browser, sig):
     app = AppProcess(labelled_workspace.root).start()
     try:
