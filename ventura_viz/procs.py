@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+
 
 def die_with_parent() -> None:
     """Run in a child process (as `preexec_fn` or a pool initializer): on Linux it receives
@@ -25,7 +27,6 @@ def start_lasting_child(argv: list[str], **popen_kwargs):
     ends, and the caller's thread (a UI callback's) may end any time."""
     import queue
     import subprocess
-    import threading
 
     global _launcher
     with _launcher_lock:
@@ -52,7 +53,19 @@ def start_lasting_child(argv: list[str], **popen_kwargs):
 
 
 _launcher = None
-_launcher_lock = __import__("threading").Lock()
+_launcher_lock = threading.Lock()
+
+
+def stop_child(proc, timeout_s: float = 5.0) -> None:
+    """End a child process: SIGTERM, then SIGKILL if it is still there after `timeout_s`."""
+    import subprocess
+
+    if proc is not None and proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
 
 
 def pool_worker_init() -> None:
@@ -60,8 +73,6 @@ def pool_worker_init() -> None:
     take a lock of their own: tqdm's default lock is shared between processes, and a worker
     killed while holding it (Ctrl-C terminates workers) would leave the parent waiting for it
     forever."""
-    import threading
-
     from tqdm import tqdm
 
     die_with_parent()

@@ -335,14 +335,9 @@ class RerunViewer:
         self._files.origin = f"http://127.0.0.1:{port}"
 
     def stop(self) -> None:
-        import subprocess
+        from ventura_viz.procs import stop_child
 
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
+        stop_child(self.proc)
         self.proc = None
         if self._files is not None:
             self._files.stop()

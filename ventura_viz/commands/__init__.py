@@ -52,8 +52,13 @@ def _exit_now_if_rerun_is_stuck(code: int) -> None:
 
 
 class Terminated(KeyboardInterrupt):
-    """SIGTERM (`kill`, `timeout`, a service manager), handled like Ctrl-C: the running job
-    stops the way it does on Ctrl-C, leaving no temp files and its outputs consistent."""
+    """SIGTERM (`kill`, `timeout`, a service manager) or SIGHUP, handled like Ctrl-C: the
+    running job stops the way it does on Ctrl-C, leaving no temp files and its outputs
+    consistent; the process then exits with 128 + `signum`."""
+
+    def __init__(self, signum: int = 15):
+        super().__init__()
+        self.signum = signum
 
 
 def terminate_like_ctrl_c() -> None:
@@ -69,9 +74,7 @@ def terminate_like_ctrl_c() -> None:
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
             os.kill(os.getpid(), signal.SIGTERM)
             return
-        exc = Terminated()
-        exc.signum = signum
-        raise exc
+        raise Terminated(signum)
 
     signal.signal(signal.SIGTERM, on_term)
     if signal.getsignal(signal.SIGHUP) is signal.SIG_DFL:   # not under nohup
@@ -128,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
         # can hang joining a process pool whose workers were killed mid-message.
         sys.stdout.flush()
         sys.stderr.flush()
-        os._exit(128 + getattr(exc, "signum", 15) if terminated else 130)
+        os._exit(128 + exc.signum if terminated else 130)
     except BrokenPipeError:
         return 0
     except OSError as exc:  # expected on a full disk, an unreadable file, a too-long name

@@ -10,6 +10,7 @@ from ventura_viz.errors import VenturaError
 
 NAME = "convert"
 HELP = "convert any supported recording to ROS 2 MCAP"
+DEFAULT_JPEG_QUALITY = 95
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -20,8 +21,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="store a video's frames as JPEG (see --jpeg-quality) instead of "
                         "lossless PNG, which is many times the video's size; frames that are "
                         "JPEG or PNG already are copied as they are either way")
-    p.add_argument("--jpeg-quality", type=jpeg_quality, default=95, metavar="Q",
-                   help="JPEG quality for --jpeg, 1-100 (default 95)")
+    p.add_argument("--jpeg-quality", type=jpeg_quality, metavar="Q",
+                   help=f"JPEG quality for --jpeg, 1-100 (default {DEFAULT_JPEG_QUALITY})")
     add_topic_args(p)
 
 
@@ -44,18 +45,18 @@ def run(args: argparse.Namespace) -> int:
     if args.out.exists() and not args.out.is_dir() and not args.overwrite:
         raise VenturaError("exists; choose another name or pass --overwrite", args.out)
     rec = open_recording(args.path, **topic_kwargs(args))
-    if args.jpeg_quality != 95 and not args.jpeg:
+    if args.jpeg_quality is not None and not args.jpeg:
         raise VenturaError("--jpeg-quality applies with --jpeg: add --jpeg")
-    reencode = rec.encoded(0).kind == "raw" if len(rec) else False
-    out = write_recording(rec, args.out, progress=True,
-                          jpeg_quality=args.jpeg_quality if args.jpeg else None)
+    first_kind = rec.encoded(0).kind if len(rec) else None
+    quality = (args.jpeg_quality or DEFAULT_JPEG_QUALITY) if args.jpeg else None
+    out = write_recording(rec, args.out, progress=True, jpeg_quality=quality)
     size = out.stat().st_size
     print(f"wrote {out} ({len(rec)} frames, {size / 1e6:.1f} MB)")
     source = rec.source.stat().st_size if rec.source.is_file() else 0
-    if args.jpeg and not reencode:
-        print(f"note: --jpeg changed nothing: the frames are {rec.encoded(0).kind} images "
-              "already, copied as they are")
-    elif not args.jpeg and reencode and source and size > 4 * source:
+    if args.jpeg and first_kind != "raw":
+        print(f"note: --jpeg changed nothing: the frames are {first_kind} images already, "
+              "copied as they are")
+    elif not args.jpeg and first_kind == "raw" and source and size > 4 * source:
         print(f"note: {size / source:.0f}x the input's size: its frames are stored as lossless "
-              "PNG; --jpeg stores them as JPEG (quality 95)")
+              f"PNG; --jpeg stores them as JPEG (quality {DEFAULT_JPEG_QUALITY})")
     return 0

@@ -252,11 +252,6 @@ class WebViewer:
         return 0
 
     def stop(self) -> None:
-        import subprocess
+        from ventura_viz.procs import stop_child
 
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
+        stop_child(self.proc)

@@ -439,9 +439,9 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
                 "accepted unreviewed).")
         counts = _counts(samples)
         notes += empty_split_notes(counts, recording_splits(rows, opts))
-        uncaptioned = sorted({s.recording for s in samples if not s.caption})
-        if uncaptioned:
-            n = sum(1 for s in samples if not s.caption)
+        missing = [s.recording for s in samples if not s.caption]
+        if missing:
+            n, uncaptioned = len(missing), sorted(set(missing))
             names = ", ".join(uncaptioned) if len(uncaptioned) <= 4 else \
                 ", ".join(uncaptioned[:3]) + f" and {len(uncaptioned) - 3} more"
             count = f"none of the {n} samples has a caption" if n == len(samples) else \

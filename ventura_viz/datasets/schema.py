@@ -63,8 +63,8 @@ def samples_arrow_schema():
     every value is empty (no caption variants, no intrinsics) was typed list<null>."""
     import pyarrow as pa
 
-    types = {str: pa.string(), int: pa.int64(), bool: pa.bool_(), float: pa.float64(),
-             "str": pa.string(), "int": pa.int64(), "bool": pa.bool_(),
+    # the annotations as written (this module postpones their evaluation)
+    types = {"str": pa.string(), "int": pa.int64(), "bool": pa.bool_(),
              "list[str]": pa.list_(pa.string()), "list[float]": pa.list_(pa.float64())}
     return pa.schema([(f.name, types[f.type]) for f in fields(Sample)])
 

@@ -46,17 +46,6 @@ class FileImageSource(ImageSource):
         return EncodedImage(compressed_kind(self._files[index].suffix, data), data)
 
 
-def image_size(file: Path) -> tuple[int, int]:
-    """(width, height) of one image, or a RecordingError naming it."""
-    import cv2
-
-    data = np.fromfile(file, np.uint8)
-    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    if img is None:
-        raise RecordingError("not a readable image", file)
-    return img.shape[1], img.shape[0]
-
-
 def yaw_to_quaternion(yaw: np.ndarray) -> np.ndarray:
     q = np.zeros((len(yaw), 4))
     q[:, 2] = np.sin(yaw / 2)
@@ -93,7 +82,13 @@ def read_folder(path: Path, **_: Any) -> Recording:
         times = (np.arange(len(files)) * 1e9 / fps).astype(np.int64)
     start = int(data.get("start_time_ns", 0))
     times = times + start
-    size = image_size(files[0]) if "intrinsics" in data else None
+    size = None
+    if "intrinsics" in data:   # checked against the first image's size
+        try:
+            first = FileImageSource(files).decode(0)
+        except RecordingError as exc:
+            raise RecordingError(f"not a readable image ({exc})", files[0]) from exc
+        size = first.shape[1], first.shape[0]
     intr, pose = sidecar_geometry(data, start, sidecar if sidecar.exists() else None, size,
                                   images=f"the folder's ({files[0].name})")
     if gnm:
