@@ -35,8 +35,28 @@ def os_error_reason(exc: OSError) -> str:
 def describe_os_error(exc: OSError) -> str:
     """An OSError as `FILE: what happened`."""
     name = exc.filename
+    blocker = file_in_the_way(exc)
+    if blocker is not None:
+        # errno's words ("File exists", "Not a directory") do not say that a file is in the
+        # way of a folder, nor which: the path named may be a folder below it.
+        within = "" if blocker == os.fsdecode(name) else f" (for {os.fsdecode(name)})"
+        return f"{blocker}: is a file, where a folder is needed{within}"
     what = os_error_reason(exc)
     return f"{os.fsdecode(name)}: {what}" if name is not None else what
+
+
+def file_in_the_way(exc: OSError) -> str | None:
+    """For an OSError from making a folder or a file inside one where a file stands (EEXIST,
+    ENOTDIR): that file's path. None for any other error."""
+    import errno
+
+    if exc.errno not in (errno.EEXIST, errno.ENOTDIR) or exc.filename is None:
+        return None
+    path = Path(os.fsdecode(exc.filename))
+    for part in [*reversed(path.parents), path]:
+        if part.exists() and not part.is_dir():
+            return str(part)
+    return None
 
 
 def check_output_folder(out: Path) -> None:

@@ -63,6 +63,15 @@ def test_names_fifos_folders_and_outputs(make_ros2_mcap, tmp_path):
     out_dir.mkdir()
     assert_one_error(run_cli("convert", rec, out_dir), "out.mcap", "is a folder")
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")]
+    # a file where a folder of the output's path should be: that file is named, not errno's
+    # "File exists" / "Not a directory" about some path below it
+    blocker = tmp_path / "notes.txt"
+    blocker.write_text("x")
+    for args in (("convert", rec, blocker / "out.mcap"), ("convert", rec, blocker / "a" / "o.mcap"),
+                 ("autolabel", rec, "-w", blocker / "ws"), ("sample", "--out", blocker / "s")):
+        line = assert_one_error(run_cli(*args), "is a file, where a folder is needed")
+        assert line.split(": ")[2] == str(blocker), line
+    assert blocker.read_text() == "x"
 
 
 def test_long_and_non_utf8_names(make_ros2_mcap, tmp_path):
