@@ -85,6 +85,12 @@ class Page:
             time.sleep(0.1)
         raise AssertionError(f"{label!r} never showed {needle!r} (last: {last!r})")
 
+    def choose(self, label: str, option: str) -> None:
+        """Pick `option` in the dropdown labelled `label` (a Mantine select: a listbox)."""
+        self.input(label).click()
+        self.page.get_by_role("option", name=option, exact=True).click()
+        time.sleep(0.3)
+
     def set_number(self, label: str, value) -> None:
         box = self.input(label)
         box.fill(str(value))

@@ -296,6 +296,17 @@ def test_the_rerun_viewer_shows_the_recording(labelled_workspace, browser):
             shot = np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
             share = float((np.abs(shot.astype(float) - sky).sum(axis=2) < 25).mean())
         assert share >= 0.01, "the viewer should show the recording's camera image"
+        # Another recording opened: the file and the link were the first one's (they stayed)
+        ui = Page(page)
+        other = sorted(labelled_workspace.store.recordings(), key=lambda r: r.name)[1]
+        ui.tab("Browse")
+        ui.choose("Recording", f"{other.id}: {other.name}")
+        ui.tab("Export")
+        deadline = time.time() + 20
+        while time.time() < deadline and ui.value("File"):
+            time.sleep(0.2)
+        assert ui.value("File") == ""
+        assert page.get_by_role("link", name="Open the Rerun viewer").count() == 0
         app.stop()   # nothing is left serving: the viewer and the files go with the app
         from ventura_viz.net import unreachable
 

@@ -41,13 +41,17 @@ class RerunPanel(Panel):
 
         s = self.s
         try:
-            out = s.ws.rerun_dir / f"{s.row.file_stem}.rrd"
+            row, rec = s.row, s.rec
+            out = s.ws.rerun_dir / f"{row.file_stem}.rrd"
 
             def progress(done: int, total: int) -> None:
                 self.progress.value = 100.0 * done / max(total, 1)
 
-            log_recording(s.rec, out, store=s.store, recording_id=s.row.id,
-                          on_progress=progress)
+            log_recording(rec, out, store=s.store, recording_id=row.id, on_progress=progress)
+            if s.row is None or s.row.id != row.id:   # another recording was opened meanwhile
+                s.notify("Rerun", f"wrote {out.name} (of {row.file_stem}, open it again to "
+                                  "view it here)")
+                return
             self._last = out
             self.path.value = str(out)
             self.serve()
@@ -59,6 +63,18 @@ class RerunPanel(Panel):
             self.progress.visible = False
             self.write.disabled = False
 
+    def on_recording(self) -> None:
+        """The file, the link and an embedded viewer were the last recording's: show this
+        one's .rrd where one was written, else nothing."""
+        self._last = self._url = None
+        self.path.value = ""
+        self.link.content = ""
+        if self._window is not None:
+            self._window.remove()
+            self._window = None
+        if self.embed.value:
+            self._embed(quiet=True)
+
     def serve(self) -> None:
         if self._last is None:
             return
@@ -69,7 +85,7 @@ class RerunPanel(Panel):
         if self.embed.value:
             self._embed()
 
-    def _embed(self) -> None:
+    def _embed(self, quiet: bool = False) -> None:
         gui = self.s.client.gui
         if self._window is not None:
             self._window.remove()
@@ -81,7 +97,10 @@ class RerunPanel(Panel):
             done = self.s.ws.rerun_dir / f"{self.s.row.file_stem}.rrd" \
                 if self.s.row is not None else None
             if done is None or not done.is_file():
-                self.s.notify("Rerun", "Write the .rrd first.")
+                if quiet:
+                    self.link.content = "No .rrd of this recording yet: write it above."
+                else:
+                    self.s.notify("Rerun", "Write the .rrd first.")
                 return
             import time
 
