@@ -378,6 +378,35 @@ def test_recordings_moved_away_are_said_at_start_and_not_opened(episodes_dir, tm
         app.stop()
 
 
+def test_a_relaunch_without_paths_labels_what_was_left_unlabelled(episodes_dir, tmp_path):
+    """Recordings of the workspace without labels (added, or an app stopped before it got to
+    them) are labelled by the next app started on the workspace, with no paths given; once
+    labelled, a later start leaves them alone."""
+    from helpers import run_cli
+    from ventura_viz.store import Workspace
+
+    recording = sorted(Path(episodes_dir).glob("*.mcap"))[0]
+    ws = tmp_path / "ws"
+    run_cli("workspace", "add", "-w", ws, recording, check=True)
+    row = Workspace(ws).store.recordings()[0]
+    app = AppProcess(ws).start()
+    try:
+        said = "".join(app.startup_lines)
+        assert "1 recording(s) of the workspace have no labels yet" in said, said
+        assert recording.name in said
+        deadline = time.time() + 180
+        while time.time() < deadline and not Workspace(ws).store.has_track_set(row.id):
+            time.sleep(1)
+        assert Workspace(ws).store.has_track_set(row.id)
+    finally:
+        app.stop()
+    app = AppProcess(ws).start()
+    try:
+        assert "no labels yet" not in "".join(app.startup_lines)
+    finally:
+        app.stop()
+
+
 def test_the_rrd_file_server_serves_its_folders_rrd_files_and_nothing_else(tmp_path):
     from ventura_viz.app.server import FileServer
 

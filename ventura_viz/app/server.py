@@ -77,6 +77,8 @@ class LabelApp:
             if self.autolabel and not self.ws.store.has_track_set(row.id):
                 pending.append((path, row))
         self.unavailable = self._check_recordings()
+        if self.autolabel:
+            pending += self._left_unlabelled({row.id for _, row in pending})
         check_port_free(self.host, self.port)  # viser would silently take the next one
         if is_loopback(self.host):
             self.token = None
@@ -114,6 +116,24 @@ class LabelApp:
                                "are recognised by content and relinked)", self.workspace)
         return unavailable
 
+    def _left_unlabelled(self, queued: set[int]) -> list:
+        """The workspace's other recordings that have no labels yet (an app or `autolabel`
+        stopped before it got to them, or in the middle of one): labelled now, with the
+        topics they were registered with, so that a relaunch without paths goes on where the
+        last run stopped. Too short ones (refused every time) and moved ones are left out."""
+        from ventura_viz.jobs.autolabel import AutolabelConfig
+
+        store, cfg = self.ws.store, AutolabelConfig()
+        rows = [r for r in store.recordings()
+                if r.id not in queued and r.id not in self.unavailable
+                and r.frames >= cfg.min_frames and not store.has_track_set(r.id)]
+        if rows:
+            names = ", ".join(r.name for r in rows[:3]) + (", ..." if len(rows) > 3 else "")
+            print(f"ventura-viz app: {len(rows)} recording(s) of the workspace have no labels "
+                  f"yet ({names}): labelling them in the background (--no-autolabel: not)",
+                  file=sys.stderr, flush=True)
+        return [(store.resolve_path(r.id), r) for r in rows]
+
     @property
     def url(self) -> str:
         """The address to open (with the access token when one is required)."""
@@ -147,17 +167,19 @@ class LabelApp:
         jobs = [Job(name=row.name, total=row.frames) for _, row in pending]
         self.jobs.extend(jobs)
         ws = Workspace(self.workspace, author="autolabel")
-        for job, (path, _row) in zip(jobs, pending):
+        for job, (path, row) in zip(jobs, pending):
             job.state = "running"
 
             def progress(done: int, total: int, job=job) -> None:
                 job.done, job.total = done, total
 
             try:
-                res = autolabel_recording(ws, path, AutolabelConfig(), topics=self.topics,
+                topics = self.topics if path in self.recordings else ws.store.topics(row.id)
+                res = autolabel_recording(ws, path, AutolabelConfig(), topics=topics,
                                           progress=progress)
                 job.state = "done"
-                job.message = f"{res.labelled} frames labelled, {res.failed} flagged"
+                job.message = (res.warnings[0] if res.status == "static" and res.warnings
+                               else f"{res.labelled} frames labelled, {res.failed} flagged")
             except VenturaError as exc:
                 job.state, job.message = "failed", str(exc)
             except Exception as exc:   # a bug: said, and the other recordings still labelled

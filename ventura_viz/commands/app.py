@@ -31,7 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "else a new random one)")
     p.add_argument("--port", type=port_number, default=8080, help="port (default 8080; 0: any free one)")
     p.add_argument("--no-autolabel", action="store_true",
-                   help="do not auto-label unlabelled recordings at start")
+                   help="do not auto-label at start: neither the recordings given nor the "
+                        "workspace's others that have no labels yet")
     p.add_argument("--planner", type=Path, help="planner model folder (default: bundled)")
     p.add_argument("--grounding", type=Path, help="grounding model folder (default: bundled)")
 
