@@ -85,6 +85,15 @@ def test_off_loopback_the_app_needs_its_token(labelled_workspace, browser):
         ui.goto(base + "?token=s3cret-token")  # the GUI comes up through the gate's websocket
         assert "token" not in page.url  # the token moved into a cookie
         ui.wait_text_input("Shown", "frame 0 /")
+        # The Rerun viewer stays on loopback (it has no token): the panel says how to reach it
+        # from another machine, with the ports this viewer and its files use
+        from urllib.parse import parse_qs, urlparse
+
+        link = urlparse(open_rerun_viewer_link(page, app.url))
+        files = urlparse(parse_qs(link.query)["url"][0])
+        text = page.inner_text("body")
+        assert (f"ssh -L {link.port}:127.0.0.1:{link.port} -L {files.port}:127.0.0.1:"
+                f"{files.port} USER@APP-MACHINE") in text, text[-2000:]
         page.close()
     finally:
         app.stop()

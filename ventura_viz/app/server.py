@@ -338,6 +338,11 @@ class RerunViewer:
                 self._start_viewer(source)
         return f"http://127.0.0.1:{self.web_port}/?url={urllib.parse.quote(source, safe='')}"
 
+    @property
+    def ports(self) -> list[int]:
+        """The loopback ports a browser needs: the viewer's page, then the files."""
+        return [p for p in (self.web_port, self._files and self._files.port) if p]
+
     def _start_viewer(self, source: str) -> None:
         import subprocess
 
@@ -376,8 +381,12 @@ class FileServer:
         self._httpd = None
 
     @property
+    def port(self) -> int:
+        return self._httpd.server_address[1]
+
+    @property
     def url(self) -> str:
-        return f"http://127.0.0.1:{self._httpd.server_address[1]}"
+        return f"http://127.0.0.1:{self.port}"
 
     def start(self) -> "FileServer":
         import http.server

@@ -16,6 +16,7 @@ class AppServices(Protocol):
 
     jobs: list
     caption_endpoint: Any
+    host: str                                       # the address the app serves on
 
     def planner(self) -> Any: ...                    # the planning system, loaded once
     def planner_default_guidance(self) -> float: ...

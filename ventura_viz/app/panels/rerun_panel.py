@@ -12,6 +12,11 @@ from pathlib import Path
 from ventura_viz.app.panels import Panel
 
 
+def escape_host(host: str) -> str:
+    """The app's bind address as an SSH destination: a wildcard says nothing of the machine."""
+    return "APP-MACHINE" if host in ("0.0.0.0", "::", "") else host
+
+
 class RerunPanel(Panel):
     def __init__(self, session, gui):
         super().__init__(session, gui)
@@ -82,6 +87,15 @@ class RerunPanel(Panel):
         self._url = viewer.url_for(self._last)
         self.link.content = (f"[Open the Rerun viewer]({self._url}) (served on 127.0.0.1; "
                              "the camera with every label, crumbs in 3D, the quality plot)")
+        from ventura_viz.app.access import is_loopback
+
+        if not is_loopback(self.s.app.host):
+            # The viewer and its files stay on the app machine's loopback (they have no
+            # token): a browser elsewhere reaches them through an SSH tunnel of both ports.
+            forwards = " ".join(f"-L {p}:127.0.0.1:{p}" for p in viewer.ports)
+            self.link.content += ("\n\nFrom another machine the link works once both its "
+                                  "ports are forwarded to the app's machine: "
+                                  f"`ssh {forwards} USER@{escape_host(self.s.app.host)}`")
         if self.embed.value:
             self._embed()
 
