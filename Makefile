@@ -13,12 +13,17 @@ setup:
 demo: setup
 	$(VENV)/bin/ventura-viz app sample_data --workspace ventura_workspace
 
+# Two pytest workers (pytest-xdist): the suite waits on browsers, child processes and servers
+# for much of its time, so two share 2 cores well (13.5 min against 18-20 in one process).
+# TEST_WORKERS=0 runs it in one process.
+TEST_WORKERS ?= 2
+
 test: setup
 	$(VENV)/bin/lint-imports --no-cache
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS)
 
 test-slow: setup
-	$(PY) -m pytest -q -m "slow or not slow"
+	$(PY) -m pytest -q -n $(TEST_WORKERS) -m "slow or not slow"
 
 bench: setup
 	@for b in benchmarks/*.py; do echo "== $$b"; $(PY) $$b --json || exit 1; done

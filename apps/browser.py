@@ -71,26 +71,36 @@ def wait_shown(page, needle: str, timeout_ms: int = 60000) -> None:
         arg=needle, polling="raf", timeout=timeout_ms)
 
 
-def canvas_box(page, viewport: dict) -> tuple[int, int, int, int]:
+def canvas_box(page, viewport: dict, timeout_s: float = 60.0) -> tuple[int, int, int, int]:
     """Screen box (x0, y0, x1, y1) of the app's image canvas, measured from a screenshot: the
     app fits the canvas left of the control panel with the status strip under it; the box is
-    the longest run of non-white rows (the strip is a separate, thin run)."""
+    the longest run of non-white rows (the strip is a separate, thin run). The frame can be
+    shown in the GUI's text before the canvas paints it (a busy machine): screenshots are
+    taken until it is there."""
     import io
+    import time
 
     import numpy as np
     from PIL import Image
 
-    img = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(int)
-    nonwhite = np.abs(img - 255).sum(axis=2) > 30
-    band = nonwhite[:, int(viewport["width"] * 0.25): int(viewport["width"] * 0.45)]
-    full = band.mean(axis=1) > 0.9
-    runs, start = [], None
-    for y, on in enumerate(np.append(full, False)):
-        if on and start is None:
-            start = y
-        elif not on and start is not None:
-            runs.append((start, y - 1))
-            start = None
+    deadline = time.time() + timeout_s
+    while True:
+        img = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(int)
+        nonwhite = np.abs(img - 255).sum(axis=2) > 30
+        band = nonwhite[:, int(viewport["width"] * 0.25): int(viewport["width"] * 0.45)]
+        full = band.mean(axis=1) > 0.9
+        runs, start = [], None
+        for y, on in enumerate(np.append(full, False)):
+            if on and start is None:
+                start = y
+            elif not on and start is not None:
+                runs.append((start, y - 1))
+                start = None
+        if runs and max(b - a for a, b in runs) > 0.2 * viewport["height"]:   # not the strip
+            break
+        if time.time() > deadline:
+            raise AssertionError(f"the app's image canvas was not drawn within {timeout_s:.0f} s")
+        time.sleep(0.5)
     y0, y1 = max(runs, key=lambda r: r[1] - r[0])
     cols = np.nonzero(nonwhite[y0:y1, : int(viewport["width"] * 0.7)].mean(axis=0) > 0.9)[0]
     return int(cols.min()), int(y0), int(cols.max()), int(y1)

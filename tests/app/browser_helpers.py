@@ -48,6 +48,16 @@ class AppProcess:
                 self.proc.kill()
 
 
+def wait_until(cond, timeout: float = 20, what: str = "condition") -> None:
+    """Poll `cond` until it holds (a loaded machine is slower than a fixed sleep assumes)."""
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if cond():
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
 class Page:
     """Helpers for viser's GUI: inputs are found by their label text."""
 

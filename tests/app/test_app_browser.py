@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from browser_helpers import AppProcess, Page, click_vertices
+from browser_helpers import AppProcess, Page, click_vertices, wait_until
 
 pytestmark = pytest.mark.browser
 
@@ -46,10 +46,10 @@ def test_scrub_layers_polygon_undo_review_caption_export(app, browser, labelled_
     ui.wait_text_input("Shown", "frame 40 /")
 
     # toggle a layer: the canvas changes
+    canvas_box(page)   # painted
     before = page.screenshot()
     ui.label("Ground-truth mask (4)").click()
-    time.sleep(1.0)
-    assert page.screenshot() != before
+    wait_until(lambda: page.screenshot() != before, timeout=20, what="the canvas to change")
 
     # add a polygon in the sky (certainly not path) and see the stored mask change
     auto = store.get_mask(row.id, 40, "auto")[0]

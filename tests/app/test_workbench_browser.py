@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from browser_helpers import AppProcess, Page, click_vertices
+from browser_helpers import AppProcess, Page, click_vertices, wait_until
 from test_app_browser import VIEWPORT, canvas_box
 
 from ventura_viz.app.canvas import CANVAS_HEIGHT, STRIP_GAP, STRIP_HEIGHT
@@ -57,15 +57,6 @@ def wait_frame(ui: Page, f: int, timeout: float = 15) -> None:
     ui.wait_text_input("Shown", f"frame {f} /", timeout=timeout)
 
 
-def wait_until(cond, timeout: float = 20, what: str = "condition") -> None:
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        if cond():
-            return
-        time.sleep(0.2)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
 def wait_last_action(ui: Page, needle: str, timeout: float = 60) -> None:
     wait_until(lambda: needle in ui.textarea("Last action").input_value(), timeout=timeout,
                what=f"'Last action' showing {needle!r}")
@@ -89,6 +80,7 @@ def test_every_hotkey(app, browser, labelled_workspace):
     wait_frame(ui, 0)
     k = Keys(page)
     k.focus()
+    canvas_box(page)   # painted (the frame's number can come first on a busy machine)
     shot0 = page.screenshot()
 
     # frames
@@ -272,10 +264,12 @@ def test_propagation_then_undo_and_the_strip_seeks(app, browser, labelled_worksp
     assert prov == "propagated" and (nxt & edited).sum() > 0.5 * edited.sum()
     wait_last_action(ui, "carried to")
     # the strip shows them
-    time.sleep(1.0)
-    strip_after = np.asarray(_png(page.screenshot()).crop(
-        (int(x0), int(py) - 2, int(x1), int(py) + 2)), float)
-    assert np.abs(strip_after - strip_before).mean() > 1.0
+    def strip_changed() -> bool:
+        strip_after = np.asarray(_png(page.screenshot()).crop(
+            (int(x0), int(py) - 2, int(x1), int(py) + 2)), float)
+        return np.abs(strip_after - strip_before).mean() > 1.0
+
+    wait_until(strip_changed, timeout=20, what="the strip to show the carried masks")
 
     # one undo takes the carried masks back and keeps the fix; a second the fix
     page.get_by_role("button", name="Undo").click()
