@@ -442,6 +442,13 @@ def test_the_rrd_file_server_serves_its_folders_rrd_files_and_nothing_else(tmp_p
             with pytest.raises(urllib.error.HTTPError) as err:
                 urllib.request.urlopen(files.url + refused, timeout=10)
             assert err.value.code == 404, refused
+        # without the server's secret (a guess, or none) nothing is served
+        base = f"http://127.0.0.1:{files.port}"
+        assert files.url == f"{base}/{files.secret}" and len(files.secret) >= 20
+        for guess in ("/v1/a.rrd", "/x/v1/a.rrd", f"/{files.secret[:-1]}/v1/a.rrd"):
+            with pytest.raises(urllib.error.HTTPError) as err:
+                urllib.request.urlopen(base + guess, timeout=10)
+            assert err.value.code == 404, guess
     finally:
         files.stop()
 

@@ -374,10 +374,15 @@ class RerunViewer:
 class FileServer:
     """Files under `folder` ending in `suffix`, read-only over HTTP on 127.0.0.1, with CORS for
     one origin (the viewer's page), and nothing else: no listings, no other files. A path's
-    first part (`v<anything>/`) is a version tag and is dropped."""
+    first part is this server's secret (loopback is open to every user of the machine, and
+    an app served to the network has a token where this server has none), its second
+    (`v<anything>/`) a version tag; both are dropped."""
 
     def __init__(self, folder: Path, suffix: str, origin: str = ""):
+        import secrets
+
         self.folder, self.suffix, self.origin = Path(folder).resolve(), suffix, origin
+        self.secret = secrets.token_urlsafe(16)
         self._httpd = None
 
     @property
@@ -386,7 +391,8 @@ class FileServer:
 
     @property
     def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
+        """The base of every file's URL: the port and this server's secret."""
+        return f"http://127.0.0.1:{self.port}/{self.secret}"
 
     def start(self) -> "FileServer":
         import http.server
@@ -437,11 +443,14 @@ class FileServer:
     def find(self, url_path: str) -> "Path | None":
         """The file a request names, or None (404): inside the folder and ending in the
         suffix once links are followed; a name the file system cannot take is not there."""
+        import hmac
+
         parts = urllib.parse.unquote(urllib.parse.urlsplit(url_path).path).split("/")[1:]
-        if len(parts) < 2 or not parts[0].startswith("v") or not parts[-1].endswith(self.suffix):
+        if len(parts) < 3 or not hmac.compare_digest(parts[0].encode(), self.secret.encode()) \
+                or not parts[1].startswith("v") or not parts[-1].endswith(self.suffix):
             return None
         try:
-            path = (self.folder / "/".join(parts[1:])).resolve()
+            path = (self.folder / "/".join(parts[2:])).resolve()
             if not path.is_relative_to(self.folder) or not path.name.endswith(self.suffix) \
                     or not path.is_file():
                 return None
