@@ -59,11 +59,23 @@ def file_in_the_way(exc: OSError) -> str | None:
     return None
 
 
+def check_no_file_in_the_way(path: str | Path, *, itself: bool = False) -> None:
+    """Before any work: every folder above `path` that exists must be a folder (and `path`
+    too when `itself`, for an output folder); otherwise one line naming the file in the way
+    and the path the user asked for."""
+    path = Path(path)
+    for part in [*reversed(path.parents), *([path] if itself else [])]:
+        if part.exists() and not part.is_dir():
+            within = "" if part == path else f" (for {path})"
+            raise VenturaError(f"is a file, where a folder is needed{within}", part)
+
+
 def check_output_folder(out: Path) -> None:
     """An output folder (`--out` of training, `sample`, `eval closed-loop`) must be a folder
     or not exist yet: one line, before any work."""
     if out.exists() and not out.is_dir():
         raise VenturaError("--out is a file; give a folder", out)
+    check_no_file_in_the_way(out)
 
 
 def check_run_folder(out: Path, own: frozenset[str], markers: frozenset[str], what: str) -> None:

@@ -132,7 +132,7 @@ ABANDONED_STREAMS: list = []
 def check_output(path: str | Path) -> Path:
     """`path` can be written as a Rerun file: not a folder, its parent a folder (made if
     missing) that can be written. Raises a VenturaError naming what is wrong, before any work."""
-    from ventura_viz.errors import os_error_reason
+    from ventura_viz.errors import check_no_file_in_the_way, os_error_reason
 
     path = Path(path)
     if path.suffix != ".rrd":
@@ -140,11 +140,7 @@ def check_output(path: str | Path) -> Path:
     if path.is_dir():
         raise VenturaError("is a folder; give a file name ending in .rrd", path)
     parent = path.parent
-    for up in (parent, *parent.parents):     # the first part that exists must be a folder
-        if up.exists() or up.is_symlink():
-            if not up.is_dir():
-                raise VenturaError("not a folder (the output would go inside it)", up)
-            break
+    check_no_file_in_the_way(path)
     try:
         parent.mkdir(parents=True, exist_ok=True)
         import tempfile

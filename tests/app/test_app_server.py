@@ -387,7 +387,8 @@ def test_recordings_moved_away_are_said_at_start_and_not_opened(episodes_dir, tm
         app.stop()
 
 
-def test_a_relaunch_without_paths_labels_what_was_left_unlabelled(episodes_dir, tmp_path):
+def test_a_relaunch_without_paths_labels_what_was_left_unlabelled(episodes_dir, make_ros2_mcap,
+                                                                  tmp_path):
     """Recordings of the workspace without labels (added, or an app stopped before it got to
     them) are labelled by the next app started on the workspace, with no paths given; once
     labelled, a later start leaves them alone."""
@@ -395,14 +396,16 @@ def test_a_relaunch_without_paths_labels_what_was_left_unlabelled(episodes_dir, 
     from ventura_viz.store import Workspace
 
     recording = sorted(Path(episodes_dir).glob("*.mcap"))[0]
+    short = make_ros2_mcap(n=5)   # refused by the labeller: said, not tried at every start
     ws = tmp_path / "ws"
-    run_cli("workspace", "add", "-w", ws, recording, check=True)
-    row = Workspace(ws).store.recordings()[0]
+    run_cli("workspace", "add", "-w", ws, recording, short, check=True)
+    row = next(r for r in Workspace(ws).store.recordings() if r.name == recording.name)
     app = AppProcess(ws).start()
     try:
         said = "".join(app.startup_lines)
         assert "1 recording(s) of the workspace have no labels yet" in said, said
         assert recording.name in said
+        assert f"{short.name}: too short to auto-label: 5 frames" in said, said
         deadline = time.time() + 180
         while time.time() < deadline and not Workspace(ws).store.has_track_set(row.id):
             time.sleep(1)

@@ -67,10 +67,19 @@ def test_names_fifos_folders_and_outputs(make_ros2_mcap, tmp_path):
     # "File exists" / "Not a directory" about some path below it
     blocker = tmp_path / "notes.txt"
     blocker.write_text("x")
-    for args in (("convert", rec, blocker / "out.mcap"), ("convert", rec, blocker / "a" / "o.mcap"),
-                 ("autolabel", rec, "-w", blocker / "ws"), ("sample", "--out", blocker / "s")):
-        line = assert_one_error(run_cli(*args), "is a file, where a folder is needed")
-        assert line.split(": ")[2] == str(blocker), line
+    ws = tmp_path / "ws"
+    run_cli("workspace", "add", "-w", ws, rec, check=True)
+    for args, wanted in (
+            (("convert", rec, blocker / "out.mcap"), blocker / "out.mcap"),
+            (("convert", rec, blocker / "a" / "o.mcap"), blocker / "a" / "o.mcap"),
+            (("autolabel", rec, "-w", blocker / "ws"), blocker / "ws"),   # not ws/exports
+            (("sample", "--out", blocker / "s"), blocker / "s"),
+            (("export", "-w", ws, "--out", blocker / "ds"), blocker / "ds"),
+            (("log", rec, "--no-labels", "--out", blocker / "x.rrd"), blocker / "x.rrd"),
+            (("eval", "closed-loop", "--out", blocker / "cl"), blocker / "cl")):
+        proc = run_cli(*args)
+        assert_one_error(proc, f"{blocker}: is a file, where a folder is needed (for {wanted})")
+        assert "Loading" not in proc.stderr, proc.stderr   # said before any model loads
     assert blocker.read_text() == "x"
 
 

@@ -266,6 +266,21 @@ def test_recover_refuses_a_store_in_use_and_empty_salvage(labelled_workspace):
     assert run_cli("workspace", "check", "-w", root).returncode == 0
 
 
+def test_check_counts_what_the_write_ahead_log_holds(labelled_workspace):
+    """After a kill -9 the newest rows can sit in labels.sqlite-wal: check says so, rather
+    than giving the main file's size as if it were all."""
+    root, _row = _labelled_copy(labelled_workspace)
+    conn = sqlite3.connect(root / "labels.sqlite")
+    try:
+        conn.execute("PRAGMA wal_autocheckpoint=0")
+        conn.execute("UPDATE recordings SET name = name || ' (renamed)'")   # a copy
+        conn.commit()   # in the log, not yet in the main file, while this connection lives
+        out = run_cli("workspace", "check", "-w", root)
+        assert out.returncode == 0 and "in its write-ahead log" in out.stdout, out.stdout
+    finally:
+        conn.close()
+
+
 def test_zero_byte_check_advises_what_works(labelled_workspace):
     root, _row = _labelled_copy(labelled_workspace)
     (root / "labels.sqlite").write_bytes(b"")

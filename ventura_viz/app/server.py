@@ -126,7 +126,12 @@ class LabelApp:
         store, cfg = self.ws.store, AutolabelConfig()
         rows = [r for r in store.recordings()
                 if r.id not in queued and r.id not in self.unavailable
-                and r.frames >= cfg.min_frames and not store.has_track_set(r.id)]
+                and not store.has_track_set(r.id)]
+        for r in [r for r in rows if r.frames < cfg.min_frames]:
+            print(f"ventura-viz app: {r.name}: too short to auto-label: {r.frames} frames "
+                  f"(need at least {cfg.min_frames}); it stays without labels",
+                  file=sys.stderr, flush=True)
+        rows = [r for r in rows if r.frames >= cfg.min_frames]
         if rows:
             names = ", ".join(r.name for r in rows[:3]) + (", ..." if len(rows) > 3 else "")
             print(f"ventura-viz app: {len(rows)} recording(s) of the workspace have no labels "
@@ -173,6 +178,12 @@ class LabelApp:
             def progress(done: int, total: int, job=job) -> None:
                 job.done, job.total = done, total
 
+            other = ws.store.running_run(row.id)
+            if other and not ws.store.has_track_set(row.id):
+                # another app or `autolabel` on this workspace is at it: not twice
+                job.state, job.done = "done", job.total
+                job.message = f"being labelled by another run ({other})"
+                continue
             try:
                 topics = self.topics if path in self.recordings else ws.store.topics(row.id)
                 res = autolabel_recording(ws, path, AutolabelConfig(), topics=topics,
@@ -182,6 +193,8 @@ class LabelApp:
                                else f"{res.labelled} frames labelled, {res.failed} flagged")
             except VenturaError as exc:
                 job.state, job.message = "failed", str(exc)
+                print(f"ventura-viz app: warning: {row.name} was not labelled: {exc}",
+                      file=sys.stderr, flush=True)
             except Exception as exc:   # a bug: said, and the other recordings still labelled
                 import traceback
 

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from ventura_viz.commands._args import add_topic_args, topic_kwargs
-from ventura_viz.errors import VenturaError
+from ventura_viz.errors import VenturaError, check_no_file_in_the_way
 
 NAME = "convert"
 HELP = "convert any supported recording to ROS 2 MCAP"
@@ -44,6 +44,7 @@ def run(args: argparse.Namespace) -> int:
         raise VenturaError("output must end in .mcap", args.out)
     if args.out.exists() and not args.out.is_dir() and not args.overwrite:
         raise VenturaError("exists; choose another name or pass --overwrite", args.out)
+    check_no_file_in_the_way(args.out)
     rec = open_recording(args.path, **topic_kwargs(args))
     if args.jpeg_quality is not None and not args.jpeg:
         raise VenturaError("--jpeg-quality applies with --jpeg: add --jpeg")

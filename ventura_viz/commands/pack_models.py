@@ -23,8 +23,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ventura_viz.errors import check_output_folder
     from ventura_viz.system import pack_models
 
+    check_output_folder(args.dest)   # before the models load
     dest = pack_models(args.planner, args.grounding, guidance=args.guidance, dest=args.dest)
     size = sum(f.stat().st_size for f in dest.rglob("*") if f.is_file()) / 1e6
     print(f"bundled models in {dest} ({size:.1f} MB)")

@@ -180,8 +180,10 @@ def _repair(args: argparse.Namespace) -> int:
         if args.json:
             print(json.dumps(out))
         else:
+            wal = (f", plus {out['wal_bytes']} in its write-ahead log" if out["wal_bytes"]
+                   else "")
             print(f"{out['path']}: {'ok' if out['ok'] else 'DAMAGED'} "
-                  f"({out['size_bytes']} bytes, schema {out['schema_version']})")
+                  f"({out['size_bytes']} bytes{wal}, schema {out['schema_version']})")
             for problem in out["problems"][:20]:
                 print(f"  problem: {problem}")
             for table, n in out["rows"].items():

@@ -27,7 +27,7 @@ import numpy as np
 
 from ventura_viz import __version__
 from ventura_viz.cluster import announce
-from ventura_viz.errors import VenturaError, os_error_reason
+from ventura_viz.errors import VenturaError, check_no_file_in_the_way, os_error_reason
 from ventura_viz.io.codecs import complete_file
 from ventura_viz.io.safe_pickle import load_data_pickle
 from ventura_viz.procs import pid_alive
@@ -375,6 +375,7 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
 
     opts.validate()
     out = Path(out)
+    check_no_file_in_the_way(out)
     check_export_target(ws, out, overwrite)
     rows = selected_recordings(ws, opts)
     spec = export_waypoint_spec(ws, rows)

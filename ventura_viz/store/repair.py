@@ -68,12 +68,14 @@ def _tables(conn: sqlite3.Connection) -> list[str]:
 
 
 def check_store(db: str | Path) -> dict:
-    """{path, size_bytes, ok, problems, schema_version, rows: {table: n or error}}."""
+    """{path, size_bytes, wal_bytes, ok, problems, schema_version, rows: {table: n or error}}."""
     db = Path(db)
     if not db.is_file():
         raise StoreError("label database is missing", db)
-    out: dict = {"path": str(db), "size_bytes": db.stat().st_size, "ok": False, "problems": [],
-                 "schema_version": None, "rows": {}}
+    wal = db.with_name(db.name + "-wal")   # committed rows not yet moved into the main file
+    out: dict = {"path": str(db), "size_bytes": db.stat().st_size,
+                 "wal_bytes": wal.stat().st_size if wal.is_file() else 0, "ok": False,
+                 "problems": [], "schema_version": None, "rows": {}}
     if out["size_bytes"] == 0:
         out["problems"] = ["the file is empty (0 bytes)"]
         return out

@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 from ventura_viz import __version__
-from ventura_viz.errors import VenturaError
+from ventura_viz.errors import VenturaError, check_no_file_in_the_way
 from ventura_viz.store.label_store import LabelStore, StoreError
 
 MARKER = "workspace.json"
@@ -27,6 +27,7 @@ class Workspace:
         db = self.root / DB_NAME
         if self.root.exists() and not self.root.is_dir():
             raise VenturaError("workspace must be a folder", self.root)
+        check_no_file_in_the_way(self.root)
         if marker.exists():
             if not db.exists():
                 raise StoreError("workspace has no labels.sqlite (moved or deleted?); nothing "
