@@ -419,6 +419,34 @@ def test_a_relaunch_without_paths_labels_what_was_left_unlabelled(episodes_dir, 
         app.stop()
 
 
+def test_the_app_does_not_label_what_another_run_is_labelling(episodes_dir, tmp_path):
+    """Two processes on one workspace: a recording another live run is labelling is left to
+    it (both labelled it, twice the CPU), and the app says so."""
+    import threading
+
+    from ventura_viz.jobs.autolabel import AutolabelConfig, begin_recording, start_labelling
+    from ventura_viz.store import Workspace
+
+    recording = sorted(Path(episodes_dir).glob("*.mcap"))[0]
+    ws = Workspace(tmp_path / "ws")
+    cfg = AutolabelConfig()
+    row, rec, result = begin_recording(ws, recording, cfg)
+    start_labelling(ws, row, rec, cfg, result)   # this test's process is now labelling it
+    app = AppProcess(ws.root).start()
+    try:
+        lines = list(app.startup_lines)
+        threading.Thread(target=lambda: lines.extend(app.proc.stdout), daemon=True).start()
+        deadline = time.time() + 60
+        while "not labelled twice" not in "".join(lines) and time.time() < deadline:
+            time.sleep(0.5)
+        said = "".join(lines)
+        assert f"{recording.name} is being labelled by another run" in said, said
+        time.sleep(2)
+        assert not ws.store.has_track_set(row.id)
+    finally:
+        app.stop()
+
+
 def test_the_rrd_file_server_serves_its_folders_rrd_files_and_nothing_else(tmp_path):
     from ventura_viz.app.server import FileServer
 

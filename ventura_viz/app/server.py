@@ -183,6 +183,8 @@ class LabelApp:
                 # another app or `autolabel` on this workspace is at it: not twice
                 job.state, job.done = "done", job.total
                 job.message = f"being labelled by another run ({other})"
+                print(f"ventura-viz app: {row.name} is being labelled by another run "
+                      f"({other}): not labelled twice", file=sys.stderr, flush=True)
                 continue
             try:
                 topics = self.topics if path in self.recordings else ws.store.topics(row.id)
