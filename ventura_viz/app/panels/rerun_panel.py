@@ -12,7 +12,7 @@ from pathlib import Path
 from ventura_viz.app.panels import Panel
 
 
-def escape_host(host: str) -> str:
+def ssh_destination(host: str) -> str:
     """The app's bind address as an SSH destination: a wildcard says nothing of the machine."""
     return "APP-MACHINE" if host in ("0.0.0.0", "::", "") else host
 
@@ -95,7 +95,7 @@ class RerunPanel(Panel):
             forwards = " ".join(f"-L {p}:127.0.0.1:{p}" for p in viewer.ports)
             self.link.content += ("\n\nFrom another machine the link works once both its "
                                   "ports are forwarded to the app's machine: "
-                                  f"`ssh {forwards} USER@{escape_host(self.s.app.host)}`")
+                                  f"`ssh {forwards} USER@{ssh_destination(self.s.app.host)}`")
         if self.embed.value:
             self._embed()
 
