@@ -41,7 +41,8 @@ def test_outputs_that_cannot_be_written_fail_before_any_work(labelled_workspace,
     assert_one_error(proc, "a_folder.rrd", "is a folder")
     (tmp_path / "a_file").write_text("x")
     proc = run_cli("log", rec, "-w", ws.root, "-o", tmp_path / "a_file" / "x.rrd")
-    assert_one_error(proc, "a_file", "not a folder")
+    assert_one_error(proc, f"{tmp_path / 'a_file'}: is a file, where a folder is needed (for "
+                           f"{tmp_path / 'a_file' / 'x.rrd'})")
     proc = run_cli("log", rec, "-w", ws.root, "--headless", "--serve")
     assert_one_error(proc, "--headless")
     ro = small_disk(1)
