@@ -35,20 +35,28 @@ def test_ray_run_equals_serial_run_and_a_killed_worker_is_retried(episodes_dir, 
     ws = tmp_path / "ws"
     bad = tmp_path / "broken.mcap"
     bad.write_bytes(b"\x89MCAP0\r\n" + b"\0" * 64)  # the magic, then nothing readable
-    # 141-232 frames, tracking windows of 100: pieces of 100 frames split every episode.
+    # 141, 154 and 232 frames, tracking windows of 100, pieces of 2 windows: the first two
+    # episodes are one task each, the third two (200 + 32 frames).
     proc = subprocess.Popen([str(exe), "autolabel", str(episodes_dir), str(bad), "--workspace",
-                             str(ws), "--ray", "local", "--jobs", "2", "--piece-frames", "100"],
+                             str(ws), "--ray", "local", "--jobs", "2", "--piece-frames", "200"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    killed = None
-    seen: dict[int, float] = {}   # worker pid -> when it was first seen labelling
+    # A worker is killed in the middle of one of the first two tasks (141 and 154 frames):
+    # once it has its recording open, which its task does right after it told the driver it
+    # started. Not some fixed time after the worker was first seen labelling: a task first
+    # imports the labeller (seconds on a loaded machine) and waits for the progress counter,
+    # and a worker killed then is retried without the driver knowing (CI, under load).
+    killed, start = None, None
+    seen: dict[int, float] = {}   # worker pid -> when it was first seen reading a recording
     deadline = time.time() + 240
     while killed is None and proc.poll() is None and time.time() < deadline:
         out = subprocess.run(["ps", "-eo", "pid,args"], capture_output=True, text=True).stdout
         for line in out.splitlines():
             pid, _, args = line.strip().partition(" ")
-            if args.strip() == "ray::label_piece":
-                first = seen.setdefault(int(pid), time.time())
-                if time.time() - first > 1.0:   # mid-task, not as it starts
+            if args.strip() == "ray::label_piece" and _reads_one_of(int(pid), episodes_dir):
+                now = time.time()
+                start = start or now
+                first = seen.setdefault(int(pid), now)
+                if first - start < 0.5 and now - first > 0.3:   # a first task, labelling
                     os.kill(int(pid), signal.SIGKILL)
                     killed = int(pid)
                     break
@@ -61,6 +69,22 @@ def test_ray_run_equals_serial_run_and_a_killed_worker_is_retried(episodes_dir, 
     for p in episodes_dir.glob("*.mcap"):      # ... the others labelled as the serial run does
         assert p.name in stdout and "labelled" in stdout
     assert label_digest(Workspace(ws).store) == serial_digest
+
+
+def _reads_one_of(pid: int, folder: Path) -> bool:
+    """Has process `pid` a recording of `folder` open?"""
+    try:
+        fds = list(Path(f"/proc/{pid}/fd").iterdir())
+    except OSError:
+        return False
+    for fd in fds:
+        try:
+            target = Path(os.readlink(fd))
+        except OSError:
+            continue
+        if target.parent == Path(folder).resolve() and target.suffix == ".mcap":
+            return True
+    return False
 
 
 @pytest.mark.parametrize("address", ["sample_data", "localhost", "host:port"])

@@ -167,6 +167,7 @@ def label_many_ray(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig,
         topics_of: dict[int, dict] = {}
         retries: dict[str, int] = {}
         stop = False
+        counter_up = False
 
         def prepare(i: int, path) -> bool:
             """The driver's part of a recording (cheap; it writes the store). False: stop."""
@@ -200,6 +201,13 @@ def label_many_ray(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig,
                 if r.failed:
                     continue
                 key = f"{ri}:{k}"
+                if not counter_up:
+                    # Tasks wait for the counter before they label: a worker killed while
+                    # its task waited for the counter to start would be retried unseen
+                    # (nothing counted its first start). Its start overlapped the first
+                    # recording's preparation.
+                    ray.get(counter.snapshot.remote())
+                    counter_up = True
                 ref = remote_piece.remote(str(store.resolve_path(r.row.id)), topics_of[ri],
                                           cfg, r.geometry, r.pieces[k], counter, key)
                 pending[ref] = (ri, k)
