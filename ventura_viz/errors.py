@@ -45,6 +45,15 @@ def describe_os_error(exc: OSError) -> str:
     return f"{os.fsdecode(name)}: {what}" if name is not None else what
 
 
+def _first_file_along(path: Path, *, itself: bool) -> Path | None:
+    """The first of `path`'s folders (and `path`, when `itself`) that exists and is not a
+    folder, from the root down; None when there is none."""
+    for part in [*reversed(path.parents), *([path] if itself else [])]:
+        if part.exists() and not part.is_dir():
+            return part
+    return None
+
+
 def file_in_the_way(exc: OSError) -> str | None:
     """For an OSError from making a folder or a file inside one where a file stands (EEXIST,
     ENOTDIR): that file's path. None for any other error."""
@@ -52,22 +61,17 @@ def file_in_the_way(exc: OSError) -> str | None:
 
     if exc.errno not in (errno.EEXIST, errno.ENOTDIR) or exc.filename is None:
         return None
-    path = Path(os.fsdecode(exc.filename))
-    for part in [*reversed(path.parents), path]:
-        if part.exists() and not part.is_dir():
-            return str(part)
-    return None
+    blocker = _first_file_along(Path(os.fsdecode(exc.filename)), itself=True)
+    return str(blocker) if blocker is not None else None
 
 
-def check_no_file_in_the_way(path: str | Path, *, itself: bool = False) -> None:
-    """Before any work: every folder above `path` that exists must be a folder (and `path`
-    too when `itself`, for an output folder); otherwise one line naming the file in the way
-    and the path the user asked for."""
+def check_no_file_in_the_way(path: str | Path) -> None:
+    """Before any work: every folder above `path` that exists must be a folder; otherwise one
+    line naming the file in the way and the path the user asked for."""
     path = Path(path)
-    for part in [*reversed(path.parents), *([path] if itself else [])]:
-        if part.exists() and not part.is_dir():
-            within = "" if part == path else f" (for {path})"
-            raise VenturaError(f"is a file, where a folder is needed{within}", part)
+    blocker = _first_file_along(path, itself=False)
+    if blocker is not None:
+        raise VenturaError(f"is a file, where a folder is needed (for {path})", blocker)
 
 
 def check_output_folder(out: Path) -> None:
