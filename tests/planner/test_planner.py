@@ -450,3 +450,55 @@ def test_planner_training_under_accelerate_launch_with_two_processes(labelled_wo
     assert pipe.resolution == (48, 64)
     assert (tmp_path / "planner" / "training.rrd").exists()
     assert not list((tmp_path / "planner").glob("**/*.partial"))
+
+
+def test_a_new_unet_beside_the_bundled_planners_vae(labelled_workspace, tmp_path):
+    """`--vae-from`: a from-scratch UNet trained beside a trained planner's frozen VAE (here the
+    bundled one, packed in half precision): no VAE stage, the VAE kept whole in full precision
+    in the checkpoint (a resumed run goes on with it) and in the model, and the settings that
+    would contradict it refused in one line before anything is written."""
+    from pathlib import Path
+
+    from safetensors.torch import load_file
+
+    from helpers import run_cli
+    from ventura_viz.datasets.export import ExportOptions, export_dataset
+
+    bundled = Path(__file__).resolve().parents[2] / "ventura_viz" / "models" / "tiny_planner"
+    export_dataset(labelled_workspace, tmp_path / "ds",
+                   ExportOptions(statuses=("unreviewed",), mask_source="ground_truth",
+                                 stride=12, fractions=(1.0, 0.0, 0.0)))
+    out = tmp_path / "p"
+    run_cli("train", "planner", "--data", tmp_path / "ds", "--out", out, "--vae-from", bundled,
+            "--steps", "2", "--batch-size", "2", "--val-every", "2", "--resolution", "48", "64",
+            "--colour-input", check=True)
+    weights = "diffusion_pytorch_model.safetensors"
+    given = load_file(bundled / "vae" / weights)
+    for folder in (out / "vae", out / "checkpoint" / "vae"):
+        kept = load_file(folder / weights)
+        assert kept.keys() == given.keys()
+        assert all(kept[k].dtype == torch.float32 and torch.equal(kept[k].half(), given[k])
+                   for k in given)
+    scale = json.loads((bundled / "vae" / "config.json").read_text())["scaling_factor"]
+    assert json.loads((out / "vae" / "config.json").read_text())["scaling_factor"] == scale
+    assert not (out / "checkpoint" / "vae_state.pt").exists()   # no VAE stage ran
+    summary = json.loads((out / "training_summary.json").read_text())
+    assert summary["config"]["vae_from"] == str(bundled) and summary["colour_input"]
+    new = PathPlanPipeline.from_pretrained(out)
+    assert new.unet.config.in_channels == 11    # from scratch: its own UNet, reading colours
+    # a resumed run goes on with the VAE in its checkpoint
+    run_cli("train", "planner", "--data", tmp_path / "ds", "--out", out, "--vae-from", bundled,
+            "--steps", "3", "--batch-size", "2", "--val-every", "3", "--resolution", "48", "64",
+            "--colour-input", check=True)
+    assert all(torch.equal(v.half(), given[k])
+               for k, v in load_file(out / "vae" / weights).items())
+    bad = run_cli("train", "planner", "--data", tmp_path / "ds", "--out", tmp_path / "bad",
+                  "--vae-from", tmp_path / "ds")
+    assert bad.returncode == 2 and "vae/config.json" in bad.stderr, bad.stderr
+    assert "Traceback" not in bad.stderr and not (tmp_path / "bad").exists()
+    from ventura_viz.planner.config import PlannerTrainConfig
+
+    for kw, why in (({"init_from": str(bundled)}, "give one"),
+                    ({"preset": "sd2", "pretrained": "x"}, "tiny preset")):
+        with pytest.raises(VenturaError, match=why):
+            PlannerTrainConfig(vae_from=str(bundled), **kw).validate()

@@ -34,6 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     pl.add_argument("--init-from", type=Path, metavar="PLANNER_DIR",
                     help="fine-tune a trained planner (its UNet and frozen VAE) with a fresh "
                          "optimiser and schedule, instead of starting from scratch")
+    pl.add_argument("--vae-from", type=Path, metavar="PLANNER_DIR",
+                    help="tiny: a new UNet beside a trained planner's VAE (frozen), instead of "
+                         "the VAE stage")
     pl.add_argument("--resolution", type=positive_int, nargs=2, default=list(d.resolution),
                     metavar=("H", "W"),
                     help=f"processing resolution (default {d.resolution[0]} {d.resolution[1]})")
@@ -122,6 +125,7 @@ def _train_planner(args: argparse.Namespace) -> dict:
                              mixed_precision=args.mixed_precision, val_every=args.val_every,
                              val_samples=args.val_samples, seed=args.seed,
                              init_from=str(args.init_from) if args.init_from else None,
+                             vae_from=str(args.vae_from) if args.vae_from else None,
                              vae_crop=tuple(args.vae_crop) if args.vae_crop else None,
                              contrast_weight=args.contrast_weight,
                              contrast_fraction=args.contrast_fraction,

@@ -44,6 +44,9 @@ class PlannerTrainConfig:
         val_every, val_samples: validation cadence and size; checkpoint_every: resume points.
         init_from: a trained planner folder to fine-tune (UNet and VAE taken from it; no VAE
             stage), with a fresh optimiser and schedule.
+        vae_from: a trained planner folder whose VAE the tiny preset takes, frozen, instead
+            of its VAE stage (the UNet still starts from scratch): a planner keeps its VAE
+            frozen, so a new UNet can be trained beside one that already works.
         vae_crop: (h, w) crops for the tiny VAE stage (None: whole frames).
         contrast_weight: extra loss weight on the latent pixels where labels of the same image
             disagree (several instructions for one frame): only the instruction can tell those
@@ -72,6 +75,7 @@ class PlannerTrainConfig:
     checkpoint_every: int = 500
     seed: int = 0
     init_from: str | None = None
+    vae_from: str | None = None
     vae_crop: tuple[int, int] | None = None
     contrast_weight: float = 0.0
     contrast_fraction: float = 0.0
@@ -88,6 +92,16 @@ class PlannerTrainConfig:
         if self.init_from and not (Path(self.init_from) / CONFIG_NAME).is_file():
             raise VenturaError(f"--init-from needs a planner folder (with {CONFIG_NAME})",
                                self.init_from)
+        if self.vae_from:
+            if self.init_from:
+                raise VenturaError("--vae-from and --init-from both give the VAE: --init-from "
+                                   "fine-tunes a planner with its own VAE, --vae-from starts a "
+                                   "new UNet beside another planner's VAE; give one")
+            if self.preset != "tiny":
+                raise VenturaError("--vae-from is for the tiny preset (sd2 brings its own VAE)")
+            if not (Path(self.vae_from) / "vae" / "config.json").is_file():
+                raise VenturaError("--vae-from needs a planner folder (with vae/config.json)",
+                                   self.vae_from)
         if not 0.0 <= self.contrast_fraction <= 1.0:
             raise VenturaError(f"--contrast-fraction is a share of each batch, 0 to 1 (got "
                                f"{self.contrast_fraction:g})")
@@ -105,10 +119,11 @@ class PlannerTrainConfig:
 
     def vae_factor(self) -> int:
         """How much the VAE downsamples: 4 for the tiny one, 8 for Stable Diffusion's, and
-        whatever the --init-from planner's VAE does."""
-        if self.init_from:
+        whatever the --init-from or --vae-from planner's VAE does."""
+        if self.init_from or self.vae_from:
             try:
-                vae = json.loads((Path(self.init_from) / "vae" / "config.json").read_text())
+                vae = json.loads((Path(self.init_from or self.vae_from) / "vae"
+                                  / "config.json").read_text())
                 return 2 ** (len(vae["block_out_channels"]) - 1)
             except (OSError, ValueError, KeyError, TypeError):
                 return 1   # loading it will say what is wrong

@@ -137,6 +137,18 @@ def random_crops(x: torch.Tensor, size: tuple[int, int], generator=None) -> torc
                         enumerate(zip(ys.tolist(), xs.tolist()))])
 
 
+def _save_whole(vae, vae_dir: Path) -> None:
+    """The VAE into `vae_dir`, whole or not at all: a half-written folder would be loaded as
+    the VAE next time."""
+    from ventura_viz.planner.pipeline import readable_like_other_files
+
+    partial = vae_dir.with_name("vae.partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    vae.save_pretrained(partial)
+    readable_like_other_files(partial)
+    partial.replace(vae_dir)
+
+
 def train_vae(vae, images: torch.Tensor, masks: torch.Tensor, steps: int, *, batch: int = 8,
               lr: float = 1e-3, crop: tuple[int, int] | None = None, detail: float = 20.0,
               progress=None, log=None, checkpoint: Path | None = None,
@@ -351,6 +363,14 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                 acc.wait_for_everyone()          # the main process trains and saves the VAE
             if vae_dir.exists():
                 pipe.vae = AutoencoderKL.from_pretrained(vae_dir).to(device)
+            elif cfg.vae_from:
+                # Kept in the checkpoint like a trained one, so that a resumed run goes on with
+                # the VAE it started with (in full precision: a packed planner's is fp16).
+                pipe.vae = AutoencoderKL.from_pretrained(
+                    Path(cfg.vae_from) / "vae", torch_dtype=torch.float32).float().to(device)
+                _save_whole(pipe.vae, vae_dir)
+                if acc.num_processes > 1:
+                    acc.wait_for_everyone()
             else:
                 bar = tqdm(total=cfg.vae_steps, desc="VAE stage", disable=not progress)
 
@@ -364,12 +384,7 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                           crop=tuple(cfg.vae_crop) if cfg.vae_crop else None, progress=p, log=log,
                           checkpoint=vae_state, checkpoint_every=cfg.checkpoint_every)
                 bar.close()
-                # whole or not at all: a half-written folder would be loaded as the VAE next time
-                partial = vae_dir.with_name("vae.partial")
-                shutil.rmtree(partial, ignore_errors=True)
-                pipe.vae.save_pretrained(partial)
-                readable_like_other_files(partial)
-                partial.replace(vae_dir)
+                _save_whole(pipe.vae, vae_dir)
                 vae_state.unlink(missing_ok=True)
                 if acc.num_processes > 1:
                     acc.wait_for_everyone()
