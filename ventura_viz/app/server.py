@@ -75,10 +75,10 @@ class LabelApp:
         for path in self.recordings:
             row = self.ws.store.register_recording(path, topics=self.topics)
             if self.autolabel and not self.ws.store.has_track_set(row.id):
-                pending.append((path, row))
+                pending.append((path, row, self.topics))
         self.unavailable = self._check_recordings()
         if self.autolabel:
-            pending += self._left_unlabelled({row.id for _, row in pending})
+            pending += self._left_unlabelled({row.id for _, row, _ in pending})
         check_port_free(self.host, self.port)  # viser would silently take the next one
         if is_loopback(self.host):
             self.token = None
@@ -137,7 +137,7 @@ class LabelApp:
             print(f"ventura-viz app: {len(rows)} recording(s) of the workspace have no labels "
                   f"yet ({names}): labelling them in the background (--no-autolabel: not)",
                   file=sys.stderr, flush=True)
-        return [(store.resolve_path(r.id), r) for r in rows]
+        return [(store.resolve_path(r.id), r, store.topics(r.id)) for r in rows]
 
     @property
     def url(self) -> str:
@@ -166,13 +166,14 @@ class LabelApp:
 
     # -- background auto-labelling --------------------------------------------------------------
     def _autolabel_all(self, pending) -> None:
+        """Label each (path, row, topics) in turn, as jobs the Jobs panel shows."""
         from ventura_viz.errors import VenturaError
         from ventura_viz.jobs.autolabel import AutolabelConfig, autolabel_recording
 
-        jobs = [Job(name=row.name, total=row.frames) for _, row in pending]
+        jobs = [Job(name=row.name, total=row.frames) for _, row, _ in pending]
         self.jobs.extend(jobs)
         ws = Workspace(self.workspace, author="autolabel")
-        for job, (path, row) in zip(jobs, pending):
+        for job, (path, row, topics) in zip(jobs, pending):
             job.state = "running"
 
             def progress(done: int, total: int, job=job) -> None:
@@ -187,7 +188,6 @@ class LabelApp:
                       f"({other}): not labelled twice", file=sys.stderr, flush=True)
                 continue
             try:
-                topics = self.topics if path in self.recordings else ws.store.topics(row.id)
                 res = autolabel_recording(ws, path, AutolabelConfig(), topics=topics,
                                           progress=progress)
                 job.state = "done"
