@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Collection
 from pathlib import Path
 
 
@@ -74,30 +75,66 @@ def check_no_file_in_the_way(path: str | Path) -> None:
         raise VenturaError(f"is a file, where a folder is needed (for {path})", blocker)
 
 
-def check_output_folder(out: Path) -> None:
-    """An output folder (`--out` of training, `sample`, `eval closed-loop`) must be a folder
-    or not exist yet: one line, before any work."""
+def check_output_folder(out: Path, flag: str = "--out") -> None:
+    """An output folder (`--out` of training, `sample`, `eval closed-loop`, `--dest` of
+    `pack-models`) must be a folder or not exist yet: one line, before any work."""
     if out.exists() and not out.is_dir():
-        raise VenturaError("--out is a file; give a folder", out)
+        raise VenturaError(f"{flag} is a file; give a folder", out)
     check_no_file_in_the_way(out)
 
 
-def check_run_folder(out: Path, own: frozenset[str], markers: frozenset[str], what: str) -> None:
-    """A training run's `--out`: new, empty, or a folder of an earlier run of the same kind
-    (resumed or left as it is). A folder with anything else in it is refused before any
-    write: a run would overwrite its files (a README.md became a model card) or mix model
-    files into an export or a workspace. `own`: the names a run writes; `markers`: those
-    only such a run has. Hidden entries (temp files) are not counted."""
-    check_output_folder(out)
+def check_own_folder(out: Path, own: Collection[str], what: str, flag: str = "--out",
+                     markers: Collection[str] = ()) -> None:
+    """An output folder that a run writes several files into: new, empty, or a folder of an
+    earlier run of the same kind (resumed, replaced or left as it is; the caller decides). A
+    folder with anything else in it is refused before any write: a run would overwrite its
+    files (a README.md became a model card) or mix its files into an export, a workspace or
+    a model. `own`: the names (or glob patterns) a run writes; `markers`: those only such a
+    run has, one of which must be there (none given: no such test). Hidden entries (temp
+    files) are not counted."""
+    from fnmatch import fnmatch
+
+    check_output_folder(out, flag)
+    export = enclosing_export(out)
+    if export is not None:
+        raise VenturaError(f"{flag} is inside an export ({export}): exporting to it again "
+                           "would delete what this run writes; give a folder outside it", out)
     if not out.is_dir():
         return
     entries = [p.name for p in out.iterdir() if not p.name.startswith(".")]
     if not entries:
         return
-    foreign = sorted(n for n in entries if n not in own)
-    if foreign or not any(n in markers for n in entries):
+    foreign = sorted(n for n in entries if not any(fnmatch(n, pat) for pat in own))
+    if foreign or (markers and not any(n in markers for n in entries)):
         names = foreign or sorted(entries)
         shown = ", ".join(names[:4]) + (", ..." if len(names) > 4 else "")
-        raise VenturaError(f"--out holds files that are not from a {what} run ({shown}); "
-                           "training would overwrite or mix with them: give a new or empty "
+        raise VenturaError(f"{flag} holds files that are not from a {what} run ({shown}); "
+                           "the run would overwrite or mix with them: give a new or empty "
                            "folder", out)
+
+
+def enclosing_export(path: Path) -> Path | None:
+    """The ventura-viz export that `path` lies inside (not `path` itself), if any: an export
+    given again with --overwrite is replaced whole, with whatever was put into it."""
+    import json
+
+    try:
+        parents = Path(os.path.abspath(path)).parents
+    except (OSError, ValueError):
+        return None
+    for parent in parents:
+        meta = parent / "dataset.json"
+        try:
+            if not meta.is_file():
+                continue
+            tool = json.loads(meta.read_text()).get("tool_version", "")
+        except (OSError, ValueError, AttributeError):
+            continue
+        if str(tool).startswith("ventura-viz"):
+            return parent
+    return None
+
+
+def check_run_folder(out: Path, own: frozenset[str], markers: frozenset[str], what: str) -> None:
+    """A training run's `--out`: see `check_own_folder`."""
+    check_own_folder(out, own, what, markers=markers)

@@ -4,8 +4,8 @@ models into that bundle."""
 
 from __future__ import annotations
 
+import os
 import shutil
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -69,8 +69,12 @@ def load_system(planner_dir: str | Path | None = None,
     pdir = Path(planner_dir) if planner_dir else BUNDLED_PLANNER
     gdir = Path(grounding_dir) if grounding_dir else BUNDLED_GROUNDING
     if not (pdir / "planner_config.json").exists():
-        raise VenturaError("no planner model found; train one with `ventura-viz train planner "
-                           "--data EXPORT --out DIR` and pass --planner DIR", pdir)
+        from ventura_viz.planner.config import why_not_a_planner
+
+        why = why_not_a_planner(pdir) if planner_dir else (
+            "no planner model found; train one with `ventura-viz train planner --data EXPORT "
+            "--out DIR` and pass --planner DIR")
+        raise VenturaError(why, pdir)
     torch.set_num_threads(max(1, torch.get_num_threads()))
     planner = PathPlanPipeline.from_pretrained(pdir)
     # a folder the user named must hold a policy; the bundled one may be absent
@@ -79,34 +83,75 @@ def load_system(planner_dir: str | Path | None = None,
     return PlanningSystem(planner, grounding)
 
 
+PACKED = (BUNDLED_PLANNER.name, BUNDLED_GROUNDING.name)
+"""What `pack_models` writes into its `dest`, and all it may hold."""
+
+
 def pack_models(planner_dir: str | Path, grounding_dir: str | Path, *,
                 guidance: float | None = None, dest: str | Path = MODELS) -> Path:
     """Copy a trained planner and grounding policy into `dest` (default: the bundle in the
     package) in half precision, as `tiny_planner/` and `tiny_grounding/`. `guidance` records
-    the classifier-free guidance the planner was validated with (its `default_guidance`)."""
+    the classifier-free guidance the planner was validated with (its `default_guidance`).
+
+    Both are loaded before `dest` is touched (a bad input makes no folder) and written into
+    `dest/.pack-PID/` first; each then takes its old one's place by two renames. A run killed
+    between them leaves the old folder in its `.pack-PID/`, which the next run puts back."""
     import torch
 
+    from ventura_viz.errors import check_own_folder
     from ventura_viz.grounding.model import GroundingPolicy
     from ventura_viz.planner.pipeline import PathPlanPipeline
 
     planner_dir, grounding_dir, dest = Path(planner_dir), Path(grounding_dir), Path(dest)
+    check_own_folder(dest, PACKED, "pack-models", flag="--dest")
     pipe = PathPlanPipeline.from_pretrained(planner_dir)
+    policy = GroundingPolicy.from_pretrained(grounding_dir)
     if guidance is not None:
         pipe.default_guidance = float(guidance)
-    pipe.unet.to(torch.float16)
-    pipe.vae.to(torch.float16)
+    from diffusers.utils import logging as diffusers_logging
+
+    # diffusers warns on every cast of a model without fp32-only modules ("should be kept in
+    # float32: []"): nothing to keep here, so the two lines would only alarm
+    level = diffusers_logging.get_verbosity()
+    diffusers_logging.set_verbosity_error()
+    try:
+        pipe.unet.to(torch.float16)
+        pipe.vae.to(torch.float16)
+    finally:
+        diffusers_logging.set_verbosity(level)
     dest.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=dest.parent) as tmp:
-        p = Path(tmp) / BUNDLED_PLANNER.name
-        g = Path(tmp) / BUNDLED_GROUNDING.name
+    restore_interrupted_pack(dest)
+    stage = dest / f".pack-{os.getpid()}"
+    shutil.rmtree(stage, ignore_errors=True)
+    stage.mkdir()
+    try:
+        p, g = stage / BUNDLED_PLANNER.name, stage / BUNDLED_GROUNDING.name
         pipe.save_pretrained(p)
-        GroundingPolicy.from_pretrained(grounding_dir).save_pretrained(g, half=True)
+        policy.save_pretrained(g, half=True)
         for src, folder in ((planner_dir, p), (grounding_dir, g)):
             if (src / "training_summary.json").exists():
                 shutil.copy(src / "training_summary.json", folder / "training_summary.json")
         for src in (p, g):
             target = dest / src.name
             if target.exists():
-                shutil.rmtree(target)
-            shutil.move(str(src), target)
+                target.rename(stage / f"old-{src.name}")
+            src.rename(target)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
     return dest
+
+
+def restore_interrupted_pack(dest: Path) -> None:
+    """What a killed `pack_models` left in `dest`: an old model moved aside with no new one in
+    its place goes back; the rest is removed."""
+    from ventura_viz.procs import pid_alive
+
+    for stage in dest.glob(".pack-*"):
+        pid = stage.name.rsplit("-", 1)[-1]
+        if not pid.isdigit() or pid_alive(int(pid)):
+            continue
+        for name in PACKED:
+            old = stage / f"old-{name}"
+            if old.is_dir() and not (dest / name).exists():
+                old.rename(dest / name)
+        shutil.rmtree(stage, ignore_errors=True)

@@ -274,6 +274,20 @@ def test_training_never_writes_into_a_folder_of_other_files(kind, tmp_path):
     assert sorted(p.name for p in export.iterdir()) == ["dataset.json", "samples.parquet"]
 
 
+@pytest.mark.parametrize("args", [("sample", "--episodes", "1"),
+                                  ("eval", "closed-loop", "--episodes", "1")])
+def test_sample_and_closed_loop_never_write_into_a_folder_of_other_files(args, tmp_path):
+    """`sample --out` and `eval closed-loop --out` given an export (or any folder of other
+    files): refused in one line before any work, where they used to add episodes or rollouts
+    beside its files."""
+    export = tmp_path / "export"
+    export.mkdir()
+    (export / "dataset.json").write_text("{}")
+    proc = run_cli(*args, "--out", export)
+    assert_one_error(proc, str(export), "not from a", "dataset.json")
+    assert sorted(p.name for p in export.iterdir()) == ["dataset.json"]
+
+
 def test_a_damaged_export_is_one_line_for_training_and_evaluation(labelled_workspace, tmp_path):
     """An export whose sample table is not Parquet, lacks a column, or whose dataset.json is
     not an object: one line naming the file for `train planner` and `eval open-loop` (they
@@ -317,3 +331,16 @@ def test_a_damaged_export_is_one_line_for_training_and_evaluation(labelled_works
             assert_one_error(proc, str(named), needle)
             assert "WARN" not in proc.stderr    # OpenCV's own line about a missing file
         assert not (tmp_path / "p").exists()
+    # a run inside an export would go when the export is made again with --overwrite
+    proc = run_cli("train", "planner", "--data", good, "--out", good / "planner", "--steps", "1")
+    assert_one_error(proc, str(good / "planner"), "inside an export")
+    assert not (good / "planner").exists()
+    # a run's checkpoint that is damaged (a full disk, a copy cut short): one line saying to
+    # delete it, and the run folder as it was
+    run = tmp_path / "run"
+    (run / "checkpoint").mkdir(parents=True)
+    (run / "checkpoint" / "state.pt").write_bytes(b"PK\x03\x04 cut short")
+    proc = run_cli("train", "planner", "--data", good, "--out", run, "--steps", "1",
+                   "--vae-steps", "1")
+    assert_one_error(proc, str(run / "checkpoint" / "state.pt"), "cannot read the checkpoint")
+    assert sorted(p.name for p in run.rglob("*")) == ["checkpoint", "state.pt"]

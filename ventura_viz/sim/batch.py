@@ -7,7 +7,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
-from ventura_viz.errors import VenturaError, check_output_folder
+from ventura_viz.errors import VenturaError, check_own_folder
 from ventura_viz.procs import die_with_parent
 from ventura_viz.vocab import TASK_TYPES
 
@@ -101,7 +101,8 @@ def sample_episodes(out: str | Path, cfg: SampleConfig, *, jobs: int = 1,
 
     cfg.validate()
     out = Path(out)
-    check_output_folder(out)
+    # an export, a workspace or a model folder given as --out is refused, not mixed with
+    check_own_folder(out, ("episodes.json", "episode_*.mcap"), "sample")
     index = out / "episodes.json"
     earlier: list[Path] = []
     if index.exists():
