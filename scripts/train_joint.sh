@@ -57,10 +57,10 @@ $V autolabel "${SETS[@]}" --workspace "$DATA/ws" --tracker geometric --jobs 2
     --mask-source ground_truth --status unreviewed accepted --stride 2 --split 0.9 0.1 0
 # 3. One run from scratch: lr 1e-3 as the bundled first run, half of each batch from contrast
 #    groups (the choice scenes), the UNet reading the image's colours beside the latent.
-VAE=()
+VAE=(--vae-steps 6000 --vae-crop 48 64)
 [ -z "$VAE_FROM" ] || VAE=(--vae-from "$VAE_FROM")
 [ -f "$DATA/planner/planner_config.json" ] || $V train planner --data "$DATA/export" \
-    --out "$DATA/planner" "${VAE[@]}" --vae-steps 6000 --vae-crop 48 64 --colour-input \
+    --out "$DATA/planner" "${VAE[@]}" --colour-input \
     --steps "$STEPS" --lr 1e-3 --batch-size 8 --contrast-weight 5 --contrast-fraction 0.5 \
     --val-every 4000
 # 4. Half precision, beside the grounding policy, into $DEST (not the bundle: evaluate first).

@@ -90,3 +90,37 @@ def pid_alive(pid: int) -> bool:
     except PermissionError:  # someone else's: alive
         return True
     return True
+
+
+class DeferredInterrupt:
+    """Ctrl-C held until a safe point: the first SIGINT only sets `requested`, which a loop
+    checks between steps (to save what it has, then stop); a second one interrupts at once.
+    Outside the main thread, or where SIGINT is not Python's default handler, it does
+    nothing (the interrupt behaves as usual)."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous = None
+
+    def __enter__(self) -> "DeferredInterrupt":
+        import signal
+
+        if threading.current_thread() is threading.main_thread() and \
+                signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+            self._previous = signal.signal(signal.SIGINT, self._on_interrupt)
+        return self
+
+    def _on_interrupt(self, signum, frame) -> None:
+        import signal
+
+        if self.requested:   # a second Ctrl-C: now
+            signal.signal(signal.SIGINT, self._previous)
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc) -> None:
+        import signal
+
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None

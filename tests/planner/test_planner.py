@@ -4,6 +4,7 @@ one real (tiny) training run through the same code path as the big preset."""
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -287,6 +288,10 @@ def test_train_planner_and_grounding_end_to_end(labelled_workspace, tmp_path):
     assert {f.stat().st_mode & 0o777 for f in weights} == {0o666 & ~umask}
     run_cli("train", "grounding", "--data", tmp_path / "ds", "--planner", tmp_path / "planner",
             "--out", tmp_path / "gnd", "--steps", "5", "--max-samples", "4", check=True)
+    # a trained policy is not trained over (it has no checkpoint to resume: it was replaced)
+    again = run_cli("train", "grounding", "--data", tmp_path / "ds", "--out", tmp_path / "gnd",
+                    "--plans", "labels", "--steps", "5")
+    assert again.returncode == 2 and "holds a trained grounding policy" in again.stderr
     # --include-incomplete adds the frames near each recording's end, whose path is shorter
     # than the waypoints span: the waypoints past its end repeat it, where the robot stops
     from ventura_viz.datasets.reader import PathPlanDataset
@@ -492,6 +497,14 @@ def test_a_new_unet_beside_the_bundled_planners_vae(labelled_workspace, tmp_path
             "--colour-input", check=True)
     assert all(torch.equal(v.half(), given[k])
                for k, v in load_file(out / "vae" / weights).items())
+    # resumed without the --vae-from it started with (or with the VAE stage's flags): refused
+    other = run_cli("train", "planner", "--data", tmp_path / "ds", "--out", out, "--steps", "4",
+                    "--batch-size", "2", "--resolution", "48", "64", "--colour-input")
+    assert other.returncode == 2 and "took its VAE from" in other.stderr, other.stderr
+    other = run_cli("train", "planner", "--data", tmp_path / "ds", "--out", out, "--vae-from",
+                    bundled, "--vae-steps", "10", "--steps", "4")
+    assert other.returncode == 2 and "leave them out" in other.stderr, other.stderr
+    assert json.loads((out / "training_summary.json").read_text())["steps"] == 3
     bad = run_cli("train", "planner", "--data", tmp_path / "ds", "--out", tmp_path / "bad",
                   "--vae-from", tmp_path / "ds")
     assert bad.returncode == 2 and "vae/config.json" in bad.stderr, bad.stderr
@@ -502,3 +515,46 @@ def test_a_new_unet_beside_the_bundled_planners_vae(labelled_workspace, tmp_path
                     ({"preset": "sd2", "pretrained": "x"}, "tiny preset")):
         with pytest.raises(VenturaError, match=why):
             PlannerTrainConfig(vae_from=str(bundled), **kw).validate()
+
+
+def test_ctrl_c_in_the_unet_stage_saves_a_checkpoint_the_same_command_goes_on_from(
+        labelled_workspace, tmp_path):
+    """Ctrl-C while the UNet trains: the step it came in is finished and checkpointed (up to
+    500 steps were lost before), the command says where, exits 130 without a traceback, and
+    the run resumes from that step."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    from helpers import as_at_a_terminal, run_cli
+    from ventura_viz.datasets.export import ExportOptions, export_dataset
+
+    bundled = Path(__file__).resolve().parents[2] / "ventura_viz" / "models" / "tiny_planner"
+    export_dataset(labelled_workspace, tmp_path / "ds",
+                   ExportOptions(statuses=("unreviewed",), mask_source="ground_truth",
+                                 stride=12, fractions=(1.0, 0.0, 0.0)))
+    out = tmp_path / "p"
+    common = ["train", "planner", "--data", str(tmp_path / "ds"), "--out", str(out),
+              "--vae-from", str(bundled), "--batch-size", "2", "--resolution", "48", "64",
+              "--val-every", "100000"]
+    proc = subprocess.Popen([str(Path(sys.executable).with_name("ventura-viz")), *common,
+                             "--steps", "100000"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=as_at_a_terminal)
+    deadline = time.monotonic() + 240
+    while not (out / "checkpoint" / "vae").is_dir() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(6.0)   # the VAE is saved just before the UNet stage starts: some steps in
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    said = re.search(r"stopped at step (\d+) of 100000", err)
+    assert said and "the same command goes on from there" in err, err
+    step = int(said.group(1))
+    state = torch.load(out / "checkpoint" / "state.pt", map_location="cpu", weights_only=True)
+    assert state["step"] == step >= 1
+    assert not list(out.rglob("*.partial")) and not list(out.glob(".*.partial"))
+    done = run_cli(*common, "--steps", str(step + 2), check=True)
+    summary = json.loads(done.stdout.strip().splitlines()[0])
+    assert summary["resumed_from_step"] == step and summary["steps_this_run"] == 2

@@ -42,7 +42,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                     help=f"processing resolution (default {d.resolution[0]} {d.resolution[1]})")
     pl.add_argument("--steps", type=positive_int, default=d.steps,
                     help=f"UNet optimiser steps (default {d.steps})")
-    pl.add_argument("--vae-steps", type=nonnegative_int, default=d.vae_steps,
+    pl.add_argument("--vae-steps", type=nonnegative_int,
                     help=f"tiny: VAE stage steps (default {d.vae_steps})")
     pl.add_argument("--vae-crop", type=positive_int, nargs=2, metavar=("H", "W"),
                     help="tiny: train the VAE on random H x W crops (more steps for the same "
@@ -115,12 +115,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _train_planner(args: argparse.Namespace) -> dict:
+    from ventura_viz.errors import VenturaError
     from ventura_viz.planner.config import PlannerTrainConfig
     from ventura_viz.planner.train import train_planner
 
+    given_vae = "--init-from" if args.init_from else "--vae-from" if args.vae_from else None
+    if given_vae and (args.vae_steps is not None or args.vae_crop):
+        raise VenturaError(f"--vae-steps and --vae-crop set the VAE stage, which {given_vae} "
+                           "replaces (the VAE is that planner's): leave them out")
     cfg = PlannerTrainConfig(preset=args.preset, pretrained=args.pretrained,
                              resolution=tuple(args.resolution), steps=args.steps,
-                             vae_steps=args.vae_steps, batch_size=args.batch_size,
+                             vae_steps=PlannerTrainConfig.vae_steps if args.vae_steps is None
+                             else args.vae_steps, batch_size=args.batch_size,
                              grad_accum=args.grad_accum, lr=args.lr,
                              mixed_precision=args.mixed_precision, val_every=args.val_every,
                              val_samples=args.val_samples, seed=args.seed,

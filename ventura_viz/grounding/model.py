@@ -156,7 +156,9 @@ class GroundingPolicy(nn.Module):
         (folder / CONFIG_NAME).write_text(json.dumps(cfg, indent=1))
         state = {k: (v.half() if half and v.is_floating_point() else v)
                  for k, v in self.state_dict().items()}
-        torch.save(state, folder / WEIGHTS_NAME)
+        tmp = folder / f".{WEIGHTS_NAME}.partial"   # whole or absent: its presence means done
+        torch.save(state, tmp)
+        tmp.replace(folder / WEIGHTS_NAME)
         (folder / "README.md").write_text(
             f"# ventura-viz grounding policy ({self.config.preset})\n\nResNet image features "
             "stacked with the plan, spatial softmax, MLP to "
@@ -174,9 +176,23 @@ class GroundingPolicy(nn.Module):
             d = json.loads((folder / CONFIG_NAME).read_text())
         except ValueError as exc:
             raise VenturaError(f"{CONFIG_NAME} is not valid JSON ({exc})", folder) from exc
-        d["resolution"] = tuple(d["resolution"])
-        model = cls(GroundingConfig(**d))
-        state = torch.load(folder / WEIGHTS_NAME, map_location="cpu")
-        model.load_state_dict({k: v.float() if v.is_floating_point() else v
-                               for k, v in state.items()})
+        try:
+            d["resolution"] = tuple(d["resolution"])
+            model = cls(GroundingConfig(**d))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise VenturaError(f"{CONFIG_NAME} does not describe a grounding policy "
+                               f"({type(exc).__name__}: {exc})", folder) from None
+        weights = folder / WEIGHTS_NAME
+        if not weights.is_file():
+            raise VenturaError(f"has no weights ({WEIGHTS_NAME}); train one with `ventura-viz "
+                               "train grounding`", folder)
+        try:
+            state = torch.load(weights, map_location="cpu", weights_only=True)
+            model.load_state_dict({k: v.float() if v.is_floating_point() else v
+                                   for k, v in state.items()})
+        except Exception as exc:   # a damaged file fails in many ways (zip, pickle, keys)
+            reason = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+            raise VenturaError(f"cannot load the weights ({type(exc).__name__}"
+                               f"{': ' + reason[:160] if reason else ''}); the file is damaged "
+                               "or not from this grounding policy", weights) from None
         return model.eval()

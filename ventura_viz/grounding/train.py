@@ -96,6 +96,9 @@ def train_grounding(data: str | Path, planner_dir: str | Path | None, out: str |
 
     out = Path(out)
     check_run_folder(out, RUN_FILES, RUN_MARKERS, "grounding training")
+    if (out / "grounding.pt").is_file():   # no checkpoints to resume: a rerun would replace it
+        raise VenturaError("holds a trained grounding policy; training again would replace "
+                           "it: give another --out, or delete the folder first", out)
     torch.manual_seed(cfg.seed)
     pipe = None
     if cfg.plans == "predicted":
@@ -127,22 +130,24 @@ def train_grounding(data: str | Path, planner_dir: str | Path | None, out: str |
     rr = RerunFile(out / "training.rrd", application_id="ventura_viz_grounding")
     losses = []
     model.train()
-    for step in tqdm(range(cfg.steps), desc="grounding", disable=not progress):
-        idx = torch.randint(0, len(imgs), (cfg.batch_size,), generator=g)
-        bi, bp, bt = imgs[idx], plans[idx], target[idx]
-        if cfg.augment:
-            bi, bp, bt = augment(bi, bp, bt, g, soften=cfg.plans == "labels")
-        pred = model(bi, bp)
-        loss = F.mse_loss(pred, bt)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        sched.step()
-        losses.append(float(loss.detach()))
-        if step % 10 == 0:
-            rr.stream.set_time("step", sequence=step)
-            rr.log_scalar("train/grounding_loss", losses[-1])
-    rr.close()
+    try:   # an interrupt still publishes the record so far, as the planner's does
+        for step in tqdm(range(cfg.steps), desc="grounding", disable=not progress):
+            idx = torch.randint(0, len(imgs), (cfg.batch_size,), generator=g)
+            bi, bp, bt = imgs[idx], plans[idx], target[idx]
+            if cfg.augment:
+                bi, bp, bt = augment(bi, bp, bt, g, soften=cfg.plans == "labels")
+            pred = model(bi, bp)
+            loss = F.mse_loss(pred, bt)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            losses.append(float(loss.detach()))
+            if step % 10 == 0:
+                rr.stream.set_time("step", sequence=step)
+                rr.log_scalar("train/grounding_loss", losses[-1])
+    finally:
+        rr.close()
     model.eval()
     summary = {"steps": cfg.steps, "final_loss": float(np.mean(losses[-50:])),
                "train_samples": len(imgs), "waypoints": spec.to_dict(), "plans": plan_source,
@@ -153,7 +158,7 @@ def train_grounding(data: str | Path, planner_dir: str | Path | None, out: str |
     if any(r["waypoints_complete"] for r in val.rows):
         vcfg = GroundingTrainConfig(**{**asdict(cfg), "max_samples": 200,
                                        "include_incomplete": False})
-        vi, vp, vw = collect(val, pipe, vcfg, progress=False)
+        vi, vp, vw = collect(val, pipe, vcfg, progress=progress)   # predicted plans: minutes
         with torch.no_grad():
             pv = model(vi, vp) * spacing
         summary["val_mean_l2_m"] = float((pv - vw).norm(dim=-1).mean())

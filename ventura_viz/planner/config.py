@@ -17,12 +17,25 @@ def read_planner_config(folder: str | Path) -> dict:
     folder = Path(folder)
     cfg_path = folder / CONFIG_NAME
     if not cfg_path.exists():
-        raise VenturaError("not a ventura-viz planner folder (no planner_config.json); "
-                           "train one with `ventura-viz train planner`", folder)
+        raise VenturaError(why_not_a_planner(folder), folder)
     try:
         return json.loads(cfg_path.read_text())
     except ValueError as exc:
         raise VenturaError(f"planner_config.json is not valid JSON ({exc})", cfg_path) from exc
+
+
+def why_not_a_planner(folder: Path) -> str:
+    """What a folder without planner_config.json is, in the words a user needs."""
+    if not folder.exists():
+        return "no such folder (a planner folder: what `ventura-viz train planner` writes)"
+    if not folder.is_dir():
+        return "is a file, not a planner folder"
+    if (folder / "checkpoint" / "state.pt").is_file() or (folder / "checkpoint").is_dir():
+        return ("holds an unfinished `train planner` run (a checkpoint, no model yet): run the "
+                "same command again to finish it")
+    return ("not a ventura-viz planner folder (no planner_config.json); train one with "
+            "`ventura-viz train planner`")
+
 
 PLANNER_PRESETS = ("tiny", "sd2")
 
@@ -90,8 +103,8 @@ class PlannerTrainConfig:
         if self.preset == "sd2" and not self.pretrained and not self.init_from:
             raise VenturaError("--preset sd2 needs --pretrained (an SD2 folder or hub id)")
         if self.init_from and not (Path(self.init_from) / CONFIG_NAME).is_file():
-            raise VenturaError(f"--init-from needs a planner folder (with {CONFIG_NAME})",
-                               self.init_from)
+            raise VenturaError(f"--init-from needs a planner folder: "
+                               f"{why_not_a_planner(Path(self.init_from))}", self.init_from)
         if self.vae_from:
             if self.init_from:
                 raise VenturaError("--vae-from and --init-from both give the VAE: --init-from "
@@ -100,8 +113,10 @@ class PlannerTrainConfig:
             if self.preset != "tiny":
                 raise VenturaError("--vae-from is for the tiny preset (sd2 brings its own VAE)")
             if not (Path(self.vae_from) / "vae" / "config.json").is_file():
-                raise VenturaError("--vae-from needs a planner folder (with vae/config.json)",
-                                   self.vae_from)
+                why = "no such folder" if not Path(self.vae_from).exists() else \
+                    "no vae/config.json in it"
+                raise VenturaError(f"--vae-from needs a planner folder with its VAE "
+                                   f"(vae/config.json): {why}", self.vae_from)
         if not 0.0 <= self.contrast_fraction <= 1.0:
             raise VenturaError(f"--contrast-fraction is a share of each batch, 0 to 1 (got "
                                f"{self.contrast_fraction:g})")

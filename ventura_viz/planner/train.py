@@ -22,6 +22,7 @@ from ventura_viz.errors import VenturaError, check_run_folder
 from ventura_viz.metrics import mask_iou
 from ventura_viz.planner.config import PLANNER_PRESETS, PlannerTrainConfig  # noqa: F401
 from ventura_viz.planner.model import unet_forward
+from ventura_viz.procs import DeferredInterrupt
 
 
 def lr_lambda(cfg: PlannerTrainConfig):
@@ -137,16 +138,72 @@ def random_crops(x: torch.Tensor, size: tuple[int, int], generator=None) -> torc
                         enumerate(zip(ys.tolist(), xs.tolist()))])
 
 
-def _save_whole(vae, vae_dir: Path) -> None:
-    """The VAE into `vae_dir`, whole or not at all: a half-written folder would be loaded as
-    the VAE next time."""
+VAE_SOURCE = "vae_source.json"
+"""Beside a run's checkpointed VAE: the --vae-from planner it came from (null: trained)."""
+
+
+def _save_whole(vae, vae_dir: Path, source: str | None = None) -> None:
+    """The VAE into `vae_dir`, whole or not at all (a half-written folder would be loaded as
+    the VAE next time), with where it came from."""
     from ventura_viz.planner.pipeline import readable_like_other_files
 
     partial = vae_dir.with_name("vae.partial")
     shutil.rmtree(partial, ignore_errors=True)
     vae.save_pretrained(partial)
+    (partial / VAE_SOURCE).write_text(json.dumps(
+        {"vae_from": str(Path(source).resolve()) if source else None}))
     readable_like_other_files(partial)
     partial.replace(vae_dir)
+
+
+def check_vae_source(ckpt: Path, vae_from: str | None) -> None:
+    """A run resumed with its checkpoint's VAE must be given the VAE it started with: the
+    same --vae-from planner, or none where it trained its own (checkpoints from before the
+    record trained their own)."""
+    vae_dir = ckpt / "vae"
+    if not vae_dir.is_dir():
+        return
+    try:
+        was = json.loads((vae_dir / VAE_SOURCE).read_text()).get("vae_from")
+    except (OSError, ValueError, AttributeError):
+        was = None
+    now = str(Path(vae_from).resolve()) if vae_from else None
+    if was != now:
+        had = f"took its VAE from {was}" if was else "trained its own VAE"
+        asks = f"gives --vae-from {vae_from}" if vae_from else "gives no --vae-from"
+        raise VenturaError(f"the run to resume here {had}, this run {asks}: give the same "
+                           f"{'--vae-from' if was else 'settings (no --vae-from)'}, or another "
+                           "--out", ckpt.parent)
+
+
+def load_checkpoint(path: Path) -> dict:
+    """A run's `state.pt` (tensors and plain values only: a shared run folder cannot run
+    code), or one line saying it is damaged and what to do."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        if not isinstance(state, dict) or "unet" not in state or "step" not in state:
+            raise ValueError("not a planner training checkpoint")
+        return state
+    except Exception as exc:   # a damaged file fails in many ways (zip, pickle, keys)
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise VenturaError(f"cannot read the checkpoint to resume ({reason[:200]}): delete it "
+                           "to start this run over, or give another --out", path) from None
+
+
+def load_vae(folder: Path):
+    """A trained planner's VAE in full precision (a packed one is fp16), or one line saying
+    what is wrong with its folder."""
+    from diffusers import AutoencoderKL
+
+    weights = [folder / n for n in ("diffusion_pytorch_model.safetensors",
+                                    "diffusion_pytorch_model.bin")]
+    if not any(w.is_file() for w in weights):
+        raise VenturaError(f"has no VAE weights ({weights[0].name})", folder)
+    try:
+        return AutoencoderKL.from_pretrained(folder, torch_dtype=torch.float32).float()
+    except (OSError, ValueError, RuntimeError, KeyError, TypeError) as exc:
+        raise VenturaError(f"cannot load the VAE ({str(exc).splitlines()[0]})",
+                           folder) from None
 
 
 def train_vae(vae, images: torch.Tensor, masks: torch.Tensor, steps: int, *, batch: int = 8,
@@ -172,7 +229,12 @@ def train_vae(vae, images: torch.Tensor, masks: torch.Tensor, steps: int, *, bat
         opt, lambda k: min(1.0, (k + 1) / 50) * 0.1 ** (k / max(steps, 1)))
     start = 0
     if checkpoint is not None and checkpoint.exists():
-        state = torch.load(checkpoint, map_location="cpu", weights_only=False)
+        try:
+            state = torch.load(checkpoint, map_location="cpu", weights_only=True)
+            state.get("steps")
+        except Exception as exc:   # a damaged file fails in many ways (zip, pickle, keys)
+            raise VenturaError(f"cannot read the VAE stage's checkpoint ({type(exc).__name__}):"
+                               " delete it to start the VAE stage over", checkpoint) from None
         if state.get("steps") == steps:   # another --vae-steps is another schedule: start over
             vae.load_state_dict(state["vae"])
             opt.load_state_dict(state["opt"])
@@ -295,6 +357,10 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
         raise VenturaError("the export has no training samples (its recordings all fell in "
                            "val or test): export again with --split 1 0 0, or with frames of "
                            "more recordings", data)
+    check_vae_source(out / "checkpoint", cfg.vae_from)
+    # loaded before anything is written, so that a bad --vae-from leaves no folder behind
+    given_vae = load_vae(Path(cfg.vae_from) / "vae") \
+        if cfg.vae_from and not (out / "checkpoint" / "vae").is_dir() else None
     out.mkdir(parents=True, exist_ok=True)   # only once the inputs are known to be good
     if cfg.init_from:
         pipe = PathPlanPipeline.from_pretrained(cfg.init_from, device=device)
@@ -311,8 +377,7 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
     # Resuming: the checkpoint must fit this run (checked before any write; loaded once, and
     # used below once the VAE stage is done).
     state_path = out / "checkpoint" / "state.pt"
-    resume = torch.load(state_path, map_location="cpu", weights_only=False) \
-        if state_path.exists() else None
+    resume = load_checkpoint(state_path) if state_path.exists() else None
     if resume is not None:
         was = resume.get("resolution")   # checkpoints before it was recorded: not checked
         if was is not None and tuple(was) != tuple(cfg.resolution):
@@ -351,6 +416,7 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
             rr.log_scalar(path, value)
 
     bar = None   # an interrupt anywhere below still publishes the training record
+    stop = DeferredInterrupt()
     try:
         images, masks, captions = _tensors(train)
         # 1. VAE stage (tiny): once, then kept in the checkpoint
@@ -366,9 +432,8 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
             elif cfg.vae_from:
                 # Kept in the checkpoint like a trained one, so that a resumed run goes on with
                 # the VAE it started with (in full precision: a packed planner's is fp16).
-                pipe.vae = AutoencoderKL.from_pretrained(
-                    Path(cfg.vae_from) / "vae", torch_dtype=torch.float32).float().to(device)
-                _save_whole(pipe.vae, vae_dir)
+                pipe.vae = given_vae.to(device)
+                _save_whole(pipe.vae, vae_dir, source=cfg.vae_from)
                 if acc.num_processes > 1:
                     acc.wait_for_everyone()
             else:
@@ -429,6 +494,11 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
         history = {"loss": [], "val_iou": list(resumed_val_iou)}
         bar = tqdm(total=cfg.steps, initial=start, desc="planner", disable=not progress)
         step = start
+        # One process: Ctrl-C ends the step it came in and saves a checkpoint (up to
+        # checkpoint_every steps would be lost otherwise). Several: each process would stop
+        # at its own step, so there it interrupts as before.
+        if acc.num_processes == 1:
+            stop.__enter__()
         while step < cfg.steps:
             with acc.accumulate(unet):
                 idx = torch.randint(0, len(img_lat), (cfg.batch_size,), generator=g)
@@ -480,7 +550,8 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                                       rr.rr.SegmentationImage(label.astype(np.uint8)))
                         rr.stream.log(f"val/sample_{k}/caption",
                                       rr.rr.TextDocument(cap, media_type="text/plain"))
-                if main and (step % cfg.checkpoint_every == 0 or step == cfg.steps):
+                if main and (step % cfg.checkpoint_every == 0 or step == cfg.steps
+                             or stop.requested):
                     ckpt.mkdir(parents=True, exist_ok=True)
                     tmp = ckpt / "state.pt.partial"
                     torch.save({"unet": acc.unwrap_model(unet).state_dict(),
@@ -489,7 +560,14 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                                 "data": str(data.resolve()),
                                 "val_iou": history["val_iou"]}, tmp)
                     tmp.replace(ckpt / "state.pt")
+                if stop.requested:   # Ctrl-C: the step it came in is done and saved
+                    bar.close()
+                    print(f"train planner: stopped at step {step} of {cfg.steps}, checkpoint "
+                          f"saved in {ckpt}: the same command goes on from there",
+                          file=sys.stderr, flush=True)
+                    raise KeyboardInterrupt
     finally:
+        stop.__exit__()
         if bar is not None:
             bar.close()
         if rr is not None:
