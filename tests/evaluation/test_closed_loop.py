@@ -197,6 +197,15 @@ def test_overwrite_replaces_an_earlier_run_only_once_the_new_one_is_complete(tmp
     assert not list(tmp_path.glob(".next-run-*"))   # the killed run's folder is gone too
 
 
+def test_models_not_used_by_the_conditions_are_not_recorded_as_evaluated(tmp_path, capsys):
+    """--planner with only straight ahead: nothing loads it, so the run says so and records
+    no planner (it recorded whatever folder was named, even one that does not exist)."""
+    cfg = ClosedLoopConfig(episodes=1, tasks=("spatial",), conditions=("straight",))
+    res = evaluate_closed_loop(cfg, planner_dir=tmp_path / "nope", progress=False)
+    assert res["settings"]["planner"] is None and res["settings"]["grounding"] is None
+    assert "not used by the conditions" in capsys.readouterr().err
+
+
 def test_cli_closed_loop_with_the_bundled_planner(tmp_path):
     """The whole command with the bundled system, one scene, the JSON the benchmark reads."""
     proc = run_cli("eval", "closed-loop", "--episodes", "1", "--tasks", "obstacle_avoidance",

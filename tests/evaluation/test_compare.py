@@ -197,7 +197,7 @@ def test_settings_differ_compares_what_was_used_by_what_drove(run_dir, tmp_path)
     from ventura_viz.system import BUNDLED_PLANNER
 
     run = load_run(run_dir)
-    assert run["settings"]["planner"] == "bundled"
+    assert run["settings"]["planner"] is None   # oracle and straight ahead load no model
     raw = json.loads((run_dir / "results.json").read_text())
 
     def variant(name: str, as_system: bool = False, **settings) -> dict:
@@ -222,7 +222,7 @@ def test_settings_differ_compares_what_was_used_by_what_drove(run_dir, tmp_path)
                     guidance_used=3.0)
     assert compare_runs(run, other, condition="straight")["settings_differ"] == {}
     # the system does: guidance as used (left out = the recorded 5, so 5 is no difference)
-    base = variant("base.json", True, guidance=None, guidance_used=5.0)
+    base = variant("base.json", True, planner="bundled", guidance=None, guidance_used=5.0)
     named = variant("named.json", True, planner=str(BUNDLED_PLANNER), guidance=5.0,
                     guidance_used=5.0)
     assert compare_runs(base, named)["settings_differ"] == {}

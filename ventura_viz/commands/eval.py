@@ -151,14 +151,14 @@ def _open_loop(args: argparse.Namespace) -> int:
 
 
 def _closed_loop(args: argparse.Namespace) -> int:
-    from ventura_viz.errors import check_output_folder
     from ventura_viz.evaluation.closed_loop import (
         ClosedLoopConfig,
+        check_out,
         evaluate_closed_loop,
         markdown_table,
     )
 
-    check_output_folder(args.out)   # before the models load (seconds)
+    check_out(args.out, args.overwrite)   # before the models load (seconds)
 
     cfg = ClosedLoopConfig(
         episodes=args.episodes, tasks=tuple(args.tasks), conditions=tuple(args.conditions),

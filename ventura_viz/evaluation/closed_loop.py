@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ventura_viz.errors import VenturaError, check_output_folder
+from ventura_viz.errors import VenturaError, check_own_folder
 from ventura_viz.metrics import straight_ahead
 from ventura_viz.system import BUNDLED_GROUNDING, BUNDLED_PLANNER, model_label
 from ventura_viz.vocab import (
@@ -576,12 +576,20 @@ def evaluate_closed_loop(cfg: ClosedLoopConfig, *, planner_dir=None, grounding_d
             raise VenturaError("closed loop needs a grounding policy (the planner's mask "
                                "alone does not drive the robot); pass --grounding DIR")
         guidance = system.planner.default_guidance if guidance is None else guidance
+    elif planner_dir or grounding_dir:
+        # not loaded, so not checked either: recorded as unused, not as what was evaluated
+        import sys
+
+        print(f"eval closed-loop: --planner and --grounding are not used by the conditions "
+              f"given ({', '.join(cfg.conditions)}); only system, empty_prompt and gt_mask "
+              "run the models", file=sys.stderr)
+        planner_dir = grounding_dir = None
     run = (cfg, planner_dir, grounding_dir, guidance)
     if out is None:
         return _evaluate(*run, None, jobs, progress)
     out, earlier = prepare_out(Path(out), overwrite)
-    if not earlier:
-        return _evaluate(*run, out, jobs, progress)
+    # Staged, a first run too: one stopped part-way leaves no rollouts without results
+    # (which the next run would take for an earlier run to be overwritten).
     staging = staging_folder(out)
     try:
         result = _evaluate(*run, staging, jobs, progress)
@@ -629,8 +637,10 @@ def _evaluate(cfg: ClosedLoopConfig, planner_dir, grounding_dir, guidance: float
     result = summarise(rows, cfg)
     result["settings"] = {**{k: (list(v) if isinstance(v, tuple) else v)
                              for k, v in asdict(cfg).items()},
-                          "planner": model_label(planner_dir, BUNDLED_PLANNER),
-                          "grounding": model_label(grounding_dir, BUNDLED_GROUNDING),
+                          "planner": model_label(planner_dir, BUNDLED_PLANNER)
+                          if needs_system(cfg) else None,
+                          "grounding": model_label(grounding_dir, BUNDLED_GROUNDING)
+                          if needs_system(cfg) else None,
                           "simulated_time": "planning takes no simulated time",
                           "renderer": "MuJoCo sample world, flat ground, nominal camera mount",
                           "guidance_used": guidance,
@@ -657,16 +667,23 @@ def run_files(folder: Path) -> list[Path]:
     return found + (sorted(rollouts.glob("*.mcap")) if rollouts.is_dir() else [])
 
 
+def check_out(out: Path, overwrite: bool) -> list[Path]:
+    """Refuse a results folder that holds other files, or an earlier run without `overwrite`
+    (one line, before any work); the earlier run's files."""
+    check_own_folder(out, (*RUN_FILES, "rollouts"), "closed-loop")
+    earlier = run_files(out)
+    if earlier and not overwrite:
+        raise VenturaError(f"holds an earlier closed-loop run ({len(earlier)} files); pass "
+                           "--overwrite to replace it, or choose another --out", out)
+    return earlier
+
+
 def prepare_out(out: Path, overwrite: bool) -> tuple[Path, list[Path]]:
     """The results folder, made, and the files of an earlier run in it (refused unless
     `overwrite`; they are replaced, and only they, once the new run is complete)."""
     from ventura_viz.procs import pid_alive
 
-    check_output_folder(out)
-    earlier = run_files(out)
-    if earlier and not overwrite:
-        raise VenturaError(f"holds an earlier closed-loop run ({len(earlier)} files); pass "
-                           "--overwrite to replace it, or choose another --out", out)
+    earlier = check_out(out, overwrite)
     if (out / "rollouts").is_dir():
         for stale in (out / "rollouts").glob(".mcap-*.partial"):   # what a killed run left
             stale.unlink(missing_ok=True)
