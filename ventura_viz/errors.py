@@ -97,8 +97,9 @@ def check_own_folder(out: Path, own: Collection[str], what: str, flag: str = "--
     check_output_folder(out, flag)
     export = enclosing_export(out)
     if export is not None:
-        raise VenturaError(f"{flag} is inside an export ({export}): exporting to it again "
-                           "would delete what this run writes; give a folder outside it", out)
+        raise VenturaError(f"{flag} is inside an export ({export}), which the next export "
+                           "of that name replaces whole, with this run's files: give a folder "
+                           "outside it", out)
     if not out.is_dir():
         return
     entries = [p.name for p in out.iterdir() if not p.name.startswith(".")]

@@ -93,34 +93,54 @@ def pid_alive(pid: int) -> bool:
 
 
 class DeferredInterrupt:
-    """Ctrl-C held until a safe point: the first SIGINT only sets `requested`, which a loop
-    checks between steps (to save what it has, then stop); a second one interrupts at once.
-    Outside the main thread, or where SIGINT is not Python's default handler, it does
-    nothing (the interrupt behaves as usual)."""
+    """Ctrl-C or SIGTERM held until a safe point: the first one only records itself, which a
+    loop checks (`requested`) between steps, to save what it has and then `stop_now()`; a
+    second one acts at once. The held signal is then handed to the handler it replaced (so
+    Ctrl-C stops as Ctrl-C, exit 130, and SIGTERM as the CLI's SIGTERM, exit 143). Only
+    signals with a Python handler are held, and only in the main thread; elsewhere it does
+    nothing (the signal behaves as usual)."""
 
-    def __init__(self) -> None:
-        self.requested = False
-        self._previous = None
+    def __init__(self, on_forced=None) -> None:
+        self.pending: int | None = None
+        self._previous: dict = {}
+        self._on_forced = on_forced   # called on a second signal, before it acts (a note)
+
+    @property
+    def requested(self) -> bool:
+        return self.pending is not None
 
     def __enter__(self) -> "DeferredInterrupt":
         import signal
 
-        if threading.current_thread() is threading.main_thread() and \
-                signal.getsignal(signal.SIGINT) is signal.default_int_handler:
-            self._previous = signal.signal(signal.SIGINT, self._on_interrupt)
+        if threading.current_thread() is not threading.main_thread():
+            return self
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            handler = signal.getsignal(signum)
+            if callable(handler):   # not SIG_DFL / SIG_IGN: Python would act on it
+                self._previous[signum] = signal.signal(signum, self._on_signal)
         return self
 
-    def _on_interrupt(self, signum, frame) -> None:
-        import signal
+    def _on_signal(self, signum, frame) -> None:
+        if self.pending is not None:   # a second one: now
+            if self._on_forced is not None:
+                self._on_forced()
+            self._hand_over(signum, frame)
+        self.pending = signum
 
-        if self.requested:   # a second Ctrl-C: now
-            signal.signal(signal.SIGINT, self._previous)
-            raise KeyboardInterrupt
-        self.requested = True
+    def _hand_over(self, signum, frame) -> None:
+        handler = self._previous.get(signum)
+        self.__exit__()
+        handler(signum, frame)   # raises (KeyboardInterrupt, or the CLI's Terminated)
+        raise KeyboardInterrupt   # a handler that returned: still stop
+
+    def stop_now(self) -> None:
+        """At the safe point: act on the held signal as its own handler would have."""
+        if self.pending is not None:
+            self._hand_over(self.pending, None)
 
     def __exit__(self, *exc) -> None:
         import signal
 
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
-            self._previous = None
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+        self._previous = {}

@@ -148,7 +148,11 @@ def restore_interrupted_pack(dest: Path) -> None:
 
     for stage in dest.glob(".pack-*"):
         pid = stage.name.rsplit("-", 1)[-1]
-        if not pid.isdigit() or pid_alive(int(pid)):
+        try:   # a pack takes seconds: an hour-old stage is stale whoever has its PID now
+            old_enough = time.time() - stage.stat().st_mtime > 3600
+        except OSError:
+            continue
+        if not pid.isdigit() or (pid_alive(int(pid)) and not old_enough):
             continue
         for name in PACKED:
             old = stage / f"old-{name}"

@@ -199,11 +199,17 @@ def test_overwrite_replaces_an_earlier_run_only_once_the_new_one_is_complete(tmp
 
 def test_models_not_used_by_the_conditions_are_not_recorded_as_evaluated(tmp_path, capsys):
     """--planner with only straight ahead: nothing loads it, so the run says so and records
-    no planner (it recorded whatever folder was named, even one that does not exist)."""
-    cfg = ClosedLoopConfig(episodes=1, tasks=("spatial",), conditions=("straight",))
-    res = evaluate_closed_loop(cfg, planner_dir=tmp_path / "nope", progress=False)
+    no planner (it recorded whatever folder was named, even one that does not exist); a run
+    without recordings makes no rollouts folder."""
+    cfg = ClosedLoopConfig(episodes=1, tasks=("spatial",), conditions=("straight",),
+                           record="none")
+    res = evaluate_closed_loop(cfg, planner_dir=tmp_path / "nope", out=tmp_path / "cl",
+                               progress=False)
     assert res["settings"]["planner"] is None and res["settings"]["grounding"] is None
-    assert "not used by the conditions" in capsys.readouterr().err
+    assert (tmp_path / "cl" / "results.json").exists()
+    assert not (tmp_path / "cl" / "rollouts").exists()   # no recordings: no empty folder
+    err = capsys.readouterr().err
+    assert "--planner is not used by the conditions" in err and "--grounding" not in err
 
 
 def test_cli_closed_loop_with_the_bundled_planner(tmp_path):

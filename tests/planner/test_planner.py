@@ -517,12 +517,12 @@ def test_a_new_unet_beside_the_bundled_planners_vae(labelled_workspace, tmp_path
             PlannerTrainConfig(vae_from=str(bundled), **kw).validate()
 
 
+@pytest.mark.parametrize("signum,code", [(2, 130), (15, 143)], ids=["ctrl_c", "sigterm"])
 def test_ctrl_c_in_the_unet_stage_saves_a_checkpoint_the_same_command_goes_on_from(
-        labelled_workspace, tmp_path):
-    """Ctrl-C while the UNet trains: the step it came in is finished and checkpointed (up to
-    500 steps were lost before), the command says where, exits 130 without a traceback, and
-    the run resumes from that step."""
-    import signal
+        labelled_workspace, tmp_path, signum, code):
+    """Ctrl-C (or SIGTERM, a scheduler's notice) while the UNet trains: the step it came in is
+    finished and checkpointed (up to 500 steps were lost before), the command says where,
+    exits 130 (143) without a traceback, and the run resumes from that step."""
     import subprocess
     import sys
     import time
@@ -546,9 +546,9 @@ def test_ctrl_c_in_the_unet_stage_saves_a_checkpoint_the_same_command_goes_on_fr
     while not (out / "checkpoint" / "vae").is_dir() and time.monotonic() < deadline:
         time.sleep(0.2)
     time.sleep(6.0)   # the VAE is saved just before the UNet stage starts: some steps in
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(signum)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert proc.returncode == code and "Traceback" not in err, err
     said = re.search(r"stopped at step (\d+) of 100000", err)
     assert said and "the same command goes on from there" in err, err
     step = int(said.group(1))

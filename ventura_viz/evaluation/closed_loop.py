@@ -410,6 +410,10 @@ def needs_system(cfg: ClosedLoopConfig) -> bool:
     return any(c in ("system", "empty_prompt", "gt_mask") for c in cfg.conditions)
 
 
+def uses_planner(cfg: ClosedLoopConfig) -> bool:
+    return any(c in ("system", "empty_prompt") for c in cfg.conditions)
+
+
 def _load_checked(planner_dir, grounding_dir):
     from ventura_viz.system import load_system
 
@@ -567,6 +571,21 @@ def evaluate_closed_loop(cfg: ClosedLoopConfig, *, planner_dir=None, grounding_d
     the new run is built in a hidden folder inside `out`, so Ctrl-C or a crash keeps it."""
     cfg.validate()
     guidance = cfg.guidance
+    # A model the conditions do not run is not checked either: said, and recorded as unused
+    # rather than as what was evaluated.
+    unused = [flag for flag, given, used in (("--planner", planner_dir, uses_planner(cfg)),
+                                             ("--grounding", grounding_dir, needs_system(cfg)))
+              if given and not used]
+    if unused:
+        import sys
+
+        runs = "system and empty_prompt run the planner" if unused[0] == "--planner" else \
+            "system, empty_prompt and gt_mask run the grounding policy"
+        verb = "is" if len(unused) == 1 else "are"
+        print(f"eval closed-loop: {' and '.join(unused)} {verb} not used by the conditions "
+              f"given ({', '.join(cfg.conditions)}); only {runs}", file=sys.stderr)
+        planner_dir = None if "--planner" in unused else planner_dir
+        grounding_dir = None if "--grounding" in unused else grounding_dir
     if needs_system(cfg):
         # load it here first: a missing or broken model folder is one clear error before any
         # scene starts (or --out is made), not one per worker
@@ -576,14 +595,6 @@ def evaluate_closed_loop(cfg: ClosedLoopConfig, *, planner_dir=None, grounding_d
             raise VenturaError("closed loop needs a grounding policy (the planner's mask "
                                "alone does not drive the robot); pass --grounding DIR")
         guidance = system.planner.default_guidance if guidance is None else guidance
-    elif planner_dir or grounding_dir:
-        # not loaded, so not checked either: recorded as unused, not as what was evaluated
-        import sys
-
-        print(f"eval closed-loop: --planner and --grounding are not used by the conditions "
-              f"given ({', '.join(cfg.conditions)}); only system, empty_prompt and gt_mask "
-              "run the models", file=sys.stderr)
-        planner_dir = grounding_dir = None
     run = (cfg, planner_dir, grounding_dir, guidance)
     if out is None:
         return _evaluate(*run, None, jobs, progress)
@@ -638,7 +649,7 @@ def _evaluate(cfg: ClosedLoopConfig, planner_dir, grounding_dir, guidance: float
     result["settings"] = {**{k: (list(v) if isinstance(v, tuple) else v)
                              for k, v in asdict(cfg).items()},
                           "planner": model_label(planner_dir, BUNDLED_PLANNER)
-                          if needs_system(cfg) else None,
+                          if uses_planner(cfg) else None,
                           "grounding": model_label(grounding_dir, BUNDLED_GROUNDING)
                           if needs_system(cfg) else None,
                           "simulated_time": "planning takes no simulated time",
@@ -710,9 +721,11 @@ def staging_folder(out: Path) -> Path:
 def replace_run(out: Path, staging: Path, earlier: list[Path]) -> None:
     """Swap the complete run in `staging` in for the earlier run's files: renames within one
     folder, the old files removed last."""
-    (out / "rollouts").mkdir(exist_ok=True)
+    new = run_files(staging)
+    if any(f.parent.name == "rollouts" for f in new):   # --no-recordings: no empty folder
+        (out / "rollouts").mkdir(exist_ok=True)
     placed = set()
-    for f in run_files(staging):
+    for f in new:
         target = out / f.relative_to(staging)
         f.replace(target)          # over an earlier file of the same name, atomically
         placed.add(target)

@@ -191,8 +191,9 @@ class GroundingPolicy(nn.Module):
             model.load_state_dict({k: v.float() if v.is_floating_point() else v
                                    for k, v in state.items()})
         except Exception as exc:   # a damaged file fails in many ways (zip, pickle, keys)
-            reason = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-            raise VenturaError(f"cannot load the weights ({type(exc).__name__}"
-                               f"{': ' + reason[:160] if reason else ''}); the file is damaged "
-                               "or not from this grounding policy", weights) from None
+            # torch's own text is a paragraph (about weights_only for random bytes): the kind
+            # of failure is what helps
+            raise VenturaError(f"cannot load the weights ({type(exc).__name__}); the file is "
+                               "damaged or not from this grounding policy (its "
+                               f"{CONFIG_NAME})", weights) from None
         return model.eval()

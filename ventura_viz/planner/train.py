@@ -185,9 +185,11 @@ def load_checkpoint(path: Path) -> dict:
             raise ValueError("not a planner training checkpoint")
         return state
     except Exception as exc:   # a damaged file fails in many ways (zip, pickle, keys)
-        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise VenturaError(f"cannot read the checkpoint to resume ({reason[:200]}): delete it "
-                           "to start this run over, or give another --out", path) from None
+        # torch's own text is a paragraph (and about weights_only for random bytes): the kind
+        # of failure is enough, what to do is the point
+        raise VenturaError(f"cannot read the checkpoint to resume (damaged or not a "
+                           f"checkpoint: {type(exc).__name__}): delete it to start this run "
+                           "over, or give another --out", path) from None
 
 
 def load_vae(folder: Path):
@@ -416,7 +418,15 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
             rr.log_scalar(path, value)
 
     bar = None   # an interrupt anywhere below still publishes the training record
-    stop = DeferredInterrupt()
+    saved = {"step": None}   # the step of the checkpoint on disk, for a forced stop's note
+
+    def stopped_at_once() -> None:
+        kept = f"the checkpoint on disk is step {saved['step']}" if saved["step"] else \
+            "no checkpoint of the UNet stage was saved yet"
+        print(f"train planner: stopped at once (a second signal): {kept}; the steps since "
+              "are lost", file=sys.stderr, flush=True)
+
+    stop = DeferredInterrupt(on_forced=stopped_at_once)
     try:
         images, masks, captions = _tensors(train)
         # 1. VAE stage (tiny): once, then kept in the checkpoint
@@ -481,9 +491,12 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
             unet.load_state_dict(resume["unet"])
             opt.load_state_dict(resume["opt"])
             sched.load_state_dict(resume["sched"])
-            start = int(resume["step"])
+            start = saved["step"] = int(resume["step"])
             resumed_val_iou = [tuple(v) for v in resume.get("val_iou", [])]
             resume = None   # its tensors are the model's now
+            if main:
+                print(f"train planner: resuming from step {start} of {cfg.steps} (checkpoint "
+                      f"in {ckpt})", file=sys.stderr, flush=True)
         unet, opt = acc.prepare(unet, opt)
         noise_sched = pipe.scheduler
         T = noise_sched.config.num_train_timesteps
@@ -494,9 +507,9 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
         history = {"loss": [], "val_iou": list(resumed_val_iou)}
         bar = tqdm(total=cfg.steps, initial=start, desc="planner", disable=not progress)
         step = start
-        # One process: Ctrl-C ends the step it came in and saves a checkpoint (up to
-        # checkpoint_every steps would be lost otherwise). Several: each process would stop
-        # at its own step, so there it interrupts as before.
+        # One process: Ctrl-C or SIGTERM (a scheduler's notice) ends the step it came in and
+        # saves a checkpoint (up to checkpoint_every steps would be lost otherwise). Several:
+        # each process would stop at its own step, so there it interrupts as before.
         if acc.num_processes == 1:
             stop.__enter__()
         while step < cfg.steps:
@@ -560,12 +573,13 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                                 "data": str(data.resolve()),
                                 "val_iou": history["val_iou"]}, tmp)
                     tmp.replace(ckpt / "state.pt")
-                if stop.requested:   # Ctrl-C: the step it came in is done and saved
+                    saved["step"] = step
+                if stop.requested:   # Ctrl-C or SIGTERM: the step it came in is saved
                     bar.close()
                     print(f"train planner: stopped at step {step} of {cfg.steps}, checkpoint "
                           f"saved in {ckpt}: the same command goes on from there",
                           file=sys.stderr, flush=True)
-                    raise KeyboardInterrupt
+                    stop.stop_now()
     finally:
         stop.__exit__()
         if bar is not None:
