@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Collection
+from collections.abc import Collection, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 
@@ -136,6 +137,15 @@ def enclosing_export(path: Path) -> Path | None:
     return None
 
 
-def check_run_folder(out: Path, own: frozenset[str], markers: frozenset[str], what: str) -> None:
-    """A training run's `--out`: see `check_own_folder`."""
-    check_own_folder(out, own, what, markers=markers)
+@contextmanager
+def damaged_file_is_one_line(path: Path, message: str) -> Iterator[None]:
+    """Reading a saved model or checkpoint (torch.load and what uses its tensors): any failure
+    but ours becomes one line, `message` with `{kind}` as the failure's type. A damaged file
+    fails in many ways (zip, pickle, missing keys, shapes), and torch's own text is a
+    paragraph (for random bytes, about weights_only): the kind and what to do are what help."""
+    try:
+        yield
+    except VenturaError:
+        raise
+    except Exception as exc:
+        raise VenturaError(message.format(kind=type(exc).__name__), path) from None

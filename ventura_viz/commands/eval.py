@@ -153,12 +153,9 @@ def _open_loop(args: argparse.Namespace) -> int:
 def _closed_loop(args: argparse.Namespace) -> int:
     from ventura_viz.evaluation.closed_loop import (
         ClosedLoopConfig,
-        check_out,
         evaluate_closed_loop,
         markdown_table,
     )
-
-    check_out(args.out, args.overwrite)   # before the models load (seconds)
 
     cfg = ClosedLoopConfig(
         episodes=args.episodes, tasks=tuple(args.tasks), conditions=tuple(args.conditions),

@@ -23,10 +23,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ventura_viz.errors import check_own_folder
     from ventura_viz.system import PACKED, pack_models
 
-    check_own_folder(args.dest, PACKED, "pack-models", flag="--dest")   # before the models load
     dest = pack_models(args.planner, args.grounding, guidance=args.guidance, dest=args.dest)
     size = sum(f.stat().st_size for name in PACKED for f in (dest / name).rglob("*")
                if f.is_file()) / 1e6

@@ -570,6 +570,8 @@ def evaluate_closed_loop(cfg: ClosedLoopConfig, *, planner_dir=None, grounding_d
     run in `out` (only with `overwrite`) is replaced once this one is complete: until then
     the new run is built in a hidden folder inside `out`, so Ctrl-C or a crash keeps it."""
     cfg.validate()
+    # the results folder checked before the models load (seconds), and only then made
+    earlier = check_out(Path(out), overwrite) if out is not None else []
     guidance = cfg.guidance
     # A model the conditions do not run is not checked either: said, and recorded as unused
     # rather than as what was evaluated.
@@ -598,7 +600,7 @@ def evaluate_closed_loop(cfg: ClosedLoopConfig, *, planner_dir=None, grounding_d
     run = (cfg, planner_dir, grounding_dir, guidance)
     if out is None:
         return _evaluate(*run, None, jobs, progress)
-    out, earlier = prepare_out(Path(out), overwrite)
+    out = prepare_out(Path(out))
     # Staged, a first run too: one stopped part-way leaves no rollouts without results
     # (which the next run would take for an earlier run to be overwritten).
     staging = staging_folder(out)
@@ -689,12 +691,11 @@ def check_out(out: Path, overwrite: bool) -> list[Path]:
     return earlier
 
 
-def prepare_out(out: Path, overwrite: bool) -> tuple[Path, list[Path]]:
-    """The results folder, made, and the files of an earlier run in it (refused unless
-    `overwrite`; they are replaced, and only they, once the new run is complete)."""
+def prepare_out(out: Path) -> Path:
+    """The results folder (checked by `check_out`), made, without what killed runs left in
+    it; an earlier run's files are replaced, and only they, once the new run is complete."""
     from ventura_viz.procs import pid_alive
 
-    earlier = check_out(out, overwrite)
     if (out / "rollouts").is_dir():
         for stale in (out / "rollouts").glob(".mcap-*.partial"):   # what a killed run left
             stale.unlink(missing_ok=True)
@@ -709,7 +710,7 @@ def prepare_out(out: Path, overwrite: bool) -> tuple[Path, list[Path]]:
 
         raise VenturaError(f"cannot make the --out folder ({os_error_reason(exc)})",
                            out) from exc
-    return out, earlier
+    return out
 
 
 def staging_folder(out: Path) -> Path:

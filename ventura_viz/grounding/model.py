@@ -14,7 +14,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ventura_viz.errors import VenturaError
+from ventura_viz.errors import VenturaError, damaged_file_is_one_line
 from ventura_viz.vocab import WaypointSpec
 
 CONFIG_NAME = "grounding_config.json"
@@ -186,14 +186,10 @@ class GroundingPolicy(nn.Module):
         if not weights.is_file():
             raise VenturaError(f"has no weights ({WEIGHTS_NAME}); train one with `ventura-viz "
                                "train grounding`", folder)
-        try:
+        with damaged_file_is_one_line(weights, "cannot load the weights ({kind}); the file "
+                                      "is damaged or not from this grounding policy (its "
+                                      f"{CONFIG_NAME})"):
             state = torch.load(weights, map_location="cpu", weights_only=True)
             model.load_state_dict({k: v.float() if v.is_floating_point() else v
                                    for k, v in state.items()})
-        except Exception as exc:   # a damaged file fails in many ways (zip, pickle, keys)
-            # torch's own text is a paragraph (about weights_only for random bytes): the kind
-            # of failure is what helps
-            raise VenturaError(f"cannot load the weights ({type(exc).__name__}); the file is "
-                               "damaged or not from this grounding policy (its "
-                               f"{CONFIG_NAME})", weights) from None
         return model.eval()

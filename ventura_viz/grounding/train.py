@@ -14,7 +14,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ventura_viz.errors import VenturaError, check_run_folder
+from ventura_viz.errors import VenturaError, check_own_folder
 from ventura_viz.grounding.config import GroundingTrainConfig
 
 
@@ -95,7 +95,7 @@ def train_grounding(data: str | Path, planner_dir: str | Path | None, out: str |
     from ventura_viz.rerun_log import RerunFile
 
     out = Path(out)
-    check_run_folder(out, RUN_FILES, RUN_MARKERS, "grounding training")
+    check_own_folder(out, RUN_FILES, "grounding training", markers=RUN_MARKERS)
     if (out / "grounding.pt").is_file():   # no checkpoints to resume: a rerun would replace it
         raise VenturaError("holds a trained grounding policy; training again would replace "
                            "it: give another --out, or delete the folder first", out)

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ventura_viz.errors import VenturaError, check_run_folder
+from ventura_viz.errors import VenturaError, check_own_folder, damaged_file_is_one_line
 from ventura_viz.metrics import mask_iou
 from ventura_viz.planner.config import PLANNER_PRESETS, PlannerTrainConfig  # noqa: F401
 from ventura_viz.planner.model import unet_forward
@@ -179,17 +179,13 @@ def check_vae_source(ckpt: Path, vae_from: str | None) -> None:
 def load_checkpoint(path: Path) -> dict:
     """A run's `state.pt` (tensors and plain values only: a shared run folder cannot run
     code), or one line saying it is damaged and what to do."""
-    try:
+    with damaged_file_is_one_line(path, "cannot read the checkpoint to resume (damaged or "
+                                  "not a checkpoint: {kind}): delete it to start this run "
+                                  "over, or give another --out"):
         state = torch.load(path, map_location="cpu", weights_only=True)
         if not isinstance(state, dict) or "unet" not in state or "step" not in state:
             raise ValueError("not a planner training checkpoint")
-        return state
-    except Exception as exc:   # a damaged file fails in many ways (zip, pickle, keys)
-        # torch's own text is a paragraph (and about weights_only for random bytes): the kind
-        # of failure is enough, what to do is the point
-        raise VenturaError(f"cannot read the checkpoint to resume (damaged or not a "
-                           f"checkpoint: {type(exc).__name__}): delete it to start this run "
-                           "over, or give another --out", path) from None
+    return state
 
 
 def load_vae(folder: Path):
@@ -231,12 +227,10 @@ def train_vae(vae, images: torch.Tensor, masks: torch.Tensor, steps: int, *, bat
         opt, lambda k: min(1.0, (k + 1) / 50) * 0.1 ** (k / max(steps, 1)))
     start = 0
     if checkpoint is not None and checkpoint.exists():
-        try:
+        with damaged_file_is_one_line(checkpoint, "cannot read the VAE stage's checkpoint "
+                                      "({kind}): delete it to start the VAE stage over"):
             state = torch.load(checkpoint, map_location="cpu", weights_only=True)
             state.get("steps")
-        except Exception as exc:   # a damaged file fails in many ways (zip, pickle, keys)
-            raise VenturaError(f"cannot read the VAE stage's checkpoint ({type(exc).__name__}):"
-                               " delete it to start the VAE stage over", checkpoint) from None
         if state.get("steps") == steps:   # another --vae-steps is another schedule: start over
             vae.load_state_dict(state["vae"])
             opt.load_state_dict(state["opt"])
@@ -334,7 +328,7 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
             raise VenturaError("this folder holds a finished planner that does not read "
                                "colours; --colour-input would need another --out", out)
         return finished
-    check_run_folder(out, RUN_FILES, RUN_MARKERS, "planner training")
+    check_own_folder(out, RUN_FILES, "planner training", markers=RUN_MARKERS)
     cfg.validate()
     torch.manual_seed(cfg.seed)
     mp = cfg.mixed_precision
