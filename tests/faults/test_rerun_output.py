@@ -82,9 +82,17 @@ def test_a_disk_filling_up_mid_write_is_an_error_not_a_hang(labelled_workspace, 
 def test_sigterm_while_writing_cleans_up_like_ctrl_c(labelled_workspace, episodes_dir,
                                                      tmp_path):
     out = tmp_path / "out" / "x.rrd"
-    proc = _logging(labelled_workspace, episodes_dir, out)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
+    for _ in range(3):
+        proc = _logging(labelled_workspace, episodes_dir, out)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+        if proc.returncode != 0:
+            break
+        # Under load the signal can land once the recording is already in place; the job is
+        # done then and ends with its own status (by design). Only a signal mid-write is the
+        # case under test: that one is tried again.
+        assert out.exists() and not _leftovers(tmp_path), err
+        out.unlink()
     assert proc.returncode == 143, err
     assert "ventura-viz: terminated" in err and "Traceback" not in err
     assert not out.exists() and not _leftovers(tmp_path)
