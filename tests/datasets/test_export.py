@@ -209,6 +209,28 @@ def test_export_replaces_atomically(labelled_workspace, tmp_path):
         p.name for p in tmp_path.iterdir()) == {"ws", "ds"}
 
 
+def test_overwrite_refuses_an_export_that_holds_files_it_did_not_write(labelled_workspace,
+                                                                       tmp_path):
+    ws = labelled_workspace
+    accept_all(ws)
+    out = tmp_path / "ds"
+    export_dataset(ws, out, ExportOptions(stride=10))
+    images = next(p for p in out.iterdir() if p.is_dir())
+    # a user's notes beside the export's files, and a file dropped into one of its folders
+    (out / "notes.md").write_text("which runs used this export")
+    (images / "extra.png").write_bytes(b"not ours")
+    before = sorted(str(p.relative_to(out)) for p in out.rglob("*"))
+    proc = run_cli("export", "-w", ws.root, "--out", out, "--stride", "5", "--overwrite")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert "did not write" in proc.stderr and "notes.md" in proc.stderr
+    assert f"{images.name}/" in proc.stderr
+    assert sorted(str(p.relative_to(out)) for p in out.rglob("*")) == before
+    (out / "notes.md").unlink()
+    (images / "extra.png").unlink()
+    res = export_dataset(ws, out, ExportOptions(stride=5), overwrite=True)  # only ours: replaced
+    assert json.loads((out / "dataset.json").read_text())["samples"] == res.samples
+
+
 def test_lerobot_export_round_trip(labelled_workspace, tmp_path):
     """LeRobot v3.0: read back with pyarrow / pandas / PyAV the way LeRobot's loader does
     (its own class needs torchvision, which cannot load beside this torch): every frame's

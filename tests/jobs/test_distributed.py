@@ -161,3 +161,12 @@ def test_ctrl_c_cancels_the_tasks_and_leaves_the_store_consistent(episodes_dir, 
     # (captions: variants are seeded by the recording's id, 1 here, 3 in the serial workspace)
     for part in ("crumbs", "masks", "waypoints"):
         assert got[part] == serial_digest[name][part], part
+
+
+def test_longest_pieces_are_submitted_first_and_equals_keep_their_order():
+    from ventura_viz.jobs.distributed import longest_first
+
+    frames = {(0, 0): 120, (1, 0): 300, (1, 1): 300, (2, 0): 80, (3, 0): 250}
+    queue = list(frames)
+    taken = [longest_first(queue, frames.get) for _ in range(len(frames))]
+    assert taken == [(1, 0), (1, 1), (3, 0), (0, 0), (2, 0)] and queue == []

@@ -160,6 +160,39 @@ def check_export_target(ws: Workspace, out: Path, overwrite: bool) -> None:
     if not overwrite:
         raise VenturaError("an export of that name already exists; choose another name, or "
                            "replace it (--overwrite)", out)
+    added = added_since_export(out)
+    if added:
+        shown = ", ".join(added[:4]) + (f" and {len(added) - 4} more" if len(added) > 4 else "")
+        raise VenturaError(f"holds files the export did not write ({shown}); --overwrite "
+                           "replaces the whole folder, so move them out of it first "
+                           "(nothing was replaced)", out)
+
+
+def export_contents(folder: Path) -> dict[str, int]:
+    """{top-level name: how many files it holds (1 for a file)}: what an export wrote, kept in
+    its dataset.json so that an overwrite can tell files a user put into it since."""
+    contents = {}
+    for p in folder.iterdir():
+        if p.name == VALIDATED_MARK:
+            continue
+        contents[p.name] = sum(len(files) for _, _, files in os.walk(p)) if p.is_dir() else 1
+    return contents
+
+
+def added_since_export(folder: Path) -> list[str]:
+    """The top-level entries of the export at `folder` that hold files it did not write (a new
+    file or folder, or more files in one of its folders), sorted; [] for an export made
+    before exports recorded their contents."""
+    try:
+        recorded = json.loads((folder / META_NAME).read_text()).get("contents")
+    except (OSError, ValueError, AttributeError):
+        return []
+    if not isinstance(recorded, dict):
+        return []
+    now = export_contents(folder)
+    return sorted((name + "/" if (folder / name).is_dir() else name)
+                  for name, n in now.items()
+                  if name not in recorded or n > int(recorded[name]))
 
 
 def recover_interrupted(out: Path) -> list[str]:
@@ -458,7 +491,8 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
                 # each source's robot geometry and where every number of it came from
                 "geometry": {r.name: ws.store.geometry(r.id) for r in rows
                              if r.name in {s.recording for s in samples}},
-                "workspace": str(ws.root.resolve())}
+                "workspace": str(ws.root.resolve()),
+                "contents": {**export_contents(tmp), META_NAME: 1}}
         (tmp / META_NAME).write_text(json.dumps(meta, indent=1))
         validate_export(tmp, opts.format, len(samples),
                         encoded_here={s.image_path for s in samples
@@ -468,6 +502,11 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
             raise VenturaError("another export of that name was published while this one "
                                "ran; nothing was replaced (choose another name, or overwrite "
                                "it)", out)
+        added = added_since_export(out) if out.is_dir() else []
+        if added:
+            raise VenturaError(f"files were put into it while this export ran ("
+                               f"{', '.join(added[:4])}); nothing was replaced (move them "
+                               "out of it, then export again)", out)
         if out.exists() and any(out.iterdir()):
             trash = out.with_name(f".{out.name}.old-{os.getpid()}")
             out.rename(trash)
