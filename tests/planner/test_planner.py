@@ -558,3 +558,42 @@ def test_ctrl_c_in_the_unet_stage_saves_a_checkpoint_the_same_command_goes_on_fr
     done = run_cli(*common, "--steps", str(step + 2), check=True)
     summary = json.loads(done.stdout.strip().splitlines()[0])
     assert summary["resumed_from_step"] == step and summary["steps_this_run"] == 2
+
+
+def test_checkpoint_every_sets_what_a_kill_9_can_lose(labelled_workspace, tmp_path):
+    """`--checkpoint-every N`: a run killed with SIGKILL (no handler runs) resumes from the
+    last multiple of N it reached, and the run's record keeps N."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    from helpers import run_cli
+    from ventura_viz.datasets.export import ExportOptions, export_dataset
+
+    bundled = Path(__file__).resolve().parents[2] / "ventura_viz" / "models" / "tiny_planner"
+    export_dataset(labelled_workspace, tmp_path / "ds",
+                   ExportOptions(statuses=("unreviewed",), mask_source="ground_truth",
+                                 stride=12, fractions=(1.0, 0.0, 0.0)))
+    out = tmp_path / "p"
+    common = ["train", "planner", "--data", str(tmp_path / "ds"), "--out", str(out),
+              "--vae-from", str(bundled), "--batch-size", "2", "--resolution", "48", "64",
+              "--val-every", "100000", "--checkpoint-every", "3"]
+    proc = subprocess.Popen([str(Path(sys.executable).with_name("ventura-viz")), *common,
+                             "--steps", "100000"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    state_path = out / "checkpoint" / "state.pt"
+    deadline = time.monotonic() + 240
+    while not state_path.exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=60)
+    step = torch.load(state_path, map_location="cpu", weights_only=True)["step"]
+    assert step >= 3 and step % 3 == 0
+    done = run_cli(*common, "--steps", str(step + 1), check=True)
+    summary = json.loads(done.stdout.strip().splitlines()[0])
+    assert summary["resumed_from_step"] == step and summary["steps_this_run"] == 1
+    record = json.loads((out / "training_summary.json").read_text())
+    assert record["config"]["checkpoint_every"] == 3

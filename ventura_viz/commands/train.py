@@ -67,6 +67,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                          "a GPU that has it, fp16 on other GPUs, full precision on CPU)")
     pl.add_argument("--val-every", type=positive_int, default=d.val_every,
                     help=f"validate every n steps, and at the end (default {d.val_every})")
+    pl.add_argument("--checkpoint-every", type=positive_int, default=d.checkpoint_every,
+                    help=f"save a checkpoint to resume from every n steps (default "
+                         f"{d.checkpoint_every}; Ctrl-C or SIGTERM saves one too, so this "
+                         "is what a crash or kill -9 can lose)")
     pl.add_argument("--val-samples", type=positive_int, default=d.val_samples,
                     help=f"val frames planned per validation (default {d.val_samples}; each "
                          "is a full planner run)")
@@ -130,6 +134,7 @@ def _train_planner(args: argparse.Namespace) -> dict:
                              grad_accum=args.grad_accum, lr=args.lr,
                              mixed_precision=args.mixed_precision, val_every=args.val_every,
                              val_samples=args.val_samples, seed=args.seed,
+                             checkpoint_every=args.checkpoint_every,
                              init_from=str(args.init_from) if args.init_from else None,
                              vae_from=str(args.vae_from) if args.vae_from else None,
                              vae_crop=tuple(args.vae_crop) if args.vae_crop else None,
