@@ -215,20 +215,36 @@ def test_overwrite_refuses_an_export_that_holds_files_it_did_not_write(labelled_
     accept_all(ws)
     out = tmp_path / "ds"
     export_dataset(ws, out, ExportOptions(stride=10))
-    images = next(p for p in out.iterdir() if p.is_dir())
-    # a user's notes beside the export's files, and a file dropped into one of its folders
-    (out / "notes.md").write_text("which runs used this export")
-    (images / "extra.png").write_bytes(b"not ours")
-    before = sorted(str(p.relative_to(out)) for p in out.rglob("*"))
-    proc = run_cli("export", "-w", ws.root, "--out", out, "--stride", "5", "--overwrite")
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
-    assert "did not write" in proc.stderr and "notes.md" in proc.stderr
-    assert f"{images.name}/" in proc.stderr
-    assert sorted(str(p.relative_to(out)) for p in out.rglob("*")) == before
-    (out / "notes.md").unlink()
-    (images / "extra.png").unlink()
-    res = export_dataset(ws, out, ExportOptions(stride=5), overwrite=True)  # only ours: replaced
+    images = out / "images"
+    ours = sorted(images.iterdir())
+    (tmp_path / "elsewhere").mkdir()
+    # each of these is a user's: named, and nothing replaced
+    cases = {
+        "notes.md": lambda: (out / "notes.md").write_text("which runs used this export"),
+        "images/extra.png": lambda: (images / "extra.png").write_bytes(b"not ours"),
+        "images/mine.txt": lambda: (ours[0].unlink(), (images / "mine.txt").write_text("x")),
+        "images/extra/": lambda: (images / "extra").mkdir(),
+        "images/link": lambda: (images / "link").symlink_to(tmp_path / "elsewhere"),
+    }
+    for name, make in cases.items():
+        restore = ours[0].read_bytes()
+        make()
+        before = sorted(str(p.relative_to(out)) for p in out.rglob("*"))
+        proc = run_cli("export", "-w", ws.root, "--out", out, "--stride", "5", "--overwrite")
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+        assert "did not write" in proc.stderr and f"({name})" in proc.stderr, (name, proc.stderr)
+        assert sorted(str(p.relative_to(out)) for p in out.rglob("*")) == before
+        target = out / name.rstrip("/")
+        target.rmdir() if target.is_dir() and not target.is_symlink() else target.unlink()
+        ours[0].write_bytes(restore)
+    # what a file browser adds is not a user's: replaced with the rest
+    (images / ".DS_Store").write_bytes(b"\0")
+    res = export_dataset(ws, out, ExportOptions(stride=5), overwrite=True)
     assert json.loads((out / "dataset.json").read_text())["samples"] == res.samples
+    assert not (images / ".DS_Store").exists()
+    listed = (out / "export_files.txt").read_text().splitlines()
+    assert sorted(listed) == sorted(str(p.relative_to(out)) for p in out.rglob("*")
+                                    if p.is_file())
 
 
 def test_lerobot_export_round_trip(labelled_workspace, tmp_path):

@@ -246,15 +246,3 @@ def test_two_files_of_one_name_get_one_row_each(make_ros2_mcap, tmp_path):
     assert [r["status"] for r in results] == ["labelled"], results
     assert results[0]["recording"] != "rec.mcap"
 
-
-def test_recording_bytes_orders_files_and_folders_by_size(tmp_path):
-    from ventura_viz.jobs.autolabel import recording_bytes
-
-    (tmp_path / "small.mcap").write_bytes(b"x" * 10)
-    bag = tmp_path / "bag"
-    (bag / "sub").mkdir(parents=True)
-    (bag / "a.db3").write_bytes(b"x" * 30)
-    (bag / "sub" / "b.db3").write_bytes(b"x" * 5)
-    assert recording_bytes(tmp_path / "small.mcap") == 10
-    assert recording_bytes(bag) == 35
-    assert recording_bytes(tmp_path / "missing.mcap") == 0

@@ -163,10 +163,18 @@ def test_ctrl_c_cancels_the_tasks_and_leaves_the_store_consistent(episodes_dir, 
         assert got[part] == serial_digest[name][part], part
 
 
-def test_longest_pieces_are_submitted_first_and_equals_keep_their_order():
-    from ventura_viz.jobs.distributed import longest_first
+def test_longest_pieces_go_first_and_none_is_passed_over_for_ever():
+    from ventura_viz.jobs.distributed import LOOKAHEAD_PIECES, longest_first
 
     frames = {(0, 0): 120, (1, 0): 300, (1, 1): 300, (2, 0): 80, (3, 0): 250}
-    queue = list(frames)
-    taken = [longest_first(queue, frames.get) for _ in range(len(frames))]
-    assert taken == [(1, 0), (1, 1), (3, 0), (0, 0), (2, 0)] and queue == []
+    queue, passed = list(frames), {}
+    taken = [longest_first(queue, frames.get, passed) for _ in range(len(frames))]
+    assert taken == [(1, 0), (1, 1), (3, 0), (0, 0), (2, 0)] and queue == [] and passed == {}
+    # a short piece among a stream of longer ones waits LOOKAHEAD_PIECES turns, not for ever
+    frames = {(0, 0): 10}
+    queue, passed, order = [(0, 0)], {}, []
+    for n in range(1, 3 * LOOKAHEAD_PIECES):
+        frames[(n, 0)] = 100 + n
+        queue.append((n, 0))
+        order.append(longest_first(queue, frames.get, passed))
+    assert order.index((0, 0)) == LOOKAHEAD_PIECES

@@ -160,39 +160,75 @@ def check_export_target(ws: Workspace, out: Path, overwrite: bool) -> None:
     if not overwrite:
         raise VenturaError("an export of that name already exists; choose another name, or "
                            "replace it (--overwrite)", out)
-    added = added_since_export(out)
-    if added:
-        shown = ", ".join(added[:4]) + (f" and {len(added) - 4} more" if len(added) > 4 else "")
-        raise VenturaError(f"holds files the export did not write ({shown}); --overwrite "
-                           "replaces the whole folder, so move them out of it first "
+    foreign, unreadable = files_not_written_by_export(out)
+    if unreadable:
+        raise VenturaError(f"cannot read {unreadable} in it, so cannot tell whether it holds "
+                           "files the export did not write; make it readable or move it out "
                            "(nothing was replaced)", out)
+    if foreign:
+        raise VenturaError(f"holds files the export did not write ({_some(foreign)}); "
+                           "--overwrite replaces the whole folder, so move them out of it "
+                           "first (nothing was replaced)", out)
 
 
-def export_contents(folder: Path) -> dict[str, int]:
-    """{top-level name: how many files it holds (1 for a file)}: what an export wrote, kept in
-    its dataset.json so that an overwrite can tell files a user put into it since."""
-    contents = {}
-    for p in folder.iterdir():
-        if p.name == VALIDATED_MARK:
-            continue
-        contents[p.name] = sum(len(files) for _, _, files in os.walk(p)) if p.is_dir() else 1
-    return contents
+EXPORT_FILES = "export_files.txt"
+"""Every file an export wrote, one relative path a line: what --overwrite may replace."""
+# Files an operating system's file browser puts into any folder it shows: never a user's data.
+OS_JUNK = (".DS_Store", "Thumbs.db", "desktop.ini")
 
 
-def added_since_export(folder: Path) -> list[str]:
-    """The top-level entries of the export at `folder` that hold files it did not write (a new
-    file or folder, or more files in one of its folders), sorted; [] for an export made
-    before exports recorded their contents."""
+def _some(paths: list[str]) -> str:
+    return ", ".join(paths[:4]) + (f" and {len(paths) - 4} more" if len(paths) > 4 else "")
+
+
+def list_export_files(folder: Path) -> tuple[list[str], str | None]:
+    """(every file, symbolic link and empty folder under `folder` as a relative path, sorted;
+    the first folder that could not be read, or None). Folders end in "/"."""
+    entries: list[str] = []
+    unreadable: list[str] = []
+
+    def note(err: OSError) -> None:
+        unreadable.append(os.path.relpath(err.filename, folder) + "/")
+
+    for root, dirs, files in os.walk(folder, onerror=note):
+        rel = Path(root).relative_to(folder)
+        links = [d for d in dirs if os.path.islink(os.path.join(root, d))]
+        dirs[:] = [d for d in dirs if d not in links]   # a link is an entry, not walked into
+        names = files + links
+        entries += [(rel / n).as_posix() for n in names]
+        if not names and not dirs and rel != Path("."):
+            entries.append(rel.as_posix() + "/")
+    return sorted(entries), (unreadable[0] if unreadable else None)
+
+
+def files_not_written_by_export(folder: Path) -> tuple[list[str], str | None]:
+    """(what the export at `folder` holds beyond the files it wrote, by its EXPORT_FILES; the
+    first folder in it that cannot be read). Nothing for an export made before exports listed
+    their files (ventura-viz before 2026-12): it is replaced whole, as then."""
     try:
-        recorded = json.loads((folder / META_NAME).read_text()).get("contents")
-    except (OSError, ValueError, AttributeError):
-        return []
-    if not isinstance(recorded, dict):
-        return []
-    now = export_contents(folder)
-    return sorted((name + "/" if (folder / name).is_dir() else name)
-                  for name, n in now.items()
-                  if name not in recorded or n > int(recorded[name]))
+        written = set((folder / EXPORT_FILES).read_text().splitlines())
+    except FileNotFoundError:
+        return [], None
+    except (OSError, UnicodeDecodeError) as exc:
+        return [], f"{EXPORT_FILES} ({exc})"
+    entries, unreadable = list_export_files(folder)
+    written |= {EXPORT_FILES, VALIDATED_MARK}
+    foreign = [e for e in entries if e not in written and not _is_os_junk(e)
+               and not (e.endswith("/") and any(w.startswith(e) for w in written))]
+    return foreign, unreadable
+
+
+def _is_os_junk(entry: str) -> bool:
+    name = entry.rstrip("/").rsplit("/", 1)[-1]
+    return name in OS_JUNK or name.startswith("._")
+
+
+def write_export_files(folder: Path) -> None:
+    entries, unreadable = list_export_files(folder)
+    if unreadable:
+        raise VenturaError(f"cannot read {unreadable} of the export being built", folder)
+    (folder / EXPORT_FILES).write_text(
+        "".join(e + "\n" for e in entries + [EXPORT_FILES] if e != VALIDATED_MARK))
 
 
 def recover_interrupted(out: Path) -> list[str]:
@@ -233,12 +269,19 @@ def recover_interrupted(out: Path) -> list[str]:
             notes.append(f"restored the previous {out.name}: an interrupted overwrite had "
                          "moved it aside")
     for _, p in olds:
-        shutil.rmtree(p, ignore_errors=True)
-        notes.append(f"removed {p.name}, the old copy an interrupted overwrite left behind")
+        notes.append(_removed(p, "the old copy an interrupted overwrite left behind"))
     for _, p in builds:
-        shutil.rmtree(p, ignore_errors=True)
-        notes.append(f"removed {p.name}, an unfinished export of an interrupted run")
+        notes.append(_removed(p, "an unfinished export of an interrupted run"))
     return notes
+
+
+def _removed(folder: Path, what: str) -> str:
+    """Delete `folder` and say so, or say that it could not be deleted."""
+    shutil.rmtree(folder, ignore_errors=True)
+    if folder.exists():
+        return f"could not remove {folder} ({what}; some of it cannot be deleted): delete " \
+               "it by hand"
+    return f"removed {folder.name}, {what}"
 
 
 def split_recordings(names: list[str], fractions, seed: int) -> dict[str, str]:
@@ -491,9 +534,9 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
                 # each source's robot geometry and where every number of it came from
                 "geometry": {r.name: ws.store.geometry(r.id) for r in rows
                              if r.name in {s.recording for s in samples}},
-                "workspace": str(ws.root.resolve()),
-                "contents": {**export_contents(tmp), META_NAME: 1}}
+                "workspace": str(ws.root.resolve()), "files_list": EXPORT_FILES}
         (tmp / META_NAME).write_text(json.dumps(meta, indent=1))
+        write_export_files(tmp)
         validate_export(tmp, opts.format, len(samples),
                         encoded_here={s.image_path for s in samples
                                       if (s.recording_id, s.frame) in images.encoded_here})
@@ -502,16 +545,19 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
             raise VenturaError("another export of that name was published while this one "
                                "ran; nothing was replaced (choose another name, or overwrite "
                                "it)", out)
-        added = added_since_export(out) if out.is_dir() else []
-        if added:
+        added, unreadable = files_not_written_by_export(out) if out.is_dir() else ([], None)
+        if added or unreadable:
             raise VenturaError(f"files were put into it while this export ran ("
-                               f"{', '.join(added[:4])}); nothing was replaced (move them "
-                               "out of it, then export again)", out)
+                               f"{_some(added or [unreadable])}); nothing was replaced (move "
+                               "them out of it, then export again)", out)
         if out.exists() and any(out.iterdir()):
             trash = out.with_name(f".{out.name}.old-{os.getpid()}")
             out.rename(trash)
             tmp.rename(out)
             shutil.rmtree(trash, ignore_errors=True)
+            if trash.exists():
+                notes.append(f"the previous export is in {trash}, which could not be deleted "
+                             "whole: delete it by hand")
         else:
             if out.exists():
                 out.rmdir()  # the empty folder made for it

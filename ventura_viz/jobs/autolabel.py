@@ -443,18 +443,6 @@ def _add_captions(store, recording_id: int, rec, cfg: AutolabelConfig,
     return warnings
 
 
-def recording_bytes(path: str | Path) -> int:
-    """A recording's size on disk (a folder's files added up), as a cheap stand-in for its
-    length when ordering work; 0 where it cannot be read (labelling it says why)."""
-    p = Path(path)
-    try:
-        if p.is_dir():
-            return sum(f.stat().st_size for f in p.rglob("*") if f.is_file())
-        return p.stat().st_size
-    except OSError:
-        return 0
-
-
 def _label_one(job: tuple) -> dict:
     """One recording in its own process (own store connection): the result as a dict, errors
     included (a failing recording must not stop the others, unless the store itself fails)."""
@@ -500,14 +488,8 @@ def label_many(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig, *,
     from tqdm import tqdm
 
     Workspace(ws_root).store.close()  # create / validate before forking workers
-    # Worker processes take the biggest recordings first, so that the last to finish are small
-    # and the workers run out of work together (see jobs.distributed.longest_first); one
-    # process keeps the order given.
-    order = list(range(len(paths))) if jobs <= 1 else \
-        sorted(range(len(paths)), key=lambda i: -recording_bytes(paths[i]))
-    rank = {i: n for n, i in enumerate(order)}
-    work = [(ws_root, str(p), cfg, topics, force, endpoint, 1 + (rank[i] % max(jobs, 1)),
-             progress) for i, p in enumerate(paths)]
+    work = [(ws_root, str(p), cfg, topics, force, endpoint, 1 + (i % max(jobs, 1)), progress)
+            for i, p in enumerate(paths)]
     results: list[dict] = []
     ran: set[int] = set()   # by position: a result names the recording as registered, which
     # can differ from its file's name ("name (folder).mcap" beside another of that name)
@@ -524,7 +506,7 @@ def label_many(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig, *,
         else:
             pool = ProcessPoolExecutor(max_workers=jobs, initializer=pool_worker_init)
             try:
-                futures = {pool.submit(_label_one, work[i]): i for i in order}
+                futures = {pool.submit(_label_one, j): i for i, j in enumerate(work)}
                 for fut in as_completed(futures):
                     results.append(fut.result())
                     ran.add(futures[fut])

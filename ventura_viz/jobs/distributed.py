@@ -140,13 +140,20 @@ def split_windows(n_windows: int, window_frames: int, piece_frames: int) -> list
     return [(i, min(i + per, n_windows)) for i in range(0, n_windows, per)]
 
 
-def longest_first(queue: list[tuple[int, int]], frames_of) -> tuple[int, int]:
+def longest_first(queue: list[tuple[int, int]], frames_of, passed: dict) -> tuple[int, int]:
     """Take the queued piece with the most frames (the earliest of equals): the longest tasks
-    start first, so the last ones to finish are short and the workers run out of work together
-    (on the bundled sample data, 10 recordings of 116-251 frames on 2 workers, in file order
-    the busier worker has 59 frames more than half of them, longest first 4)."""
-    best = max(range(len(queue)), key=lambda j: (frames_of(queue[j]), -j))
-    return queue.pop(best)
+    start first, so the last ones to finish are short and the workers run out of work
+    together. A piece passed over LOOKAHEAD_PIECES times goes next whatever its length, so a
+    short recording is not held back (its run open in the store) while longer ones keep
+    coming. `passed` counts the times each piece was passed over."""
+    overdue = [j for j, item in enumerate(queue) if passed.get(item, 0) >= LOOKAHEAD_PIECES]
+    best = overdue[0] if overdue else \
+        max(range(len(queue)), key=lambda j: (frames_of(queue[j]), -j))
+    taken = queue.pop(best)
+    passed.pop(taken, None)
+    for item in queue:
+        passed[item] = passed.get(item, 0) + 1
+    return taken
 
 
 def label_many_ray(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig, *,
@@ -204,6 +211,8 @@ def label_many_ray(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig,
             bar.set_postfix_str(f"{len(records)} of {len(paths)} recordings started")
             return True
 
+        passed_over: dict[tuple[int, int], int] = {}
+
         def frames_of(item: tuple[int, int]) -> int:
             return records[item[0]].piece_frames[item[1]]
 
@@ -218,7 +227,7 @@ def label_many_ray(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig,
                                            and len(pending) >= workers)):
                     stop = not prepare(*upcoming.pop(0))
                     continue
-                ri, k = longest_first(queue, frames_of)
+                ri, k = longest_first(queue, frames_of, passed_over)
                 r = records[ri]
                 if r.failed:
                     continue
