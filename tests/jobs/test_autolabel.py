@@ -245,4 +245,3 @@ def test_two_files_of_one_name_get_one_row_each(make_ros2_mcap, tmp_path):
     results = label_many(ws, [second], AutolabelConfig())
     assert [r["status"] for r in results] == ["labelled"], results
     assert results[0]["recording"] != "rec.mcap"
-
