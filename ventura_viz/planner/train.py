@@ -459,11 +459,18 @@ def train_planner(data: str | Path, out: str | Path, cfg: PlannerTrainConfig, *,
                     acc.wait_for_everyone()
             pipe.vae.requires_grad_(False).eval()
         # 2. latents and text embeddings, computed once with the frozen VAE and text encoder
-        with torch.no_grad():
-            img_lat = torch.cat([pipe.condition(images[i:i + 32])
+        # (minutes for a large export on CPU: shown, like the steps)
+        with torch.no_grad(), tqdm(total=2 * len(images), desc="latents", unit="image",
+                                   disable=not progress) as lat_bar:
+            def encoded(fn, batch):
+                z = fn(batch)
+                lat_bar.update(len(batch))
+                return z
+
+            img_lat = torch.cat([encoded(pipe.condition, images[i:i + 32])
                                  for i in range(0, len(images), 32)])
-            mask_lat = torch.cat([pipe.encode_mask(masks[i:i + 32]) for i in range(0, len(masks),
-                                                                                    32)])
+            mask_lat = torch.cat([encoded(pipe.encode_mask, masks[i:i + 32])
+                                  for i in range(0, len(masks), 32)])
         loss_w, contrasted = contrast_weights(images, masks, tuple(mask_lat.shape[-2:]),
                                               cfg.contrast_weight)
         contrast_pool = None
