@@ -14,8 +14,9 @@
 # Run from the repository root after `make setup`:
 #   DATA=/somewhere DEST=/somewhere/models scripts/train_joint.sh
 # Each stage is skipped when complete and training resumes from its checkpoint, so an
-# interrupted run is run again as it was. On 2 CPU cores: about 2.5 min per 100 choice scenes
-# of sampling, 3.5 min per 1 000 steps of training.
+# interrupted run is run again as it was. On 2 CPU cores (measured): sampling 75 min, labels
+# 20 min, latents 16 min, 7 min per 1 000 steps of training (2.4 steps/s): about 3.5 hours,
+# and 13 GB of memory for the training process.
 set -euo pipefail
 V=.venv/bin/ventura-viz
 DATA=${DATA:-train_data_joint}

@@ -161,20 +161,3 @@ def test_ctrl_c_cancels_the_tasks_and_leaves_the_store_consistent(episodes_dir, 
     # (captions: variants are seeded by the recording's id, 1 here, 3 in the serial workspace)
     for part in ("crumbs", "masks", "waypoints"):
         assert got[part] == serial_digest[name][part], part
-
-
-def test_longest_pieces_go_first_and_none_is_passed_over_for_ever():
-    from ventura_viz.jobs.distributed import LOOKAHEAD_PIECES, longest_first
-
-    frames = {(0, 0): 120, (1, 0): 300, (1, 1): 300, (2, 0): 80, (3, 0): 250}
-    queue, passed = list(frames), {}
-    taken = [longest_first(queue, frames.get, passed) for _ in range(len(frames))]
-    assert taken == [(1, 0), (1, 1), (3, 0), (0, 0), (2, 0)] and queue == [] and passed == {}
-    # a short piece among a stream of longer ones waits LOOKAHEAD_PIECES turns, not for ever
-    frames = {(0, 0): 10}
-    queue, passed, order = [(0, 0)], {}, []
-    for n in range(1, 3 * LOOKAHEAD_PIECES):
-        frames[(n, 0)] = 100 + n
-        queue.append((n, 0))
-        order.append(longest_first(queue, frames.get, passed))
-    assert order.index((0, 0)) == LOOKAHEAD_PIECES

@@ -44,7 +44,6 @@ from ventura_viz.jobs.autolabel import (
 from ventura_viz.store.workspace import Workspace
 
 DEFAULT_PIECE_FRAMES = 3000     # frames per task for long recordings (5 min at 10 fps)
-LOOKAHEAD_PIECES = 8            # pieces prepared before the longest of them is submitted
 
 
 @dataclass
@@ -128,7 +127,6 @@ class _Recording:
     track_set: int | None = None
     geometry: object = None
     pieces: list[tuple[int, int]] = field(default_factory=list)
-    piece_frames: list[int] = field(default_factory=list)
     written: int = 0
     waiting: dict[int, PieceResult] = field(default_factory=dict)
     stats: LabelStats = field(default_factory=LabelStats)
@@ -138,22 +136,6 @@ class _Recording:
 def split_windows(n_windows: int, window_frames: int, piece_frames: int) -> list[tuple[int, int]]:
     per = max(1, piece_frames // max(1, window_frames))
     return [(i, min(i + per, n_windows)) for i in range(0, n_windows, per)]
-
-
-def longest_first(queue: list[tuple[int, int]], frames_of, passed: dict) -> tuple[int, int]:
-    """Take the queued piece with the most frames (the earliest of equals): the longest tasks
-    start first, so the last ones to finish are short and the workers run out of work
-    together. A piece passed over LOOKAHEAD_PIECES times goes next whatever its length, so a
-    short recording is not held back (its run open in the store) while longer ones keep
-    coming. `passed` counts the times each piece was passed over."""
-    overdue = [j for j, item in enumerate(queue) if passed.get(item, 0) >= LOOKAHEAD_PIECES]
-    best = overdue[0] if overdue else \
-        max(range(len(queue)), key=lambda j: (frames_of(queue[j]), -j))
-    taken = queue.pop(best)
-    passed.pop(taken, None)
-    for item in queue:
-        passed[item] = passed.get(item, 0) + 1
-    return taken
 
 
 def label_many_ray(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig, *,
@@ -181,8 +163,7 @@ def label_many_ray(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig,
     pending: dict = {}
     try:
         upcoming = list(enumerate(paths))
-        workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
-        in_flight = max(2, 2 * workers)
+        in_flight = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
         topics_of: dict[int, dict] = {}
         retries: dict[str, int] = {}
         stop = False
@@ -202,8 +183,6 @@ def label_many_ray(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig,
                 return True
             plan, r.track_set = start_labelling(ws, row, rec, cfg, result)
             r.pieces = split_windows(len(plan.windows(len(rec))), plan.window, piece_frames)
-            r.piece_frames = [min(b * plan.window, len(rec)) - a * plan.window
-                              for a, b in r.pieces]
             r.geometry = plan.geometry
             topics_of[len(records) - 1] = store.topics(row.id)
             queue.extend((len(records) - 1, k) for k in range(len(r.pieces)))
@@ -211,23 +190,13 @@ def label_many_ray(ws_root: str | Path, paths: list[Path], cfg: AutolabelConfig,
             bar.set_postfix_str(f"{len(records)} of {len(paths)} recordings started")
             return True
 
-        passed_over: dict[tuple[int, int], int] = {}
-
-        def frames_of(item: tuple[int, int]) -> int:
-            return records[item[0]].piece_frames[item[1]]
-
         while queue or pending or (upcoming and not stop):
-            # Recordings are prepared as the cluster needs work, so tasks start at once, and
-            # a few ahead of it (LOOKAHEAD_PIECES), so that the longest of them goes first.
-            # An idle worker gets the best piece there is at once; the tasks queued behind
-            # busy workers wait for a few pieces to choose from.
+            # Recordings are prepared as the cluster needs work, so tasks start at once.
             while len(pending) < in_flight and (queue or (upcoming and not stop)):
-                more = bool(upcoming) and not stop
-                if more and (not queue or (len(queue) < LOOKAHEAD_PIECES
-                                           and len(pending) >= workers)):
+                if not queue:
                     stop = not prepare(*upcoming.pop(0))
                     continue
-                ri, k = longest_first(queue, frames_of, passed_over)
+                ri, k = queue.pop(0)
                 r = records[ri]
                 if r.failed:
                     continue
