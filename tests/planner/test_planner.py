@@ -529,16 +529,8 @@ def test_ctrl_c_in_the_unet_stage_saves_a_checkpoint_the_same_command_goes_on_fr
     from pathlib import Path
 
     from helpers import as_at_a_terminal, run_cli
-    from ventura_viz.datasets.export import ExportOptions, export_dataset
 
-    bundled = Path(__file__).resolve().parents[2] / "ventura_viz" / "models" / "tiny_planner"
-    export_dataset(labelled_workspace, tmp_path / "ds",
-                   ExportOptions(statuses=("unreviewed",), mask_source="ground_truth",
-                                 stride=12, fractions=(1.0, 0.0, 0.0)))
-    out = tmp_path / "p"
-    common = ["train", "planner", "--data", str(tmp_path / "ds"), "--out", str(out),
-              "--vae-from", str(bundled), "--batch-size", "2", "--resolution", "48", "64",
-              "--val-every", "100000"]
+    out, common = _unet_stage_run(labelled_workspace, tmp_path)
     proc = subprocess.Popen([str(Path(sys.executable).with_name("ventura-viz")), *common,
                              "--steps", "100000"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, preexec_fn=as_at_a_terminal)
@@ -570,16 +562,9 @@ def test_checkpoint_every_sets_what_a_kill_9_can_lose(labelled_workspace, tmp_pa
     from pathlib import Path
 
     from helpers import run_cli
-    from ventura_viz.datasets.export import ExportOptions, export_dataset
 
-    bundled = Path(__file__).resolve().parents[2] / "ventura_viz" / "models" / "tiny_planner"
-    export_dataset(labelled_workspace, tmp_path / "ds",
-                   ExportOptions(statuses=("unreviewed",), mask_source="ground_truth",
-                                 stride=12, fractions=(1.0, 0.0, 0.0)))
-    out = tmp_path / "p"
-    common = ["train", "planner", "--data", str(tmp_path / "ds"), "--out", str(out),
-              "--vae-from", str(bundled), "--batch-size", "2", "--resolution", "48", "64",
-              "--val-every", "100000", "--checkpoint-every", "3"]
+    out, common = _unet_stage_run(labelled_workspace, tmp_path)
+    common += ["--checkpoint-every", "3"]
     proc = subprocess.Popen([str(Path(sys.executable).with_name("ventura-viz")), *common,
                              "--steps", "100000"], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
@@ -597,3 +582,20 @@ def test_checkpoint_every_sets_what_a_kill_9_can_lose(labelled_workspace, tmp_pa
     assert summary["resumed_from_step"] == step and summary["steps_this_run"] == 1
     record = json.loads((out / "training_summary.json").read_text())
     assert record["config"]["checkpoint_every"] == 3
+
+
+def _unet_stage_run(labelled_workspace, tmp_path):
+    """(out, the `train planner` arguments) of a tiny run that goes straight to the UNet stage
+    (the bundled planner's VAE) on a small export, validating never."""
+    from pathlib import Path
+
+    from ventura_viz.datasets.export import ExportOptions, export_dataset
+
+    bundled = Path(__file__).resolve().parents[2] / "ventura_viz" / "models" / "tiny_planner"
+    export_dataset(labelled_workspace, tmp_path / "ds",
+                   ExportOptions(statuses=("unreviewed",), mask_source="ground_truth",
+                                 stride=12, fractions=(1.0, 0.0, 0.0)))
+    out = tmp_path / "p"
+    return out, ["train", "planner", "--data", str(tmp_path / "ds"), "--out", str(out),
+                 "--vae-from", str(bundled), "--batch-size", "2", "--resolution", "48", "64",
+                 "--val-every", "100000"]
