@@ -160,7 +160,17 @@ def check_export_target(ws: Workspace, out: Path, overwrite: bool) -> None:
     if not overwrite:
         raise VenturaError("an export of that name already exists; choose another name, or "
                            "replace it (--overwrite)", out)
-    foreign, unreadable = files_not_written_by_export(out)
+    check_only_export_files(out)
+
+
+def check_only_export_files(out: Path, while_running: bool = False) -> None:
+    """Refuse to replace the export at `out` when it holds anything it did not write (or a
+    folder that cannot be read): before the build, and `while_running` just before the swap."""
+    foreign, unreadable = files_not_written_by_export(out) if out.is_dir() else ([], None)
+    if while_running and (foreign or unreadable):
+        raise VenturaError(f"files were put into it while this export ran ("
+                           f"{_some(foreign or [unreadable])}); nothing was replaced (move "
+                           "them out of it, then export again)", out)
     if unreadable:
         raise VenturaError(f"cannot read {unreadable} in it, so cannot tell whether it holds "
                            "files the export did not write; make it readable or move it out "
@@ -212,7 +222,7 @@ def files_not_written_by_export(folder: Path) -> tuple[list[str], str | None]:
     except (OSError, UnicodeDecodeError) as exc:
         return [], f"{EXPORT_FILES} ({exc})"
     entries, unreadable = list_export_files(folder)
-    written |= {EXPORT_FILES, VALIDATED_MARK}
+    written.add(VALIDATED_MARK)   # a build's mark, left by a run stopped after publishing
     foreign = [e for e in entries if e not in written and not _is_os_junk(e)
                and not (e.endswith("/") and any(w.startswith(e) for w in written))]
     return foreign, unreadable
@@ -545,11 +555,7 @@ def export_dataset(ws: Workspace, out: str | Path, opts: ExportOptions, *,
             raise VenturaError("another export of that name was published while this one "
                                "ran; nothing was replaced (choose another name, or overwrite "
                                "it)", out)
-        added, unreadable = files_not_written_by_export(out) if out.is_dir() else ([], None)
-        if added or unreadable:
-            raise VenturaError(f"files were put into it while this export ran ("
-                               f"{_some(added or [unreadable])}); nothing was replaced (move "
-                               "them out of it, then export again)", out)
+        check_only_export_files(out, while_running=True)
         if out.exists() and any(out.iterdir()):
             trash = out.with_name(f".{out.name}.old-{os.getpid()}")
             out.rename(trash)
